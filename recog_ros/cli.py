@@ -1,0 +1,137 @@
+"""``recog``: one command line with a subcommand per pipeline step (DESIGN.md section 6).
+
+Every failure the core can name (a RecogError) is printed as ``recog <cmd>: error: ...`` and
+exits with status 2; nothing is dropped silently.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import RecogError
+
+
+def _cmd_bag(args) -> int:
+    from .bag import bag_summary, write_scene_bag
+    from .interaction import InteractionRoot, read_lanelet_map
+    from .raster import MapRaster
+
+    root = InteractionRoot(args.root)
+    if root.layout == "v1.x":
+        if args.file is None:
+            raise RecogError("--file N is required for a v1.x root (vehicle_tracks_NNN.csv)")
+        from .interaction import read_track_csv
+        tracks = read_track_csv(root.track_file(args.scenario, args.file))
+    else:
+        if args.case is None:
+            raise RecogError("--case N (and --split) is required for a v1.2 root")
+        recordings = {rec.case_id: t for rec, t in root.load(args.scenario) if rec.split == args.split}
+        if args.case not in recordings:
+            raise RecogError(f"{args.scenario} {args.split}: no case {args.case}")
+        tracks = recordings[args.case]
+    raster = MapRaster.from_lanelet_map(read_lanelet_map(root.map_path(args.scenario)))
+    summary = write_scene_bag(tracks, raster, args.out, args.start, args.duration)
+    summary["bag"] = bag_summary(args.out)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _add_bag(sub):
+    p = sub.add_parser("bag", help="write a rosbag2 MCAP bag of one INTERACTION recording")
+    p.add_argument("--root", required=True, help="INTERACTION root (v1.x or v1.2 layout)")
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--file", type=int, help="v1.x: the NNN of vehicle_tracks_NNN.csv")
+    p.add_argument("--case", type=int, help="v1.2: the case_id")
+    p.add_argument("--split", default="train", choices=("train", "val"), help="v1.2: which CSV")
+    p.add_argument("--start", type=float, help="seconds after the recording's first frame")
+    p.add_argument("--duration", type=float, help="seconds to keep")
+    p.add_argument("--out", required=True, type=Path, help="bag folder to create")
+    p.set_defaults(func=_cmd_bag)
+
+
+def _cmd_synth(args) -> int:
+    from tqdm import tqdm
+
+    from .synth import generate_scene
+    for seed in tqdm(args.seed, desc=f"synth {args.family}", unit="scene", disable=len(args.seed) < 2):
+        print(json.dumps(generate_scene(args.family, seed, args.minutes, args.out)))
+    return 0
+
+
+def _add_synth(sub):
+    p = sub.add_parser("synth", help="simulate INTERACTION-format scenes with SUMO")
+    p.add_argument("--family", required=True, choices=("roundabout", "intersection", "merge"))
+    p.add_argument("--seed", type=int, nargs="+", default=[0], help="one scene per seed")
+    p.add_argument("--minutes", type=float, default=2.0, help="recorded minutes (after 60 s warm-up)")
+    p.add_argument("--out", required=True, type=Path, help="INTERACTION root to write into")
+    p.set_defaults(func=_cmd_synth)
+
+
+def _cmd_plot(args) -> int:
+    from .interaction import InteractionRoot, read_lanelet_map, read_track_csv
+    from .plotting import plot_scene
+    from .raster import MapRaster
+
+    if args.scene:
+        root = InteractionRoot(args.root)
+        tracks = read_track_csv(root.track_file(args.scene, args.file))
+        raster = MapRaster.from_lanelet_map(read_lanelet_map(root.map_path(args.scene)))
+        print(plot_scene(tracks, raster, args.out, title=f"{args.scene} vehicle_tracks_{args.file:03d}"))
+        return 0
+    from .evaluate import plot_predictions
+    print(plot_predictions(args.data, args.checkpoint, args.out, args.samples))
+    return 0
+
+
+def _add_plot(sub):
+    p = sub.add_parser("plot", help="PNG of a scene (--scene) or of predictions on samples (--data)")
+    p.add_argument("--root", type=Path, help="INTERACTION root (with --scene)")
+    p.add_argument("--scene", help="scenario name: draw its map with the tracks of --file")
+    p.add_argument("--file", type=int, default=0)
+    p.add_argument("--data", type=Path, help="sample cache of `recog dataset` (predictions mode)")
+    p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
+    p.add_argument("--samples", type=int, default=6, help="how many samples to draw")
+    p.add_argument("--out", required=True, type=Path, help="PNG to write")
+    p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_demo(args) -> int:
+    from .demo import run_demo
+    return run_demo(args.bag, args.out)
+
+
+def _add_demo(sub):
+    p = sub.add_parser("demo", help="the README's main job on a bundled bag: summary and picture")
+    p.add_argument("--bag", type=Path, default=Path("bags/sumo_roundabout_s100"))
+    p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.set_defaults(func=_cmd_demo)
+
+
+_PARSERS = [_add_synth, _add_bag, _add_plot, _add_demo]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="recog", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for adder in _PARSERS:
+        adder(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except RecogError as error:
+        print(f"recog {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"recog {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

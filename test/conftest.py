@@ -1,0 +1,30 @@
+"""Shared fixtures: small hand-specified INTERACTION-format scenes written by code, never copied."""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+from scenes import write_toy_root  # noqa: E402
+
+
+@pytest.fixture
+def toy_root(tmp_path) -> Path:
+    """A v1.x root with one straight-road scenario 'toy_road' and one track file."""
+    return write_toy_root(tmp_path / "root", layout="v1.x")
+
+
+@pytest.fixture
+def toy_root_v12(tmp_path) -> Path:
+    return write_toy_root(tmp_path / "root12", layout="v1.2")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
