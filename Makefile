@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test clean bags
+.PHONY: setup demo test clean bags scenes model
 
 setup: $(STAMP)
 
@@ -33,3 +33,22 @@ bags: setup
 	  lower=$$(echo $$scene | tr A-Z a-z); \
 	  $(BIN)/recog bag --root out/bag_scenes --scenario SUMO_$${scene}_s100 --file 0 \
 	      --duration 90 --out bags/sumo_$${lower}_s100 || exit 1; done
+
+# The packaged model and the ablation table (docs/model.md): scenes -> samples -> train -> eval.
+TRAIN_SEEDS := 1 2 3 4 5 6
+EVAL_SEEDS := 101 102
+TRAIN_FLAGS := --epochs 10 --max-samples 16000 --seed 0
+scenes: setup
+	for family in roundabout intersection merge; do \
+	  $(BIN)/recog synth --family $$family --seed $(TRAIN_SEEDS) --minutes 3 --out data/sumo_train || exit 1; \
+	  $(BIN)/recog synth --family $$family --seed $(EVAL_SEEDS) --minutes 3 --out data/sumo_eval || exit 1; done
+	$(BIN)/recog dataset --root data/sumo_train --th 30 --tf 50 --stride 0.5 --out data/train_th30_tf50
+	$(BIN)/recog dataset --root data/sumo_eval --th 30 --tf 50 --stride 1.0 --out data/eval_th30_tf50
+
+model: setup
+	$(BIN)/recog train --data data/train_th30_tf50 --variant GH $(TRAIN_FLAGS) --out out/models/GH.pt
+	$(BIN)/recog train --data data/train_th30_tf50 --variant GR $(TRAIN_FLAGS) --out out/models/GR.pt
+	$(BIN)/recog train --data data/train_th30_tf50 --variant R $(TRAIN_FLAGS) --out out/models/R.pt
+	cp out/models/GH.pt recog_ros/models/recog_gh_gru_gat_d4_th30_tf50.pt
+	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt out/models/GR.pt out/models/R.pt \
+	    --out out/eval/ablation --json out/eval/ablation.json

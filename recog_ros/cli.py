@@ -109,7 +109,77 @@ def _add_demo(sub):
     p.set_defaults(func=_cmd_demo)
 
 
-_PARSERS = [_add_synth, _add_bag, _add_plot, _add_demo]
+def _cmd_dataset(args) -> int:
+    from .samples import build_samples
+    samples = build_samples(args.root, args.scenarios, args.th, args.tf, args.stride, args.split)
+    samples.save(args.out)
+    print(json.dumps({"out": str(args.out), "samples": len(samples), "neighbours": int(samples.neighbour_offsets[-1]),
+                      "scenarios": samples.scenarios}))
+    return 0
+
+
+def _add_dataset(sub):
+    p = sub.add_parser("dataset", help="cache target-centred training samples of an INTERACTION root")
+    p.add_argument("--root", required=True, type=Path)
+    p.add_argument("--scenarios", nargs="+", help="default: every scenario of the root")
+    p.add_argument("--th", type=int, default=30, help="history frames (t included)")
+    p.add_argument("--tf", type=int, default=50, help="future frames")
+    p.add_argument("--stride", type=float, default=1.0, help="seconds between anchor frames (0.1 = enlarged set)")
+    p.add_argument("--split", default="all", choices=("train", "val", "all"))
+    p.add_argument("--out", required=True, type=Path)
+    p.set_defaults(func=_cmd_dataset)
+
+
+def _cmd_train(args) -> int:
+    from .model import ModelConfig
+    from .samples import SampleSet
+    from .train import train
+    th = args.th or SampleSet.load(args.data).th
+    tf = SampleSet.load(args.data).tf
+    config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs, th=th, tf=tf)
+    result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed, args.device,
+                   max_samples=args.max_samples)
+    print(json.dumps({"checkpoint": str(args.out), **result}))
+    return 0
+
+
+def _add_train(sub):
+    p = sub.add_parser("train", help="train a ReCoG variant (torchrun-aware)")
+    p.add_argument("--data", required=True, type=Path, help="sample cache of `recog dataset`")
+    p.add_argument("--val", type=Path, help="validation cache; default: hold out whole recordings")
+    p.add_argument("--variant", default="GH", choices=("R", "GR", "GH"))
+    p.add_argument("--rnn", default="gru", choices=("gru", "lstm"))
+    p.add_argument("--gnn", default="gat", choices=("gat", "gcn"))
+    p.add_argument("--inputs", default="d4", choices=("d2", "d4", "d5"))
+    p.add_argument("--th", type=int, help="history frames used (default: the cache's Th)")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--max-samples", type=int, help="train on a random subset of this size")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument("--out", required=True, type=Path, help="checkpoint file to write")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_eval(args) -> int:
+    from .evaluate import evaluate, write_tables
+    rows = evaluate(args.data, args.checkpoint or [None], args.device)
+    print(write_tables(rows, args.out, args.json), end="")
+    return 0
+
+
+def _add_eval(sub):
+    p = sub.add_parser("eval", help="DE@1..5 s, ADE, FDE per scenario; CV baseline included")
+    p.add_argument("--data", required=True, type=Path)
+    p.add_argument("--checkpoint", nargs="+", type=Path, help="default: the packaged model")
+    p.add_argument("--baseline", default="cv", choices=("cv",), help="always included")
+    p.add_argument("--out", type=Path, help="prefix of the .md and .csv tables")
+    p.add_argument("--json", type=Path)
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.set_defaults(func=_cmd_eval)
+
+
+_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

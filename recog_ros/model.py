@@ -1,0 +1,194 @@
+"""ReCoG (Mo, Xing, Lv): RNN + CNN encoders, a two-layer GNN over a heterogeneous graph, RNN decoder.
+
+Variants (the paper's ablation): ``R`` (target RNN only), ``GR`` (vehicle-only graph), ``GH``
+(vehicles + one map node = ReCoG). Encoders are swappable: RNN ``gru``/``lstm``, GNN ``gat``/``gcn``,
+inputs ``d2`` (x, y), ``d4`` (+ vx, vy), ``d5`` (+ psi).
+
+Graph of one sample, nodes in the order [target v1, neighbours..., map node]; edges
+E = {v1 -> v_j, j = 1..N-1} U {v_j -> v1, j = 1..N} (DESIGN.md section 2). All graphs of a batch
+form one PyG ``Batch`` and go through one forward pass.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch_geometric.data import Batch
+
+INPUT_DIMS = {"d2": 2, "d4": 4, "d5": 5}
+# fixed unit scales: inputs enter in tens of metres (and m/s), outputs leave in metres; this keeps
+# the linear layers near unit gain so Adam at 1e-3 converges within the paper's 10 epochs
+INPUT_SCALE = 0.1
+OUTPUT_SCALE = 10.0
+VARIANTS = ("R", "GR", "GH")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    variant: str = "GH"
+    rnn: str = "gru"
+    gnn: str = "gat"
+    inputs: str = "d4"
+    th: int = 30
+    tf: int = 50
+    embed: int = 64
+    enc_hidden: int = 64
+    dec_hidden: int = 128
+    feature: int = 64
+    gat_heads: int = 1
+
+    def __post_init__(self):
+        checks = {"variant": (self.variant, VARIANTS), "rnn": (self.rnn, ("gru", "lstm")),
+                  "gnn": (self.gnn, ("gat", "gcn")), "inputs": (self.inputs, tuple(INPUT_DIMS))}
+        for name, (value, allowed) in checks.items():
+            if value not in allowed:
+                raise ValueError(f"model config: {name} must be one of {allowed}, got {value!r}")
+        if self.th < 1 or self.tf < 1:
+            raise ValueError(f"model config: th and tf must be positive, got th={self.th} tf={self.tf}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _rnn(kind: str, size_in: int, hidden: int, layers: int) -> nn.Module:
+    cls = nn.GRU if kind == "gru" else nn.LSTM
+    return cls(size_in, hidden, num_layers=layers, batch_first=True)
+
+
+def _act() -> nn.Module:
+    return nn.LeakyReLU(0.1)
+
+
+class MapEncoder(nn.Module):
+    """[Conv(8,k16,s4), LeakyReLU, BN], [Conv(16,k8,s4), ...], [Conv(32,k4,s2), ...], FC, FC."""
+
+    def __init__(self, feature: int):
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(1, 8, 16, 4), _act(), nn.BatchNorm2d(8),
+            nn.Conv2d(8, 16, 8, 4), _act(), nn.BatchNorm2d(16),
+            nn.Conv2d(16, 32, 4, 2), _act(), nn.BatchNorm2d(32))
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(32 * 3 * 3, 128), _act(),
+                                nn.Linear(128, feature), _act())
+
+    def forward(self, patches: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.conv(patches.unsqueeze(1)))
+
+
+class ReCoG(nn.Module):
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.embed = nn.Linear(INPUT_DIMS[c.inputs], c.embed)
+        self.encoder = _rnn(c.rnn, c.embed, c.enc_hidden, 1)
+        self.fc1 = nn.Linear(c.enc_hidden, c.feature)
+        if c.variant == "GH":
+            self.map_encoder = MapEncoder(c.feature)
+        if c.variant in ("GR", "GH"):
+            from torch_geometric.nn import GATConv, GCNConv
+            node_in = c.feature + 2  # + one-hot type: vehicle [0, 1], map [1, 0]
+            if c.gnn == "gat":
+                self.gnn1 = GATConv(node_in, c.feature, heads=c.gat_heads, concat=False, add_self_loops=False)
+                self.gnn2 = GATConv(c.feature, c.feature, heads=c.gat_heads, concat=False, add_self_loops=False)
+            else:
+                self.gnn1 = GCNConv(node_in, c.feature, add_self_loops=False)
+                self.gnn2 = GCNConv(c.feature, c.feature, add_self_loops=False)
+            self.fc3 = nn.Linear(c.feature, c.feature)
+            decoder_in = 2 * c.feature
+        else:
+            decoder_in = c.feature
+        self.decoder = _rnn(c.rnn, decoder_in, c.dec_hidden, 2)
+        self.fc4 = nn.Linear(c.dec_hidden, 2)
+        self.act = _act()
+
+    def encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
+        """(V, Th, F) -> (V, feature): Emb -> RNN_enc -> FC1."""
+        _, state = self.encoder(self.act(self.embed(histories * INPUT_SCALE)))
+        last = state[0] if isinstance(state, tuple) else state
+        return self.act(self.fc1(last[-1]))
+
+    def forward(self, graph: Batch) -> torch.Tensor:
+        """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
+        vehicle_features = self.encode_histories(graph.histories)
+        target_features = vehicle_features[graph.target_vehicle]
+        if self.config.variant == "R":
+            decoder_input = target_features
+        else:
+            x = graph.x_template.clone()
+            x[graph.vehicle_node, :-2] = vehicle_features
+            if self.config.variant == "GH":
+                x[graph.map_node, :-2] = self.map_encoder(graph.patches)
+            h = self.act(self.gnn1(x, graph.edge_index))
+            h = self.act(self.gnn2(h, graph.edge_index))
+            g = self.act(self.fc3(h[graph.target_node]))
+            decoder_input = torch.cat([g, target_features], dim=1)
+        steps = decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1)
+        out, _ = self.decoder(steps)
+        return self.fc4(out) * OUTPUT_SCALE
+
+
+def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hist: np.ndarray,
+                      neighbour_counts: np.ndarray, patches: np.ndarray | None,
+                      device: str | torch.device = "cpu") -> Batch:
+    """One PyG Batch of B graphs, built with array arithmetic (no per-graph Python objects).
+
+    target_hist (B, Th, 5), neighbour_hist (sum(counts), Th, 5) grouped by sample in order,
+    patches (B, 160, 160) for GH.
+    """
+    dims = INPUT_DIMS[config.inputs]
+    b = target_hist.shape[0]
+    counts = np.asarray(neighbour_counts, np.int64) if config.variant != "R" else np.zeros(b, np.int64)
+    has_map = config.variant == "GH"
+    vehicles_per_graph = 1 + counts
+    nodes_per_graph = vehicles_per_graph + int(has_map)
+    node_start = np.concatenate([[0], np.cumsum(nodes_per_graph)[:-1]])
+    vehicle_start = np.concatenate([[0], np.cumsum(vehicles_per_graph)[:-1]])
+    # vehicle rows: [target_0, nbrs_0..., target_1, nbrs_1...]
+    histories = np.zeros((int(vehicles_per_graph.sum()), config.th, dims), np.float32)
+    histories[vehicle_start] = target_hist[:, -config.th:, :dims]
+    if counts.sum():
+        nbr_rows = np.repeat(vehicle_start + 1 - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        histories[nbr_rows] = neighbour_hist[:, -config.th:, :dims]
+    batch = Batch()
+    batch.histories = torch.from_numpy(histories).to(device)
+    batch.target_vehicle = torch.from_numpy(vehicle_start).to(device)
+    batch.num_graphs_ = b
+    if config.variant == "R":
+        return batch
+    graph_of_vehicle = np.repeat(np.arange(b), vehicles_per_graph)
+    rank_in_graph = np.arange(histories.shape[0]) - vehicle_start[graph_of_vehicle]
+    vehicle_node = node_start[graph_of_vehicle] + rank_in_graph
+    total_nodes = int(nodes_per_graph.sum())
+    x = np.zeros((total_nodes, config.feature + 2), np.float32)
+    x[vehicle_node, -1] = 1.0                       # vehicle one-hot [0, 1]
+    map_node = node_start + vehicles_per_graph      # last node of each graph
+    if has_map:
+        x[map_node, -2] = 1.0                       # map one-hot [1, 0]
+    target_node = node_start
+    # edges: target -> every vehicle (self included), every node (map included) -> target
+    target_of_vehicle = target_node[graph_of_vehicle]
+    out_src, out_dst = target_of_vehicle, vehicle_node
+    others = vehicle_node[rank_in_graph > 0]
+    in_src = [others]
+    in_dst = [target_of_vehicle[rank_in_graph > 0]]
+    if has_map:
+        in_src.append(map_node)
+        in_dst.append(target_node)
+    edge_index = np.stack([np.concatenate([out_src, *in_src]), np.concatenate([out_dst, *in_dst])])
+    batch.x_template = torch.from_numpy(x).to(device)
+    batch.edge_index = torch.from_numpy(edge_index.astype(np.int64)).to(device)
+    batch.vehicle_node = torch.from_numpy(vehicle_node).to(device)
+    batch.target_node = torch.from_numpy(target_node).to(device)
+    batch.batch = torch.from_numpy(np.repeat(np.arange(b), nodes_per_graph)).to(device)
+    if has_map:
+        batch.map_node = torch.from_numpy(map_node).to(device)
+        batch.patches = torch.from_numpy(np.ascontiguousarray(patches, np.float32)).to(device)
+    return batch
+
+
+def ade_loss(prediction: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
+    """Mean over samples and steps of the Euclidean displacement (the paper's ADE)."""
+    return torch.linalg.vector_norm(prediction - future, dim=-1).mean()

@@ -1,0 +1,161 @@
+"""ReCoG model, graphs, samples, checkpoints and evaluation."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from recog_ros.checkpoint import load_checkpoint, save_checkpoint
+from recog_ros.errors import CheckpointError
+from recog_ros.evaluate import constant_velocity, displacement_metrics, evaluate, write_tables
+from recog_ros.interaction.tracks import Tracks
+from recog_ros.model import ModelConfig, ReCoG, ade_loss, build_graph_batch
+from recog_ros.samples import build_recording_samples, build_samples
+from scenes import toy_tracks
+
+
+def random_batch(config, rng, counts=(0, 2, 3)):
+    b = len(counts)
+    target = rng.normal(size=(b, config.th, 5)).astype(np.float32)
+    neighbours = rng.normal(size=(sum(counts), config.th, 5)).astype(np.float32)
+    patches = rng.uniform(size=(b, 160, 160)).astype(np.float32)
+    return build_graph_batch(config, target, neighbours, np.array(counts), patches)
+
+
+@pytest.mark.parametrize("variant, rnn, gnn, inputs", list(itertools.product(
+    ("R", "GR", "GH"), ("gru", "lstm"), ("gat", "gcn"), ("d2", "d4", "d5"))))
+def test_every_combination_predicts_the_right_shape_and_round_trips(tmp_path, rng, variant, rnn, gnn, inputs):
+    config = ModelConfig(variant=variant, rnn=rnn, gnn=gnn, inputs=inputs, th=4, tf=6)
+    model = ReCoG(config).eval()
+    graph = random_batch(config, rng)
+    with torch.no_grad():
+        out = model(graph)
+    assert out.shape == (3, 6, 2) and torch.isfinite(out).all()
+    save_checkpoint(tmp_path / "m.pt", model, {"note": "test"})
+    loaded, payload = load_checkpoint(tmp_path / "m.pt")
+    assert loaded.config == config and payload["data_summary"] == {"note": "test"}
+    with torch.no_grad():
+        assert torch.equal(loaded(graph), out)  # identical predictions after reload
+
+
+def test_graph_edges_equal_the_papers_edge_set(rng):
+    config = ModelConfig(variant="GH", th=3, tf=2)
+    counts = (0, 2, 3)
+    graph = random_batch(config, rng, counts)
+    edges = set(map(tuple, graph.edge_index.T.tolist()))
+    expected, start = set(), 0
+    for n_neighbours in counts:
+        n = n_neighbours + 2               # target + neighbours + map node
+        v = [start + k for k in range(n)]  # v[0] target, v[-1] map
+        expected |= {(v[0], v[j]) for j in range(n - 1)}   # e_1j, j = 1..N-1 (self included)
+        expected |= {(v[j], v[0]) for j in range(n)}       # e_j1, j = 1..N
+        start += n
+    assert edges == expected and graph.edge_index.shape[1] == len(expected)  # no duplicates
+    # node types: vehicle [0, 1], map [1, 0]
+    x = graph.x_template
+    assert x[graph.map_node, -2:].tolist() == [[1.0, 0.0]] * 3
+    assert (x[graph.vehicle_node, -2:] == torch.tensor([0.0, 1.0])).all()
+    gr = random_batch(ModelConfig(variant="GR", th=3, tf=2), rng, counts)
+    assert gr.edge_index.max() < sum(counts) + len(counts)  # no map node in the vehicle-only graph
+
+
+def rotated(tracks: Tracks, angle: float, about=(3.0, -7.0)) -> Tracks:
+    c, s = np.cos(angle), np.sin(angle)
+    x, y = tracks.x - about[0], tracks.y - about[1]
+    out = tracks.select(np.arange(len(tracks)))
+    out.x, out.y = c * x - s * y + about[0], s * x + c * y + about[1]
+    out.vx, out.vy = c * tracks.vx - s * tracks.vy, s * tracks.vx + c * tracks.vy
+    out.psi = (tracks.psi + angle + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
+def test_rotating_a_scene_changes_no_sample():
+    tracks = toy_tracks()
+    base = build_recording_samples(tracks, th=10, tf=20, stride_frames=10)
+    assert base["target_hist"].shape[0] > 5 and base["neighbour_hist"].shape[0] > 0
+    for angle in (0.7, np.pi / 2, -2.5):
+        turned = build_recording_samples(rotated(tracks, angle), th=10, tf=20, stride_frames=10)
+        for key in ("target_hist", "future", "neighbour_hist"):
+            np.testing.assert_allclose(turned[key], base[key], atol=1e-6)
+        np.testing.assert_array_equal(turned["neighbour_count"], base["neighbour_count"])
+
+
+def test_samples_pad_and_mask_short_neighbour_histories():
+    # car 2 starts at frame 5: at anchor t = 10 with Th = 10 its first 4 states are missing
+    out = build_recording_samples(toy_tracks(), th=10, tf=20, stride_frames=10)
+    first = np.flatnonzero(out["frame_id"] == 10)
+    assert first.size
+    masks = out["neighbour_mask"]
+    assert (~masks).any(axis=1).any()
+    assert (out["neighbour_hist"][~masks] == 0).all()
+
+
+def test_tiny_dataset_is_overfit(toy_root, tmp_path):
+    samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
+    samples.save(tmp_path / "cache")
+    from recog_ros.train import make_batch
+    torch.manual_seed(0)
+    config = ModelConfig(variant="GH", th=10, tf=10)
+    model = ReCoG(config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    index = np.arange(len(samples))
+    graph, future = make_batch(samples, index, config)
+    model.eval()
+    with torch.no_grad():
+        first = ade_loss(model(graph), future).item()
+    model.train()
+    for _ in range(300):
+        loss = ade_loss(model(graph), future)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    model.eval()
+    with torch.no_grad():
+        last = ade_loss(model(graph), future).item()
+    assert last < first / 10
+
+
+def test_corrupt_missing_and_mismatched_checkpoints_fail_clearly(tmp_path):
+    model = ReCoG(ModelConfig(variant="GR", th=4, tf=6))
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, model, {})
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[:500])
+    with pytest.raises(CheckpointError, match="truncated or corrupt") as info:
+        load_checkpoint(truncated)
+    assert str(truncated) in str(info.value)
+    payload = torch.load(good, weights_only=True)
+    payload["config"]["variant"] = "GH"  # weights of GR under a GH config
+    torch.save(payload, tmp_path / "mismatch.pt")
+    with pytest.raises(CheckpointError, match="weights do not match the config GH"):
+        load_checkpoint(tmp_path / "mismatch.pt")
+    torch.save({"weights": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a recog_ros checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+
+
+def test_metrics_and_table_layout(toy_root, tmp_path):
+    future = np.zeros((2, 50, 2), np.float32)
+    prediction = future.copy()
+    prediction[:, :, 0] = 3.0
+    prediction[:, :, 1] = 4.0
+    metrics = displacement_metrics(prediction, future)
+    assert metrics["ADE"] == pytest.approx(5.0) and metrics["DE@5s"] == pytest.approx(5.0)
+    history = np.zeros((1, 3, 5), np.float32)
+    history[0, -1, 2:4] = (2.0, -1.0)
+    cv = constant_velocity(history, 10)
+    np.testing.assert_allclose(cv[0, -1], (2.0, -1.0))  # 1 s at (2, -1) m/s
+    samples = build_samples(toy_root, None, th=10, tf=30, stride_s=1.0, progress=False)
+    samples.save(tmp_path / "cache")
+    model = ReCoG(ModelConfig(variant="GH", th=10, tf=30))
+    save_checkpoint(tmp_path / "gh.pt", model, {})
+    rows = evaluate(tmp_path / "cache", [tmp_path / "gh.pt", tmp_path / "gh.pt"])
+    methods = {r["method"] for r in rows}
+    assert methods == {"CV", "GH", "GH-gru-gat-d4"}
+    markdown = write_tables(rows, tmp_path / "table", tmp_path / "table.json")
+    assert "| ALL | CV |" in markdown and "DE@3s" in markdown and "DE@4s" not in markdown
+    assert (tmp_path / "table.csv").read_text().startswith("method,scenario,n,ADE,FDE,DE@1s")
