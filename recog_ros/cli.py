@@ -99,13 +99,15 @@ def _add_plot(sub):
 
 def _cmd_demo(args) -> int:
     from .demo import run_demo
-    return run_demo(args.bag, args.out)
+    return run_demo(args.bag, args.out, args.rate, args.checkpoint)
 
 
 def _add_demo(sub):
     p = sub.add_parser("demo", help="the README's main job on a bundled bag: summary and picture")
     p.add_argument("--bag", type=Path, default=Path("bags/sumo_roundabout_s100"))
     p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.add_argument("--rate", type=float, default=2.0, help="replay speed")
+    p.add_argument("--checkpoint", help="default: the packaged model")
     p.set_defaults(func=_cmd_demo)
 
 
@@ -179,7 +181,24 @@ def _add_eval(sub):
     p.set_defaults(func=_cmd_eval)
 
 
-_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_demo]
+def _cmd_replay(args) -> int:
+    from .replay import replay
+    count = replay(args.bag, args.rate, args.loop, args.start, args.wait)
+    print(json.dumps({"bag": str(args.bag), "published": count}))
+    return 0
+
+
+def _add_replay(sub):
+    p = sub.add_parser("replay", help="publish a bag's topics (recorded QoS, raw CDR, /clock)")
+    p.add_argument("bag", type=Path)
+    p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--start", type=float, default=0.0, help="skip this many seconds")
+    p.add_argument("--wait", type=float, default=1.0, help="seconds to wait for subscribers first")
+    p.set_defaults(func=_cmd_replay)
+
+
+_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay, _add_demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,89 @@
+"""The real node on real DDS (localhost, a private ROS_DOMAIN_ID): replay a bundled bag into it and
+check what a planner would receive against the bag and against the offline evaluation."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recog_ros.bag import read_bag
+from recog_ros.checkpoint import PACKAGED, load_checkpoint
+from recog_ros.demo import run_node_on_bag, summarise
+from recog_ros.predictor_core import paths_to_map
+from recog_ros.samples import build_recording_samples
+from recog_ros.train import predict
+
+BAG = Path(__file__).parents[1] / "bags" / "sumo_roundabout_s100"
+pytestmark = pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")
+
+
+@pytest.fixture(scope="module")
+def replayed():
+    domain = 100 + os.getpid() % 100  # parallel runs do not collide
+    return run_node_on_bag(BAG, rate=2.0, domain_id=domain)
+
+
+def test_predictions_arrive_with_input_stamps_and_ids(replayed):
+    tracks, _ = read_bag(BAG)
+    predictions = replayed["predictions"]
+    assert len(predictions) > 0.6 * 90 * 10, replayed["log"][-2000:]  # about one per 0.1 s of sim time
+    stamps = np.array([s for s, _, _ in predictions])
+    assert np.all(np.diff(stamps) >= 0)
+    input_stamps = set((tracks.timestamp_ms * 1_000_000).tolist())
+    assert all(int(s) in input_stamps for s in stamps)  # copied from the inputs, never wall clock
+    labels = {f"car/{t}" for t in np.unique(tracks.track_id)}
+    seen = {label for _, names, _ in predictions for label in names}
+    assert seen and seen <= labels
+    # point 0 is the current pose of the object at the stamp
+    checked = 0
+    for stamp, names, paths in predictions[::25]:
+        for i, label in enumerate(names):
+            row = np.flatnonzero((tracks.track_id == int(label.split("/")[1])) &
+                                 (tracks.timestamp_ms == stamp // 1_000_000))
+            np.testing.assert_allclose(paths[i, 0], (tracks.x[row[0]], tracks.y[row[0]]), atol=1e-6)
+            checked += 1
+    assert checked > 10
+    assert summarise(replayed)["targets_per_tick_mean"] > 1
+
+
+def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
+    tracks, _ = read_bag(BAG)
+    model, _ = load_checkpoint(None)
+    th, tf = model.config.th, model.config.tf
+    offline = build_recording_samples(tracks, th, tf, stride_frames=1)
+    key = {(int(t), int(f)): i for i, (t, f) in enumerate(zip(offline["track_id"], offline["frame_id"]))}
+    online, matched = [], []
+    for stamp, names, paths in replayed["predictions"]:
+        frame = stamp // 100_000_000
+        for i, label in enumerate(names):
+            k = key.get((int(label.split("/")[1]), int(frame)))
+            if k is not None:
+                online.append(paths[i, 1:])
+                matched.append(k)
+    assert len(matched) > 50
+    matched = np.array(matched)
+    from recog_ros.samples import SampleSet
+    samples = SampleSet(offline["target_hist"][matched].astype(np.float32), offline["future"][matched].astype(np.float32),
+                        np.zeros((0, th, 5), np.float32), np.zeros((0, th), bool), np.zeros(len(matched) + 1, np.int64),
+                        offline["pose"][matched], np.zeros(len(matched), np.int32), offline["track_id"][matched],
+                        offline["frame_id"][matched], ["bag"], [read_bag(BAG)[1]], {})
+    # the offline pass sees the same neighbours: rebuild them from the full sample arrays
+    counts = offline["neighbour_count"]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    samples.neighbour_offsets = np.concatenate([[0], np.cumsum(counts[matched])]).astype(np.int64)
+    samples.neighbour_hist = np.concatenate([offline["neighbour_hist"][offsets[k]:offsets[k + 1]] for k in matched]).astype(np.float32)
+    samples.neighbour_mask = np.concatenate([offline["neighbour_mask"][offsets[k]:offsets[k + 1]] for k in matched])
+    local = predict(model, samples)
+    pose = samples.pose
+    offline_map = paths_to_map(local.astype(np.float64), pose[:, :2], pose[:, 2])
+    truth_map = paths_to_map(samples.future.astype(np.float64), pose[:, :2], pose[:, 2])
+    online = np.array(online)
+    online_ade = np.linalg.norm(online - truth_map, axis=-1).mean()
+    offline_ade = np.linalg.norm(offline_map - truth_map, axis=-1).mean()
+    assert online_ade == pytest.approx(offline_ade, rel=0.01)
+    velocity = offline["target_hist"][matched][:, -1, 2:4]
+    cv_local = velocity[:, None, :] * (np.arange(1, tf + 1) * 0.1)[None, :, None]
+    cv_ade = np.linalg.norm(paths_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map, axis=-1).mean()
+    assert online_ade < cv_ade

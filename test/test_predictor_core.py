@@ -1,0 +1,142 @@
+"""History buffers, adapters and the tick, as plain logic (no ROS graph running)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from msg_adapters import AdapterError, ObjectState, odometry_to_state, state_to_odometry
+from msg_adapters.markers import marker_array_to_states
+from recog_ros.model import ModelConfig, ReCoG
+from recog_ros.predictor_core import STEP_NS, HistoryBuffers, Predictor
+
+S = 1_000_000_000
+
+
+def test_odometry_round_trip_and_validation():
+    state = ObjectState("pedestrian/bicycle/P3", "pedestrian/bicycle", 12 * S + 5, 1.5, -2.0, 3.0, 4.0, 0.7)
+    back = odometry_to_state(state_to_odometry(state))
+    assert back.label == state.label and back.agent_type == "pedestrian/bicycle" and back.stamp_ns == state.stamp_ns
+    assert (back.x, back.y) == (1.5, -2.0)
+    assert back.vx == pytest.approx(3.0) and back.vy == pytest.approx(4.0) and back.yaw == pytest.approx(0.7)
+    msg = state_to_odometry(state)
+    msg.child_frame_id = ""
+    with pytest.raises(AdapterError, match="child_frame_id ''"):
+        odometry_to_state(msg)
+    msg = state_to_odometry(state)
+    msg.header.frame_id = "odom"
+    with pytest.raises(AdapterError, match="frame_id is 'odom', expected 'map'"):
+        odometry_to_state(msg)
+    msg = state_to_odometry(state)
+    msg.pose.pose.position.x = math.nan
+    with pytest.raises(AdapterError, match="pose.position.x is nan"):
+        odometry_to_state(msg)
+    msg = state_to_odometry(state)
+    msg.twist.twist.linear.x = math.inf
+    with pytest.raises(AdapterError, match="twist.linear.x is inf"):
+        odometry_to_state(msg)
+
+
+@settings(max_examples=60, deadline=None)
+@given(x=st.floats(-1e5, 1e5), y=st.floats(-1e5, 1e5), vx=st.floats(-60, 60), vy=st.floats(-60, 60),
+       yaw=st.floats(-math.pi + 1e-6, math.pi - 1e-6), stamp=st.integers(0, 2**62))
+def test_odometry_adapter_property(x, y, vx, vy, yaw, stamp):
+    state = ObjectState("car/1", "car", stamp, x, y, vx, vy, yaw)
+    back = odometry_to_state(state_to_odometry(state))
+    assert back.stamp_ns == stamp and back.yaw == pytest.approx(yaw, abs=1e-9)
+    assert back.vx == pytest.approx(vx, abs=1e-6) and back.vy == pytest.approx(vy, abs=1e-6)
+
+
+def test_markers_estimate_velocity_from_history_and_isolate_bad_markers():
+    from visualization_msgs.msg import Marker, MarkerArray
+    buffers = HistoryBuffers()
+    buffers.add("car/4", "car", 1 * S, (10.0, 0.0, 0.0, 0.0, 0.0))
+
+    def cube(ns, marker_id, x, frame="map"):
+        m = Marker(ns=ns, id=marker_id, type=Marker.CUBE, action=Marker.ADD)
+        m.header.frame_id = frame
+        m.header.stamp.sec = 1
+        m.header.stamp.nanosec = 500_000_000
+        m.pose.position.x = x
+        m.pose.orientation.w = 1.0
+        return m
+    msg = MarkerArray(markers=[cube("car", 4, 12.0), cube("car", 5, math.nan), cube("car", 6, 1.0, "odom")])
+    states, errors = marker_array_to_states(msg, buffers)
+    assert [s.label for s in states] == ["car/4"] and states[0].vx == pytest.approx(4.0)
+    assert len(errors) == 2 and "car/5" in str(errors[0]) and "odom" in str(errors[1])
+
+
+def test_buffers_resample_duplicates_out_of_order_and_reset():
+    b = HistoryBuffers(capacity=8)
+    for k in range(5):
+        assert b.add("car/1", "car", k * STEP_NS, (k * 1.0, 0, 10.0, 0, 0)) == "ok"
+    assert b.add("car/1", "car", 4 * STEP_NS, (4.5, 0, 10.0, 0, 0)) == "duplicate"
+    assert b.add("car/1", "car", 2 * STEP_NS, (9.0, 0, 0, 0, 0)) == "out_of_order"
+    states, valid = b.resample(b.active(), np.array([-STEP_NS, 0, STEP_NS // 2, 3 * STEP_NS, 4 * STEP_NS]))
+    assert valid.tolist() == [[False, True, True, True, True]]
+    np.testing.assert_allclose(states[0, 1:, 0], [0.0, 0.5, 3.0, 4.5])  # interpolated, duplicate replaced
+    for k in range(5, 20):  # ring wraps: only the newest 8 remain
+        b.add("car/1", "car", k * STEP_NS, (k * 1.0, 0, 10.0, 0, 0))
+    _, valid = b.resample(b.active(), np.arange(10, 20) * STEP_NS)
+    assert valid.tolist() == [[False, False] + [True] * 8]
+    assert b.add("car/2", "car", 5 * STEP_NS, (0, 0, 0, 0, 0)) == "reset"  # 1.4 s back: source restarted
+    assert list(b.slot_of) == ["car/2"]
+    assert b.prune(5 * STEP_NS + 2 * S) == ["car/2"] and len(b) == 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["car/1", "car/2", "car/3"]), st.integers(0, 60)), min_size=1, max_size=80))
+def test_buffers_property_stamps_stay_sorted(events):
+    b = HistoryBuffers(capacity=16, timeout_s=100.0)
+    for label, step in events:
+        b.add(label, "car", step * STEP_NS, (float(step), 0.0, 0.0, 0.0, 0.0))
+    slots = b.active()
+    stamps, states, valid = b.ordered(slots)
+    for row in range(len(slots)):
+        kept = stamps[row][valid[row]]
+        assert np.all(np.diff(kept) > 0)  # strictly increasing: no duplicate or out-of-order entry
+        np.testing.assert_allclose(states[row][valid[row], 0] * STEP_NS, kept)  # state matches its stamp
+
+
+def feed_straight_road(predictor, vehicles=4, steps=40, start=0):
+    for k in range(start, start + steps):
+        for v in range(vehicles):
+            predictor.observe(f"car/{v}", "car", k * STEP_NS, 10.0 * k * 0.1 + 8.0 * v, 3.5 * (v % 2), 10.0, 0.0, 0.0)
+        predictor.observe("pedestrian/bicycle/P1", "pedestrian/bicycle", k * STEP_NS, 5.0, 5.0, 0.0, 1.0, 1.57)
+
+
+def test_tick_predicts_every_present_target_in_one_pass():
+    config = ModelConfig(th=10, tf=12)
+    predictor = Predictor(ReCoG(config), None, min_history_steps=10)
+    assert predictor.tick().labels == []  # nothing received: empty result, not an error
+    feed_straight_road(predictor, steps=8)
+    early = predictor.tick()
+    assert early.fallback.all() and len(early.labels) == 4  # too little history: constant velocity
+    np.testing.assert_allclose(early.paths[:, -1, 0] - early.paths[:, 0, 0], 12.0, atol=1e-6)
+    feed_straight_road(predictor, steps=20, start=8)
+    result = predictor.tick()
+    assert sorted(result.labels) == [f"car/{v}" for v in range(4)]  # pedestrians are not targets
+    assert not result.fallback.any()
+    assert result.paths.shape == (4, 13, 2) and result.stamp_ns == 27 * STEP_NS
+    # point 0 is the current pose
+    for i, label in enumerate(result.labels):
+        v = int(label.split("/")[1])
+        np.testing.assert_allclose(result.paths[i, 0], (10.0 * 2.7 + 8.0 * v, 3.5 * (v % 2)))
+    predictor.max_targets, predictor.fallback = 2, "none"
+    assert len(predictor.tick().labels) == 2
+
+
+def test_realized_accuracy_is_measured_once_the_future_arrives():
+    config = ModelConfig(variant="R", th=5, tf=10)
+    predictor = Predictor(ReCoG(config), None, min_history_steps=5)
+    feed_straight_road(predictor, steps=10)
+    predictor.tick()
+    assert predictor.cv_accuracy.summary()[2] == 0
+    feed_straight_road(predictor, steps=10, start=10)
+    predictor.tick()
+    ade, fde, n = predictor.cv_accuracy.summary()
+    assert n == 4 and ade == pytest.approx(0.0, abs=1e-9)  # constant velocity is exact on this road
+    assert predictor.accuracy.summary()[2] == 4
