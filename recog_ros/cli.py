@@ -198,7 +198,27 @@ def _add_replay(sub):
     p.set_defaults(func=_cmd_replay)
 
 
-_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay, _add_demo]
+def _cmd_bench(args) -> int:
+    from .bench import format_table, run_bench
+    counts = [int(v) for v in args.vehicles.split(",")]
+    result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks, args.json)
+    print(format_table(result))
+    return 0
+
+
+def _add_bench(sub):
+    p = sub.add_parser("bench", help="tick latency under load (batched vs per-target) and eval throughput")
+    p.add_argument("--vehicles", default="10,50,100,200", help="comma-separated vehicle counts")
+    p.add_argument("--ticks", type=int, default=50)
+    p.add_argument("--naive-ticks", type=int, default=3, help="ticks of the per-target implementation")
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
+    p.add_argument("--json", type=Path)
+    p.set_defaults(func=_cmd_bench)
+
+
+_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay, _add_demo,
+            _add_bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

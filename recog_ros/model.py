@@ -125,9 +125,30 @@ class ReCoG(nn.Module):
             h = self.act(self.gnn2(h, graph.edge_index))
             g = self.act(self.fc3(h[graph.target_node]))
             decoder_input = torch.cat([g, target_features], dim=1)
-        steps = decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1)
-        out, _ = self.decoder(steps)
+        if self.config.rnn == "gru" and not torch.is_grad_enabled():
+            out = self._decode_constant_input(decoder_input)
+        else:
+            out, _ = self.decoder(decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1))
         return self.fc4(out) * OUTPUT_SCALE
+
+    def _decode_constant_input(self, x: torch.Tensor) -> torch.Tensor:
+        """The 2-layer GRU decoder for inference: its input is the same at every step, so the
+        first layer's input projection is computed once instead of Tf times (same numbers as
+        nn.GRU; the tests compare them)."""
+        d = self.decoder
+        gi_r, gi_z, gi_n = torch.addmm(d.bias_ih_l0, x, d.weight_ih_l0.t()).chunk(3, 1)
+        h0 = x.new_zeros(x.shape[0], d.hidden_size)
+        h1 = h0
+        outputs = []
+        for _ in range(self.config.tf):
+            gh_r, gh_z, gh_n = torch.addmm(d.bias_hh_l0, h0, d.weight_hh_l0.t()).chunk(3, 1)
+            r = torch.sigmoid(gi_r + gh_r)
+            z = torch.sigmoid(gi_z + gh_z)
+            n = torch.tanh(gi_n + r * gh_n)
+            h0 = n + z * (h0 - n)
+            h1 = torch.gru_cell(h0, h1, d.weight_ih_l1, d.weight_hh_l1, d.bias_ih_l1, d.bias_hh_l1)
+            outputs.append(h1)
+        return torch.stack(outputs, 1)
 
 
 def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hist: np.ndarray,

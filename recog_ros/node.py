@@ -11,20 +11,20 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Transform, Twist
+from geometry_msgs.msg import Point
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
-from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import AdapterError, occupancy_grid_to_raster, odometry_to_state
 from msg_adapters.markers import marker_array_to_states
 from msg_adapters.time import ns_to_stamp
+from msg_adapters.trajectory import encode_predictions_cdr
 
 from .checkpoint import load_checkpoint
 from .errors import RecogError
@@ -32,6 +32,8 @@ from .predictor_core import Predictor
 
 DIAGNOSTIC_NAME = "recog_ros/predictor"
 FALLBACKS = ("constant_velocity", "none")
+INPUT_QUEUE_DEPTH = 2000
+MARKER_POINT_STRIDE = 5  # every 0.5 s: enough for a line in RViz, a fifth of the message
 
 
 def _descriptor(description: str, float_range=None, int_range=None, read_only=False) -> ParameterDescriptor:
@@ -76,6 +78,7 @@ class PredictorNode(Node):
                               p("fallback").value, p("max_targets").value,
                               tuple(p("target_agent_types").value), p("history_timeout_s").value, device)
         config = model.config
+        self.core.warm_up()  # the first forward pass allocates; keep that out of the first tick
         self.get_logger().info(
             f"model {config.variant}/{config.rnn}/{config.gnn}/{config.inputs} Th={config.th} Tf={config.tf} "
             f"from {checkpoint or 'the packaged checkpoint'}; map: {'map_file' if raster else 'waiting for /map'}")
@@ -86,7 +89,9 @@ class PredictorNode(Node):
         self._last_latency_ms = float("nan")
         self._last_input_wall: float | None = None
 
-        inputs = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        # one message per object per update: room for 1 s of 100+ objects while a tick runs
+        inputs = QoSProfile(depth=INPUT_QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                            history=HistoryPolicy.KEEP_LAST)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
         outputs = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -139,7 +144,6 @@ class PredictorNode(Node):
         if outcome == "reset":
             self.get_logger().warning("input stamps jumped back by more than 1 s (bag looped or /clock "
                                       "reset): cleared all history")
-            self.core.pending.clear()
         elif outcome == "out_of_order":
             self._reject(AdapterError(f"object {state.label!r}: stamp {state.stamp_ns} ns is older than its "
                                       "newest observation"))
@@ -181,7 +185,8 @@ class PredictorNode(Node):
             result = None
         stamp_ns = result.stamp_ns if result is not None and result.stamp_ns else self.get_clock().now().nanoseconds
         self.pub_predictions.publish(self._trajectory(result, stamp_ns))
-        self.pub_markers.publish(self._markers(result, stamp_ns))
+        if self.pub_markers.get_subscription_count():  # visual only: skip the work when unwatched
+            self.pub_markers.publish(self._markers(result, stamp_ns))
         elapsed_ms = (time.perf_counter() - started) * 1e3
         if elapsed_ms > self._period_ms:
             self._overruns += 1
@@ -191,32 +196,12 @@ class PredictorNode(Node):
         self.pub_time.publish(Float64(data=elapsed_ms))
         self.pub_diagnostics.publish(self._diagnostics(result, stamp_ns))
 
-    def _trajectory(self, result, stamp_ns: int) -> MultiDOFJointTrajectory:
-        msg = MultiDOFJointTrajectory()
-        msg.header.stamp = ns_to_stamp(stamp_ns)
-        msg.header.frame_id = self.frame
+    def _trajectory(self, result, stamp_ns: int) -> bytes:
+        """CDR bytes of the MultiDOFJointTrajectory (vectorised; see msg_adapters.trajectory)."""
         if result is None or not result.labels:
-            return msg
-        msg.joint_names = list(result.labels)
-        half = result.yaws / 2.0
-        qz, qw = np.sin(half), np.cos(half)
-        points = []
-        for k in range(result.paths.shape[1]):
-            point = MultiDOFJointTrajectoryPoint()
-            transforms, twists = [], []
-            for i in range(len(result.labels)):
-                t = Transform()
-                t.translation.x, t.translation.y = float(result.paths[i, k, 0]), float(result.paths[i, k, 1])
-                t.rotation.z, t.rotation.w = float(qz[i, k]), float(qw[i, k])
-                transforms.append(t)
-                v = Twist()
-                v.linear.x, v.linear.y = float(result.velocities[i, k, 0]), float(result.velocities[i, k, 1])
-                twists.append(v)
-            point.transforms, point.velocities = transforms, twists
-            point.time_from_start = Duration(nanoseconds=k * 100_000_000).to_msg()
-            points.append(point)
-        msg.points = points
-        return msg
+            return encode_predictions_cdr(stamp_ns, self.frame, [], None, None, None)
+        return encode_predictions_cdr(stamp_ns, self.frame, result.labels, result.paths, result.yaws,
+                                      result.velocities)
 
     def _markers(self, result, stamp_ns: int) -> MarkerArray:
         clear = Marker(action=Marker.DELETEALL)
@@ -232,8 +217,7 @@ class PredictorNode(Node):
                 line.scale.x = 0.3
                 line.color.a, line.color.r, line.color.g = 1.0, float(result.fallback[i]), 0.6
                 line.pose.orientation.w = 1.0
-                from geometry_msgs.msg import Point
-                line.points = [Point(x=float(x), y=float(y)) for x, y in result.paths[i]]
+                line.points = [Point(x=x, y=y) for x, y in result.paths[i, ::MARKER_POINT_STRIDE].tolist()]
                 text = Marker(ns="recog_label", id=marker_id, type=Marker.TEXT_VIEW_FACING, action=Marker.ADD)
                 text.header = line.header
                 text.pose.position.x, text.pose.position.y = float(result.paths[i, 0, 0]), float(result.paths[i, 0, 1])

@@ -225,15 +225,42 @@ class Predictor:
         self.accuracy = RollingAccuracy()
         self.cv_accuracy = RollingAccuracy()
 
+    def warm_up(self, targets: int = 8) -> None:
+        """One throw-away forward pass so that lazy allocations do not land on the first tick."""
+        c = self.config
+        patches = np.zeros((targets, 160, 160), np.float32) if c.variant == "GH" else None
+        graph = build_graph_batch(c, np.zeros((targets, c.th, 5), np.float32), np.zeros((targets, c.th, 5), np.float32),
+                                  np.ones(targets, np.int64), patches, self.device)
+        with torch.inference_mode():
+            self.model(graph)
+
     def observe(self, label: str, agent: str, stamp_ns: int, x, y, vx, vy, yaw) -> str:
-        return self.buffers.add(label, agent, stamp_ns, (x, y, vx, vy, yaw))
+        outcome = self.buffers.add(label, agent, stamp_ns, (x, y, vx, vy, yaw))
+        if outcome == "reset":  # predictions made before the jump can never be scored
+            self.pending.clear()
+        return outcome
+
+    def complete_stamp(self) -> int | None:
+        """The newest stamp whose update looks complete.
+
+        Objects arrive one message each; a tick can fall between the first and the last message
+        of one update. If an object seen one step before the newest stamp has not reported at the
+        newest stamp yet, predict at the previous stamp, where every object is known.
+        """
+        b = self.buffers
+        if b.newest_ns is None or not b.slot_of:
+            return b.newest_ns
+        slots = b.active()
+        last = b.stamps[slots, (b.head[slots] - 1) % b.capacity]
+        previous = b.newest_ns - STEP_NS
+        return previous if np.any(last == previous) else b.newest_ns
 
     def tick(self, now_ns: int | None = None) -> TickResult:
         clock = time.perf_counter
         t0 = clock()
         timings = {}
         buffers = self.buffers
-        now_ns = buffers.newest_ns if now_ns is None else now_ns
+        now_ns = self.complete_stamp() if now_ns is None else now_ns
         tf = self.config.tf
         empty = TickResult(now_ns or 0, [], np.zeros((0, tf + 1, 2)), np.zeros((0, tf + 1)),
                            np.zeros((0, tf + 1, 2)), np.zeros(0, bool), timings, len(buffers))

@@ -80,28 +80,29 @@ class MapRaster:
               ) -> np.ndarray:
         """Local patches of N targets: (N, size, size) float32, nearest-pixel sampling.
 
-        Vectorised over targets: one affine index computation and one gather, no Python loop.
-        Outside the raster the patch is 0 (background).
+        Each patch is one cv2.warpAffine (C++, about 0.05 ms) with the affine map from patch pixel
+        to raster pixel; outside the raster the patch is 0 (background).
         """
         x = np.atleast_1d(np.asarray(x, np.float64))
         y = np.atleast_1d(np.asarray(y, np.float64))
         heading = np.atleast_1d(np.asarray(heading, np.float64))
         cos, sin = np.cos(heading), np.sin(heading)
-        # local coordinates of patch pixel centres: u forward (columns), v left (rows, top = +v)
-        offsets = (np.arange(size) + 0.5 - size / 2) * resolution
-        u, v = offsets, -offsets
-        scale = 1.0 / self.resolution
-        # global column/row as affine functions of (u, v), per target
-        col0 = (x - self.x_min) * scale - 0.5
-        row0 = (self.y_max - y) * scale - 0.5
-        col = (col0[:, None, None] + (cos * scale)[:, None, None] * u[None, None, :]
-               - (sin * scale)[:, None, None] * v[None, :, None])
-        row = (row0[:, None, None] - (sin * scale)[:, None, None] * u[None, None, :]
-               - (cos * scale)[:, None, None] * v[None, :, None])
-        col = np.rint(col).astype(np.int64)
-        row = np.rint(row).astype(np.int64)
-        height, width = self.image.shape
-        inside = (col >= 0) & (col < width) & (row >= 0) & (row < height)
-        flat = np.where(inside, row * width + col, height * width)
-        padded = np.append(self.image.ravel(), np.float32(0.0))
-        return padded[flat]
+        scale = resolution / self.resolution
+        # patch pixel (j, i) centre in the target frame: u = (j + 0.5 - size/2) * res forward,
+        # v = (size/2 - i - 0.5) * res left; raster column/row of that point, affine in (j, i)
+        col0 = (x - self.x_min) / self.resolution - 0.5
+        row0 = (self.y_max - y) / self.resolution - 0.5
+        c = (0.5 - size / 2)
+        matrices = np.empty((len(x), 2, 3))
+        matrices[:, 0, 0] = cos * scale
+        matrices[:, 0, 1] = sin * scale
+        matrices[:, 0, 2] = col0 + (cos * c + sin * c) * scale
+        matrices[:, 1, 0] = -sin * scale
+        matrices[:, 1, 1] = cos * scale
+        matrices[:, 1, 2] = row0 + (-sin * c + cos * c) * scale
+        out = np.empty((len(x), size, size), np.float32)
+        flags = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+        for k in range(len(x)):
+            cv2.warpAffine(self.image, matrices[k], (size, size), dst=out[k], flags=flags,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        return out

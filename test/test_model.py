@@ -159,3 +159,14 @@ def test_metrics_and_table_layout(toy_root, tmp_path):
     markdown = write_tables(rows, tmp_path / "table", tmp_path / "table.json")
     assert "| ALL | CV |" in markdown and "DE@3s" in markdown and "DE@4s" not in markdown
     assert (tmp_path / "table.csv").read_text().startswith("method,scenario,n,ADE,FDE,DE@1s")
+
+
+def test_inference_decoder_equals_the_training_decoder(rng):
+    config = ModelConfig(variant="GH", th=5, tf=12)
+    model = ReCoG(config).eval()
+    graph = random_batch(config, rng)
+    with torch.no_grad():
+        fast = model(graph)                 # constant-input decoder (no autograd)
+    with torch.enable_grad():
+        reference = model(graph).detach()   # nn.GRU over the repeated input
+    torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)

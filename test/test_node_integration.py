@@ -42,7 +42,8 @@ def test_predictions_arrive_with_input_stamps_and_ids(replayed):
         for i, label in enumerate(names):
             row = np.flatnonzero((tracks.track_id == int(label.split("/")[1])) &
                                  (tracks.timestamp_ms == stamp // 1_000_000))
-            np.testing.assert_allclose(paths[i, 0], (tracks.x[row[0]], tracks.y[row[0]]), atol=1e-6)
+            np.testing.assert_allclose(paths[i, 0], (tracks.x[row[0]], tracks.y[row[0]]), atol=1e-6,
+                                       err_msg=f"{label} at {stamp}")
             checked += 1
     assert checked > 10
     assert summarise(replayed)["targets_per_tick_mean"] > 1

@@ -1,0 +1,169 @@
+"""``recog bench``: tick latency of the node's own code path under load, and eval throughput.
+
+Scene: a SUMO roundabout scene simulated on the spot, tiled side by side (copies 400 m apart,
+each with its own time offset) until N vehicles with full histories drive at once, about 20 per
+copy, so neighbour counts stay realistic. Each tick feeds every vehicle's observation through
+``Predictor.observe`` (what the Odometry callback does), runs ``Predictor.tick`` and encodes the
+predictions message (``encode_predictions_cdr``, what the node publishes). The same ticks also run
+through a per-target (unbatched) implementation to show what batching buys.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .checkpoint import load_checkpoint
+from .interaction import InteractionRoot, read_lanelet_map
+from .interaction.lanelet_map import LaneletMap, MapWay
+from .model import build_graph_batch
+from .predictor_core import STEP_NS, Predictor
+from .raster import MapRaster
+from .samples import build_recording_samples
+
+COPY_SPACING_M = 400.0
+PER_COPY = 20
+
+
+def _scene(seed: int = 11):
+    from .synth import generate_scene
+    root = Path(tempfile.mkdtemp(prefix="recog_bench_"))
+    info = generate_scene("roundabout", seed, 3.0, root)
+    interaction = InteractionRoot(root)
+    (_, tracks), = interaction.load(info["scenario"])
+    return tracks, read_lanelet_map(interaction.map_path(info["scenario"]))
+
+
+def tiled_vehicles(tracks, lanelet_map: LaneletMap, vehicles: int, frames: int, rng):
+    """(frames, vehicles, 5) states and labels of `vehicles` windows of real tracks, plus the raster."""
+    lengths = np.bincount(tracks.track_id)
+    long_ids = np.flatnonzero(lengths >= frames)
+    if long_ids.size == 0:
+        raise RuntimeError("bench scene has no track long enough")
+    copies = int(np.ceil(vehicles / PER_COPY))
+    states = np.zeros((frames, vehicles, 5))
+    for v in range(vehicles):
+        track = rng.choice(long_ids)
+        rows = np.flatnonzero(tracks.track_id == track)
+        start = rng.integers(0, rows.size - frames + 1)
+        pick = rows[start:start + frames]
+        copy = v // PER_COPY
+        states[:, v] = np.stack([tracks.x[pick] + copy * COPY_SPACING_M, tracks.y[pick], tracks.vx[pick],
+                                 tracks.vy[pick], tracks.psi[pick]], 1)
+    ways = [MapWay(w.id + 10**6 * c, w.type, w.subtype, w.points + (c * COPY_SPACING_M, 0.0))
+            for c in range(copies) for w in lanelet_map.ways]
+    return states, [f"car/{v}" for v in range(vehicles)], MapRaster.from_lanelet_map(LaneletMap("tiled", ways))
+
+
+def naive_tick(predictor: Predictor, now_ns: int) -> None:
+    """The same prediction, one target at a time (what batching replaces)."""
+    from .samples import target_heading, to_local
+    from scipy.spatial import cKDTree
+    b = predictor.buffers
+    slots = b.active()
+    th = predictor.config.th
+    grid = now_ns - np.arange(th - 1, -1, -1, dtype=np.int64) * STEP_NS
+    history, valid = b.resample(slots, grid)
+    current = history[:, -1]
+    tree = cKDTree(current[:, :2])
+    for i in range(len(slots)):
+        heading = target_heading(current[i:i + 1, 2], current[i:i + 1, 3], current[i:i + 1, 4])
+        neighbours = [j for j in tree.query_ball_point(current[i, :2], predictor.radius_m) if j != i]
+        origin = current[i:i + 1, :2]
+        target = to_local(history[i:i + 1], origin, heading)
+        nbr = to_local(history[neighbours], np.repeat(origin, len(neighbours), 0), np.repeat(heading, len(neighbours)))
+        patch = predictor.raster.crops(origin[:, 0], origin[:, 1], heading)
+        graph = build_graph_batch(predictor.config, target.astype(np.float32), nbr.astype(np.float32),
+                                  np.array([len(neighbours)]), patch)
+        with torch.inference_mode():
+            predictor.model(graph)
+
+
+def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str, naive_ticks: int,
+                seed: int = 0) -> dict:
+    from msg_adapters.trajectory import encode_predictions_cdr
+    rng = np.random.default_rng(seed)
+    th = model.config.th
+    states, labels, raster = tiled_vehicles(tracks, lanelet_map, vehicles, th + ticks, rng)
+    predictor = Predictor(model, raster, min_history_steps=th, device=device)
+    latencies, parts = [], []
+    for k in range(th + ticks):
+        stamp = (k + 1) * STEP_NS
+        t0 = time.perf_counter()
+        for v, label in enumerate(labels):  # the Odometry callback's work, minus message parsing
+            predictor.observe(label, "car", stamp, *states[k, v])
+        observe_ms = (time.perf_counter() - t0) * 1e3
+        if k < th - 1:
+            continue
+        result = predictor.tick(stamp)
+        t1 = time.perf_counter()
+        encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws, result.velocities)
+        message_ms = (time.perf_counter() - t1) * 1e3
+        total = result.timings_ms["total_ms"] + message_ms
+        latencies.append(total)
+        parts.append({"observe_ms": observe_ms, "buffers_ms": result.timings_ms.get("buffers_ms", 0.0),
+                      "graph_ms": result.timings_ms.get("graph_ms", 0.0), "map_ms": result.timings_ms.get("map_ms", 0.0),
+                      "forward_ms": result.timings_ms.get("forward_ms", 0.0),
+                      "message_ms": message_ms + result.timings_ms.get("output_ms", 0.0)})
+        assert len(result.labels) == vehicles and not result.fallback.any()
+    naive = []
+    for _ in range(naive_ticks):
+        t0 = time.perf_counter()
+        naive_tick(predictor, stamp)
+        naive.append((time.perf_counter() - t0) * 1e3)
+    lat = np.array(latencies[1:] if len(latencies) > 1 else latencies)  # first tick warms caches
+    p95 = float(np.percentile(lat, 95))
+    naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
+    return {"vehicles": vehicles, "ticks": len(lat), "p50_ms": round(float(np.percentile(lat, 50)), 2),
+            "p95_ms": round(p95, 2), "p99_ms": round(float(np.percentile(lat, 99)), 2),
+            "naive_p95_ms": round(naive_p95, 2), "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "breakdown_ms": {k: round(float(np.median([p[k] for p in parts[1:] or parts])), 2) for k in parts[0]}}
+
+
+def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
+    from .samples import SampleSet
+    from .train import predict
+    part = build_recording_samples(tracks, model.config.th, model.config.tf, stride_frames=10)
+    counts = part["neighbour_count"]
+    samples = SampleSet(part["target_hist"].astype(np.float32), part["future"].astype(np.float32),
+                        part["neighbour_hist"].astype(np.float32), part["neighbour_mask"],
+                        np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), part["pose"],
+                        np.zeros(len(counts), np.int32), part["track_id"], part["frame_id"], ["bench"],
+                        [MapRaster.from_lanelet_map(lanelet_map)], {})
+    predict(model, samples.subset(np.arange(min(64, len(samples)))), device=device)  # warm up
+    t0 = time.perf_counter()
+    predict(model, samples, device=device)
+    return len(samples) / (time.perf_counter() - t0)
+
+
+def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None, naive_ticks: int = 3,
+              json_path: Path | None = None) -> dict:
+    model, _ = load_checkpoint(checkpoint, device)
+    tracks, lanelet_map = _scene()
+    rows = [bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks) for n in vehicle_counts]
+    result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
+              "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": torch.get_num_threads(),
+                          "torch": torch.__version__, "device": device}}
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = ["| vehicles | p50 ms | p95 ms | p99 ms | unbatched p95 ms | speed-up | peak RSS MB | "
+             "observe | buffers | graph | map | forward | message |", "|" + "---|" * 13]
+    for r in result["ticks"]:
+        b = r["breakdown_ms"]
+        lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | {r['naive_p95_ms']} | "
+                     f"{r['speedup_p95']}x | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
+                     f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} |")
+    lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s")
+    return "\n".join(lines)
