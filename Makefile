@@ -37,7 +37,7 @@ bags: setup
 # The packaged model and the ablation table (docs/model.md): scenes -> samples -> train -> eval.
 TRAIN_SEEDS := 1 2 3 4 5 6
 EVAL_SEEDS := 101 102
-TRAIN_FLAGS := --epochs 10 --max-samples 16000 --seed 0
+TRAIN_FLAGS := --epochs 10 --seed 0
 scenes: setup
 	for family in roundabout intersection merge; do \
 	  $(BIN)/recog synth --family $$family --seed $(TRAIN_SEEDS) --minutes 3 --out data/sumo_train || exit 1; \

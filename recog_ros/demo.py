@@ -114,11 +114,12 @@ def summarise(records: dict) -> dict:
             "targets_per_tick_max": int(targets.max()) if targets.size else 0,
             "processing_time_ms_p50": round(float(np.percentile(processing, 50)), 2),
             "processing_time_ms_p95": round(float(np.percentile(processing, 95)), 2),
-            "realized_ade_m": float(last.get("realized_ade_m", "nan")),
-            "realized_fde_m": float(last.get("realized_fde_m", "nan")),
-            "realized_cv_ade_m": float(last.get("realized_cv_ade_m", "nan")),
-            "realized_cv_fde_m": float(last.get("realized_cv_fde_m", "nan")),
-            "realized_samples": int(last.get("realized_samples", 0)),
+            # every prediction whose 5 s future the bag contains, scored by the node itself
+            "realized_ade_m": float(last.get("cumulative_ade_m", "nan")),
+            "realized_fde_m": float(last.get("cumulative_fde_m", "nan")),
+            "realized_cv_ade_m": float(last.get("cumulative_cv_ade_m", "nan")),
+            "realized_cv_fde_m": float(last.get("cumulative_cv_fde_m", "nan")),
+            "realized_samples": int(last.get("cumulative_samples", 0)),
             "fallbacks_last_tick": int(last.get("fallbacks", 0))}
 
 
@@ -127,7 +128,9 @@ def plot_predictions_over_map(bag: Path, records: dict, out: Path, ticks: int = 
 
     tracks, raster = read_bag(bag)
     plt, fig = _figure((12, 12))
-    busy = [p for p in records["predictions"] if len(p[1])]
+    end_ns = int(tracks.timestamp_ms.max()) * 1_000_000
+    # ticks whose whole predicted horizon lies inside the bag, so the truth can be drawn
+    busy = [p for p in records["predictions"] if len(p[1]) and p[0] + (p[2].shape[1] - 1) * 100_000_000 <= end_ns]
     chosen = [busy[int(i)] for i in np.linspace(len(busy) // 4, len(busy) - 1, min(ticks, len(busy)))] if busy else []
     for k, (stamp, labels, paths) in enumerate(chosen):
         ax = fig.add_subplot(2, 2, k + 1)

@@ -232,6 +232,8 @@ class PredictorNode(Node):
     def _diagnostics(self, result, stamp_ns: int) -> DiagnosticArray:
         ade, fde, n = self.core.accuracy.summary()
         cv_ade, cv_fde, _ = self.core.cv_accuracy.summary()
+        total_ade, total_fde, total_n = self.core.accuracy.cumulative()
+        total_cv_ade, total_cv_fde, _ = self.core.cv_accuracy.cumulative()
         targets = 0 if result is None else len(result.labels)
         fallbacks = 0 if result is None else int(result.fallback.sum())
         status = DiagnosticStatus(name=DIAGNOSTIC_NAME, hardware_id="recog_ros")
@@ -244,7 +246,10 @@ class PredictorNode(Node):
             "fallbacks": fallbacks, "processing_time_ms": f"{self._last_tick_ms:.2f}",
             "input_to_output_latency_ms": f"{self._last_latency_ms:.2f}", "overruns": self._overruns,
             "rejected_inputs": self._rejected, "realized_ade_m": f"{ade:.3f}", "realized_fde_m": f"{fde:.3f}",
-            "realized_samples": n, "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}"}
+            "realized_samples": n, "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}",
+            "cumulative_ade_m": f"{total_ade:.3f}", "cumulative_fde_m": f"{total_fde:.3f}",
+            "cumulative_samples": total_n, "cumulative_cv_ade_m": f"{total_cv_ade:.3f}",
+            "cumulative_cv_fde_m": f"{total_cv_fde:.3f}"}
         if result is not None:
             values.update({f"time_{k}": f"{v:.2f}" for k, v in result.timings_ms.items()})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

@@ -173,10 +173,17 @@ class RollingAccuracy:
     def __init__(self, window: int = 500):
         self.ade = deque(maxlen=window)
         self.fde = deque(maxlen=window)
+        self.total = np.zeros(3)  # ADE sum, FDE sum, count since start (or since the last reset)
 
     def add(self, ade: np.ndarray, fde: np.ndarray) -> None:
         self.ade.extend(ade.tolist())
         self.fde.extend(fde.tolist())
+        self.total += (ade.sum(), fde.sum(), ade.size)
+
+    def cumulative(self) -> tuple[float, float, int]:
+        if not self.total[2]:
+            return math.nan, math.nan, 0
+        return self.total[0] / self.total[2], self.total[1] / self.total[2], int(self.total[2])
 
     def summary(self) -> tuple[float, float, int]:
         if not self.ade:

@@ -140,3 +140,20 @@ def test_realized_accuracy_is_measured_once_the_future_arrives():
     ade, fde, n = predictor.cv_accuracy.summary()
     assert n == 4 and ade == pytest.approx(0.0, abs=1e-9)  # constant velocity is exact on this road
     assert predictor.accuracy.summary()[2] == 4
+
+
+@pytest.mark.parametrize("targets", [0, 1, 3])
+def test_cdr_encoded_predictions_deserialize_to_the_message(targets, rng):
+    from rclpy.serialization import deserialize_message
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    from msg_adapters.trajectory import encode_predictions_cdr, predictions_to_trajectory
+    labels = ["car/1", "pedestrian/bicycle/P2", "car/300"][:targets]
+    arrays = (rng.normal(size=(targets, 6, 2)), rng.normal(size=(targets, 6)), rng.normal(size=(targets, 6, 2)))
+    expected = predictions_to_trajectory(12_345_600_000, "map", labels, *arrays)
+    decoded = deserialize_message(encode_predictions_cdr(12_345_600_000, "map", labels, *arrays),
+                                  MultiDOFJointTrajectory)
+    assert decoded == expected
+    if targets:
+        assert decoded.points[5].time_from_start.nanosec == 500_000_000
+        assert decoded.points[2].transforms[0].translation.x == pytest.approx(arrays[0][0, 2, 0])
