@@ -193,20 +193,15 @@ def validate_continuity(tracks: Tracks) -> None:
     same_track = (tracks.case_id[1:] == tracks.case_id[:-1]) & (
         tracks.track_id[1:] == tracks.track_id[:-1])
     step = tracks.frame_id[1:] - tracks.frame_id[:-1]
-    duplicate = np.flatnonzero(same_track & (step == 0))
-    if duplicate.size:
-        i = duplicate[0] + 1
-        raise TrackFileError(tracks.source, f"duplicate row for track {track_label(tracks.track_id[i])} "
-                             f"frame {tracks.frame_id[i]} (first seen on line {tracks.line[i - 1]})",
-                             line=int(tracks.line[i]), column="frame_id",
-                             value=int(tracks.frame_id[i]))
-    gap = np.flatnonzero(same_track & (step > 1))
-    if gap.size:
-        i = gap[0] + 1
-        raise TrackFileError(tracks.source, f"frame gap in track {track_label(tracks.track_id[i])}: "
-                             f"frame {tracks.frame_id[i - 1]} is followed by {tracks.frame_id[i]}",
-                             line=int(tracks.line[i]), column="frame_id",
-                             value=int(tracks.frame_id[i]))
+    for bad, reason in ((step == 0, "duplicate row for track {track} frame {frame} (first seen on line {previous_line})"),
+                        (step > 1, "frame gap in track {track}: frame {previous_frame} is followed by {frame}")):
+        hits = np.flatnonzero(same_track & bad)
+        if hits.size:
+            i = hits[0] + 1
+            raise TrackFileError(tracks.source, reason.format(
+                track=track_label(tracks.track_id[i]), frame=tracks.frame_id[i],
+                previous_frame=tracks.frame_id[i - 1], previous_line=tracks.line[i - 1]),
+                line=int(tracks.line[i]), column="frame_id", value=int(tracks.frame_id[i]))
 
 
 def write_track_csv(tracks: Tracks, path: str | Path, with_case_id: bool = False) -> None:
