@@ -15,7 +15,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,  # the packaged checkpoint is read from the package folder
     maintainer="recog_ros maintainers",
     maintainer_email="maintainers@recog-ros.invalid",
     description="ReCoG trajectory prediction as a ROS 2 node, with INTERACTION-format data tools.",

@@ -108,3 +108,14 @@ def test_occupancy_grid_adapter_round_trip_and_validation(toy_root):
     bad.data = [0] * 99
     with pytest.raises(RecogError, match="width 10 x height 10 = 100 cells, data has 99"):
         occupancy_grid_to_raster(bad)
+
+
+def test_replay_of_a_truncated_bag_exits_non_zero_naming_the_bag(toy_bag, capsys, monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", "211")
+    (mcap_file,) = toy_bag.glob("*.mcap")
+    data = mcap_file.read_bytes()
+    mcap_file.write_bytes(data[: len(data) * 2 // 3])
+    assert recog(["replay", str(toy_bag), "--rate", "1000", "--wait", "0"]) == 2
+    assert str(toy_bag) in capsys.readouterr().err
+    assert recog(["replay", str(toy_bag.parent / "missing"), "--wait", "0"]) == 2
+    assert "bag not found" in capsys.readouterr().err
