@@ -6,6 +6,7 @@ object is still served. Outputs are reliable; a prediction is published every ti
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -14,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -48,6 +50,8 @@ def _descriptor(description: str, float_range=None, int_range=None, read_only=Fa
 class PredictorNode(Node):
     def __init__(self):
         super().__init__("predictor")
+        # registered first, so values given at start-up (--params-file, -p) are validated too
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.declare_parameter("checkpoint", "", _descriptor(
             "model checkpoint file; empty = the packaged GH model", read_only=True))
         self.declare_parameter("rate_hz", 10.0, _descriptor("tick rate (sim time with use_sim_time)", (0.5, 50.0), read_only=True))
@@ -60,7 +64,6 @@ class PredictorNode(Node):
         self.declare_parameter("target_agent_types", ["car"], _descriptor("agent types that are predicted (the part of child_frame_id before the id)"))
         self.declare_parameter("map_file", "", _descriptor("Lanelet2 OSM to rasterize instead of waiting for /map", read_only=True))
         self.declare_parameter("map_frame", "map", _descriptor("the only accepted input frame_id", read_only=True))
-        self.add_on_set_parameters_callback(self._on_set_parameters)
 
         p = self.get_parameter
         checkpoint = p("checkpoint").value or None
@@ -110,6 +113,8 @@ class PredictorNode(Node):
         for param in parameters:
             if param.name == "fallback" and param.value not in FALLBACKS:
                 return SetParametersResult(successful=False, reason=f"fallback must be one of {FALLBACKS}")
+            if param.name == "device" and param.value not in ("cpu", "cuda"):
+                return SetParametersResult(successful=False, reason="device must be 'cpu' or 'cuda'")
             if param.name == "target_agent_types" and (not param.value or any(not t for t in param.value)):
                 return SetParametersResult(successful=False, reason="target_agent_types needs non-empty names")
         core = getattr(self, "core", None)
@@ -264,8 +269,8 @@ def main(args=None) -> None:
     try:
         node = PredictorNode()
         rclpy.spin(node)
-    except RecogError as error:
-        print(f"predictor: error: {error}")
+    except (RecogError, InvalidParameterValueException) as error:
+        print(f"predictor: error: {error}", file=sys.stderr)
         raise SystemExit(2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

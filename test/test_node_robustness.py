@@ -108,3 +108,16 @@ def test_invalid_parameter_is_refused(node):
     assert not result.successful and "constant_velocity" in result.reason
     assert node.set_parameters([Parameter("neighbour_radius_m", value=30.0)])[0].successful
     assert node.core.radius_m == 30.0
+
+
+@pytest.mark.parametrize("override", ["fallback:=teleport", "rate_hz:=500.0", "device:=tpu"])
+def test_bad_start_up_parameters_are_refused(override):
+    from rclpy.exceptions import InvalidParameterValueException
+
+    from recog_ros.node import PredictorNode
+    rclpy.init(args=["--ros-args", "-p", override])
+    try:
+        with pytest.raises(InvalidParameterValueException):
+            PredictorNode()
+    finally:
+        rclpy.try_shutdown()
