@@ -30,6 +30,8 @@ def _qos(connection) -> QoSProfile:
         depth = max(int(q.depth), 1)
         reliable = q.reliability.name != "BEST_EFFORT"
         transient = q.durability.name == "TRANSIENT_LOCAL"
+    if reliable and not transient:
+        depth = max(depth, 1000)  # writer history: a briefly busy reader must not lose samples
     return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
