@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -141,7 +142,8 @@ def _cmd_train(args) -> int:
     config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs, th=th, tf=tf)
     result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed, args.device,
                    max_samples=args.max_samples)
-    print(json.dumps({"checkpoint": str(args.out), **result}))
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
+        print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
 
 

@@ -170,3 +170,22 @@ def test_inference_decoder_equals_the_training_decoder(rng):
     with torch.enable_grad():
         reference = model(graph).detach()   # nn.GRU over the repeated input
     torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
+
+
+def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+    samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.2, progress=False)
+    samples.save(tmp_path / "cache")
+    torchrun = Path(sys.executable).parent / "torchrun"
+    result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.cli", "train",
+                             "--data", str(tmp_path / "cache"), "--val", str(tmp_path / "cache"), "--epochs", "2",
+                             "--batch-size", "8", "--out", str(tmp_path / "ddp.pt")],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (line,) = [l for l in result.stdout.splitlines() if l.startswith('{"checkpoint"')]  # rank 0 only
+    summary = json.loads(line)
+    _, payload = load_checkpoint(tmp_path / "ddp.pt")
+    assert payload["data_summary"]["world_size"] == 2 and summary["best_val_ade"] < 10
