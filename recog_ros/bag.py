@@ -13,7 +13,7 @@ import numpy as np
 
 from .errors import BagError
 from .geometry import body_to_world, quaternion_to_yaw, world_to_body, yaw_to_quaternion
-from .interaction.tracks import AGENT_TYPES, Tracks, parse_track_label, track_label, tracks_from_arrays
+from .interaction.tracks import AGENT_TYPES, Tracks, parse_track_label, tracks_from_arrays
 from .raster import MapRaster
 
 TOPIC_OBJECTS = "/tracking/objects"
@@ -248,5 +248,4 @@ def bag_summary(path: str | Path) -> dict:
 
 
 __all__ = ["TOPIC_CLOCK", "TOPIC_MAP", "TOPIC_OBJECTS", "bag_summary", "grid_values",
-           "iter_bag_messages", "raster_from_grid_values", "read_bag", "track_label",
-           "write_scene_bag"]
+           "iter_bag_messages", "raster_from_grid_values", "read_bag", "write_scene_bag"]
