@@ -131,12 +131,7 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
     from .samples import SampleSet
     from .train import predict
     part = build_recording_samples(tracks, model.config.th, model.config.tf, stride_frames=10)
-    counts = part["neighbour_count"]
-    samples = SampleSet(part["target_hist"].astype(np.float32), part["future"].astype(np.float32),
-                        part["neighbour_hist"].astype(np.float32), part["neighbour_mask"],
-                        np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), part["pose"],
-                        np.zeros(len(counts), np.int32), part["track_id"], part["frame_id"], ["bench"],
-                        [MapRaster.from_lanelet_map(lanelet_map)], {})
+    samples = SampleSet.from_arrays(part, ["bench"], [MapRaster.from_lanelet_map(lanelet_map)])
     predict(model, samples.subset(np.arange(min(64, len(samples)))), device=device)  # warm up
     t0 = time.perf_counter()
     predict(model, samples, device=device)

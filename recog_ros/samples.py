@@ -108,6 +108,19 @@ class SampleSet:
         meta.pop("samples", None)
         return cls(**arrays, scenarios=scenarios, rasters=rasters, meta=meta)
 
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], scenarios: list[str], rasters: list[MapRaster],
+                    meta: dict | None = None) -> "SampleSet":
+        """Samples from the arrays :func:`build_recording_samples` returns (``scenario_index``
+        defaults to 0: one scenario)."""
+        counts = arrays["neighbour_count"]
+        n = arrays["target_hist"].shape[0]
+        return cls(arrays["target_hist"].astype(np.float32), arrays["future"].astype(np.float32),
+                   arrays["neighbour_hist"].astype(np.float32), arrays["neighbour_mask"].astype(bool),
+                   np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), arrays["pose"],
+                   arrays.get("scenario_index", np.zeros(n, np.int32)), arrays["track_id"].astype(np.int64),
+                   arrays["frame_id"].astype(np.int64), scenarios, rasters, dict(meta or {}))
+
     def neighbours_of(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Histories, masks and per-sample counts of the neighbours of the chosen samples."""
         start, stop = self.neighbour_offsets[index], self.neighbour_offsets[index + 1]
@@ -236,11 +249,6 @@ def build_samples(root, scenarios: list[str] | None, th: int, tf: int, stride_s:
     if not parts:
         raise RecogError(f"{root}: no sample with {th} history and {tf} future frames in split '{split}'")
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    counts = merged.pop("neighbour_count")
-    return SampleSet(merged["target_hist"].astype(np.float32), merged["future"].astype(np.float32),
-                     merged["neighbour_hist"].astype(np.float32), merged["neighbour_mask"],
-                     np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), merged["pose"],
-                     merged["scenario_index"], merged["track_id"].astype(np.int64),
-                     merged["frame_id"].astype(np.int64), used, rasters,
-                     {"root": str(root), "th": th, "tf": tf, "stride_s": stride_s, "split": split,
-                      "layout": interaction.layout})
+    return SampleSet.from_arrays(merged, used, rasters,
+                                 {"root": str(root), "th": th, "tf": tf, "stride_s": stride_s, "split": split,
+                                  "layout": interaction.layout})

@@ -12,7 +12,7 @@ from recog_ros.bag import read_bag
 from recog_ros.checkpoint import PACKAGED, load_checkpoint
 from recog_ros.demo import run_node_on_bag, summarise
 from recog_ros.predictor_core import paths_to_map
-from recog_ros.samples import build_recording_samples
+from recog_ros.samples import SampleSet, build_recording_samples
 from recog_ros.train import predict
 
 BAG = Path(__file__).parents[1] / "bags" / "sumo_roundabout_s100"
@@ -65,17 +65,7 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
                 matched.append(k)
     assert len(matched) > 50
     matched = np.array(matched)
-    from recog_ros.samples import SampleSet
-    samples = SampleSet(offline["target_hist"][matched].astype(np.float32), offline["future"][matched].astype(np.float32),
-                        np.zeros((0, th, 5), np.float32), np.zeros((0, th), bool), np.zeros(len(matched) + 1, np.int64),
-                        offline["pose"][matched], np.zeros(len(matched), np.int32), offline["track_id"][matched],
-                        offline["frame_id"][matched], ["bag"], [read_bag(BAG)[1]], {})
-    # the offline pass sees the same neighbours: rebuild them from the full sample arrays
-    counts = offline["neighbour_count"]
-    offsets = np.concatenate([[0], np.cumsum(counts)])
-    samples.neighbour_offsets = np.concatenate([[0], np.cumsum(counts[matched])]).astype(np.int64)
-    samples.neighbour_hist = np.concatenate([offline["neighbour_hist"][offsets[k]:offsets[k + 1]] for k in matched]).astype(np.float32)
-    samples.neighbour_mask = np.concatenate([offline["neighbour_mask"][offsets[k]:offsets[k + 1]] for k in matched])
+    samples = SampleSet.from_arrays(offline, ["bag"], [read_bag(BAG)[1]]).subset(matched)
     local = predict(model, samples)
     pose = samples.pose
     offline_map = paths_to_map(local.astype(np.float64), pose[:, :2], pose[:, 2])
