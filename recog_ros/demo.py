@@ -69,10 +69,13 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
     executor = SingleThreadedExecutor()
     executor.add_node(listener)
     _listen(listener, records)
-    spinning = threading.Event()
-    spinning.set()
-    thread = threading.Thread(target=lambda: [executor.spin_once(0.05) for _ in iter(spinning.is_set, False)],
-                              daemon=True)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     try:
         objects = player.publishers_by_topic["/tracking/objects"]
@@ -87,7 +90,7 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
         published = player.play_once()
         time.sleep(1.5)
     finally:
-        spinning.clear()
+        stop.set()
         thread.join(timeout=5)
         predictor.send_signal(signal.SIGINT)
         try:

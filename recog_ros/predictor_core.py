@@ -99,16 +99,19 @@ class HistoryBuffers:
         self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
         return result
 
+    def last_stamps(self, slots) -> np.ndarray:
+        """Stamp of the newest observation of each chosen slot."""
+        return self.stamps[slots, (self.head[slots] - 1) % self.capacity]
+
     def prune(self, now_ns: int) -> list[str]:
         """Forget objects not observed for ``timeout_s`` of message time; returns their labels."""
-        gone = []
-        for label, slot in list(self.slot_of.items()):
-            last = self.stamps[slot, (self.head[slot] - 1) % self.capacity]
-            if now_ns - last > self.timeout_ns:
-                gone.append(label)
-                del self.slot_of[label]
-                self.labels[slot] = None
-                self.free.append(slot)
+        slots = self.active()
+        stale = slots[now_ns - self.last_stamps(slots) > self.timeout_ns]
+        gone = [self.labels[slot] for slot in stale]
+        for label, slot in zip(gone, stale.tolist()):
+            del self.slot_of[label]
+            self.labels[slot] = None
+            self.free.append(slot)
         return gone
 
     def active(self) -> np.ndarray:
@@ -257,10 +260,8 @@ class Predictor:
         b = self.buffers
         if b.newest_ns is None or not b.slot_of:
             return b.newest_ns
-        slots = b.active()
-        last = b.stamps[slots, (b.head[slots] - 1) % b.capacity]
         previous = b.newest_ns - STEP_NS
-        return previous if np.any(last == previous) else b.newest_ns
+        return previous if np.any(b.last_stamps(b.active()) == previous) else b.newest_ns
 
     def tick(self, now_ns: int | None = None) -> TickResult:
         clock = time.perf_counter
@@ -276,7 +277,7 @@ class Predictor:
         buffers.prune(now_ns)
         slots = buffers.active()
         if slots.size == 0:
-            self._score(now_ns, slots, None, None)
+            self._score(now_ns, None, None)
             empty.tracks_held = 0
             return empty
         th = self.config.th
@@ -293,7 +294,7 @@ class Predictor:
         candidates = np.flatnonzero(present & is_type)
         if self.max_targets and candidates.size > self.max_targets:
             # most recently updated first; ties broken by label for determinism
-            last_stamp = buffers.stamps[slots[candidates], (buffers.head[slots[candidates]] - 1) % buffers.capacity]
+            last_stamp = buffers.last_stamps(slots[candidates])
             order = np.lexsort((labels[candidates], -last_stamp))
             over = candidates[order[self.max_targets:]]
             candidates = candidates[order[:self.max_targets]]
@@ -351,12 +352,12 @@ class Predictor:
         yaws, velocities = path_kinematics(paths, current[chosen, 4], current[chosen, 2:4])
         result = TickResult(now_ns, labels[chosen].tolist(), paths, yaws, velocities,
                             np.arange(chosen.size) >= use_model.size, timings, len(buffers))
-        self._score(now_ns, slots, result, np.concatenate([origin[:, None, :], cv_paths_map], axis=1))
+        self._score(now_ns, result, np.concatenate([origin[:, None, :], cv_paths_map], axis=1))
         timings["output_ms"] = (clock() - t4) * 1e3
         timings["total_ms"] = (clock() - t0) * 1e3
         return result
 
-    def _score(self, now_ns: int, slots, result: TickResult | None, cv_paths) -> None:
+    def _score(self, now_ns: int, result: TickResult | None, cv_paths) -> None:
         """Realized ADE/FDE of predictions made Tf steps ago, against the observed future."""
         tf = self.config.tf
         if result is not None and result.labels:
