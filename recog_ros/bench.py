@@ -25,6 +25,7 @@ from .interaction.lanelet_map import LaneletMap, MapWay
 from .model import build_graph_batch
 from .predictor_core import STEP_NS, Predictor
 from .raster import MapRaster
+from .runtime import tune_allocator
 from .samples import build_recording_samples
 
 COPY_SPACING_M = 400.0
@@ -140,12 +141,14 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
 
 def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None, naive_ticks: int = 3,
               json_path: Path | None = None) -> dict:
+    allocator = tune_allocator()  # what the node does at start-up
     model, _ = load_checkpoint(checkpoint, device)
     tracks, lanelet_map = _scene()
     rows = [bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks) for n in vehicle_counts]
     result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
               "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": torch.get_num_threads(),
-                          "torch": torch.__version__, "device": device}}
+                          "torch": torch.__version__, "device": device,
+                          "allocator": allocator}}
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(result, indent=2) + "\n")
@@ -161,4 +164,7 @@ def format_table(result: dict) -> str:
                      f"{r['speedup_p95']}x | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
                      f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s")
+    machine = result["machine"]
+    lines.append(f"{machine['cpu']}, torch {machine['torch']} with {machine['torch_threads']} threads on "
+                 f"{machine['device']}; {machine['allocator']}")
     return "\n".join(lines)

@@ -10,11 +10,14 @@ form one PyG ``Batch`` and go through one forward pass.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
+from typing import List
 
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 from torch_geometric.data import Batch
 
 INPUT_DIMS = {"d2": 2, "d4": 4, "d5": 5}
@@ -74,7 +77,30 @@ class MapEncoder(nn.Module):
                                 nn.Linear(128, feature), _act())
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        return self.fc(self.conv(patches.unsqueeze(1)))
+        if self.training or torch.is_grad_enabled():
+            return self.fc(self.conv(patches.unsqueeze(1)))
+        return self._forward_folded(patches.unsqueeze(1))
+
+    def _forward_folded(self, x: torch.Tensor) -> torch.Tensor:
+        """Inference with each (eval-mode) BatchNorm folded into the next convolution or linear
+        layer: BN(y) = a y + c per channel, so W (a y + c) + b = (W a) y + (W c + b) (the convolutions
+        have no padding, so this is exact up to rounding). Saves a full pass over every feature map."""
+        conv, negative_slope = self.conv, 0.1
+        a, c = None, None
+        for k in range(0, 9, 3):
+            layer, bn = conv[k], conv[k + 2]
+            weight, bias = layer.weight, layer.bias
+            if a is not None:
+                bias = bias + (weight * c[None, :, None, None]).sum((1, 2, 3))
+                weight = weight * a[None, :, None, None]
+            x = F.leaky_relu_(F.conv2d(x, weight, bias, layer.stride), negative_slope)
+            a = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            c = bn.bias - bn.running_mean * a
+        fc = self.fc[1]
+        area = x.shape[2] * x.shape[3]                      # Flatten is channel-major
+        a, c = a.repeat_interleave(area), c.repeat_interleave(area)
+        x = F.leaky_relu_(F.linear(x.flatten(1), fc.weight * a, fc.bias + fc.weight @ c), negative_slope)
+        return self.fc[4](self.fc[3](x))
 
 
 class ReCoG(nn.Module):
@@ -106,9 +132,22 @@ class ReCoG(nn.Module):
 
     def encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
         """(V, Th, F) -> (V, feature): Emb -> RNN_enc -> FC1."""
+        if self.config.rnn == "gru" and not torch.is_grad_enabled():
+            return self.act(self.fc1(self._encode_last_state(histories)))
         _, state = self.encoder(self.act(self.embed(histories * INPUT_SCALE)))
         last = state[0] if isinstance(state, tuple) else state
         return self.act(self.fc1(last[-1]))
+
+    def _encode_last_state(self, histories: torch.Tensor) -> torch.Tensor:
+        """The 1-layer GRU encoder for inference: every step's input projection is one matrix
+        product over (Th V) rows, the Th-step loop runs in TorchScript, and only the last state is
+        kept (nn.GRU also stores every step's output)."""
+        e = self.encoder
+        v, th, _ = histories.shape
+        embedded = F.leaky_relu_(self.embed(histories.transpose(0, 1).reshape(th * v, -1) * INPUT_SCALE), 0.1)
+        steps = torch.addmm(e.bias_ih_l0, embedded, e.weight_ih_l0.t()).view(th, v, -1)
+        with torch.jit.optimized_execution(False):
+            return _gru_last_state_loop(steps, e.weight_hh_l0.t(), e.bias_hh_l0)
 
     def forward(self, graph: Batch) -> torch.Tensor:
         """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
@@ -132,23 +171,74 @@ class ReCoG(nn.Module):
         return self.fc4(out) * OUTPUT_SCALE
 
     def _decode_constant_input(self, x: torch.Tensor) -> torch.Tensor:
-        """The 2-layer GRU decoder for inference: its input is the same at every step, so the
-        first layer's input projection is computed once instead of Tf times (same numbers as
-        nn.GRU; the tests compare them)."""
+        """The 2-layer GRU decoder for inference. Its input is the same at every step, so the
+        first layer's input projection is computed once instead of Tf times; layer 1's recurrent
+        product and layer 2's input product (both of layer 1's new state) are one matrix product;
+        the Tf-step loop runs in TorchScript, without Python between the steps. Same numbers as
+        nn.GRU up to float rounding (the tests compare them)."""
         d = self.decoder
-        gi_r, gi_z, gi_n = torch.addmm(d.bias_ih_l0, x, d.weight_ih_l0.t()).chunk(3, 1)
-        h0 = x.new_zeros(x.shape[0], d.hidden_size)
-        h1 = h0
-        outputs = []
-        for _ in range(self.config.tf):
-            gh_r, gh_z, gh_n = torch.addmm(d.bias_hh_l0, h0, d.weight_hh_l0.t()).chunk(3, 1)
-            r = torch.sigmoid(gi_r + gh_r)
-            z = torch.sigmoid(gi_z + gh_z)
-            n = torch.tanh(gi_n + r * gh_n)
-            h0 = n + z * (h0 - n)
-            h1 = torch.gru_cell(h0, h1, d.weight_ih_l1, d.weight_hh_l1, d.bias_ih_l1, d.bias_hh_l1)
-            outputs.append(h1)
-        return torch.stack(outputs, 1)
+        gi0 = torch.addmm(d.bias_ih_l0, x, d.weight_ih_l0.t())
+        w_shared = torch.cat([d.weight_hh_l0, d.weight_ih_l1]).t()
+        b_shared = torch.cat([d.bias_hh_l0, d.bias_ih_l1])
+        # plain interpretation: the profiling executor would re-specialise for every new batch size
+        with torch.jit.optimized_execution(False):
+            states = _gru2_constant_input_loop(gi0, w_shared, b_shared, d.weight_hh_l1.t(), d.bias_hh_l1,
+                                               self.config.tf)
+        return states.transpose(0, 1)
+
+
+def _script(function):
+    """TorchScript for the decoder's step loop: it runs the Tf steps without Python between them
+    (about 20 % faster on 2 cores; docs/benchmarks.md). torch.jit is deprecated in favour of
+    torch.compile, which needs a C++ toolchain at run time and measured slower here; the plain
+    function is used wherever scripting is unavailable."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        try:
+            return torch.jit.script(function)
+        except Exception:  # noqa: BLE001 - any failure to script leaves correct eager code
+            return function
+
+
+@_script
+def _gru_update(gi: torch.Tensor, gh: torch.Tensor, h: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """One GRU step from the input and hidden projections (gate order r, z, n as in nn.GRU) in
+    five tensor operations, h' = n + z (h - n) with n = tanh(gi_n + r gh_n), written into `out`."""
+    hidden = h.shape[1]
+    rz = torch.sigmoid(gi.narrow(1, 0, 2 * hidden) + gh.narrow(1, 0, 2 * hidden))
+    n = torch.tanh(torch.addcmul(gi.narrow(1, 2 * hidden, hidden), rz.narrow(1, 0, hidden),
+                                 gh.narrow(1, 2 * hidden, hidden)))
+    return torch.lerp(n, h, rz.narrow(1, hidden, hidden), out=out)
+
+
+@_script
+def _gru_last_state_loop(steps: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
+    """(Th, V, 3H) input projections -> (V, H) last state, from the zero state."""
+    v = steps.shape[1]
+    h = torch.zeros(v, w_hh.shape[0], dtype=steps.dtype, device=steps.device)
+    h = _gru_update(steps[0], b_hh.expand(v, -1), h, torch.empty_like(h))
+    for t in range(1, steps.shape[0]):
+        h = _gru_update(steps[t], torch.addmm(b_hh, h, w_hh), h, torch.empty_like(h))
+    return h
+
+
+@_script
+def _gru2_constant_input_loop(gi0: torch.Tensor, w_shared: torch.Tensor, b_shared: torch.Tensor,
+                              w_hh1: torch.Tensor, b_hh1: torch.Tensor, steps: int) -> torch.Tensor:
+    """(B, 3H) layer-1 input projection -> (steps, B, H) layer-2 states (time-major, so each
+    step writes one contiguous block and no stacking copy is needed)."""
+    hidden = w_hh1.shape[0]
+    batch = gi0.shape[0]
+    h0 = torch.zeros(batch, hidden, dtype=gi0.dtype, device=gi0.device)
+    states = torch.empty(steps + 1, batch, hidden, dtype=gi0.dtype, device=gi0.device)
+    states[0].zero_()
+    shared = b_shared.expand(batch, -1)                          # product of the zero state
+    for t in range(steps):
+        h0 = _gru_update(gi0, shared.narrow(1, 0, 3 * hidden), h0, torch.empty_like(h0))
+        shared = torch.addmm(b_shared, h0, w_shared)
+        h1 = states[t]
+        _gru_update(shared.narrow(1, 3 * hidden, 3 * hidden), torch.addmm(b_hh1, h1, w_hh1), h1, states[t + 1])
+    return states[1:]
 
 
 def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hist: np.ndarray,

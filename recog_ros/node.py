@@ -30,6 +30,7 @@ from msg_adapters.trajectory import encode_predictions_cdr
 from .checkpoint import load_checkpoint
 from .errors import RecogError
 from .predictor_core import Predictor
+from .runtime import tune_allocator
 
 DIAGNOSTIC_NAME = "recog_ros/predictor"
 FALLBACKS = ("constant_velocity", "none")
@@ -266,7 +267,9 @@ def main(args=None) -> None:
     rclpy.init(args=args)
     node = None
     try:
+        allocator = tune_allocator()
         node = PredictorNode()
+        node.get_logger().info(allocator)
         rclpy.spin(node)
     except (RecogError, InvalidParameterValueException) as error:
         print(f"predictor: error: {error}", file=sys.stderr)

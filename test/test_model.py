@@ -161,14 +161,25 @@ def test_metrics_and_table_layout(toy_root, tmp_path):
     assert (tmp_path / "table.csv").read_text().startswith("method,scenario,n,ADE,FDE,DE@1s")
 
 
-def test_inference_decoder_equals_the_training_decoder(rng):
+def test_inference_paths_equal_the_training_modules(rng):
+    """The inference-only code (TorchScript encoder and decoder loops, BatchNorm folded into the next layer)
+    gives the numbers of nn.GRU and nn.BatchNorm2d, with non-trivial running statistics."""
     config = ModelConfig(variant="GH", th=5, tf=12)
     model = ReCoG(config).eval()
+    generator = torch.Generator().manual_seed(0)
+    for bn in (m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+        size = bn.num_features
+        bn.running_mean.copy_(torch.randn(size, generator=generator))
+        bn.running_var.copy_(torch.rand(size, generator=generator) + 0.5)
+        with torch.no_grad():
+            bn.weight.copy_(torch.randn(size, generator=generator))
+            bn.bias.copy_(torch.randn(size, generator=generator))
     graph = random_batch(config, rng)
+    graph.patches = (torch.rand(graph.patches.shape, generator=generator) < 0.1).float()
     with torch.no_grad():
-        fast = model(graph)                 # constant-input decoder (no autograd)
+        fast = model(graph)                 # inference GRU loops (no autograd)
     with torch.enable_grad():
-        reference = model(graph).detach()   # nn.GRU over the repeated input
+        reference = model(graph).detach()   # nn.GRU encoder and decoder
     torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
 
 
