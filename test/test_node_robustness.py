@@ -121,3 +121,31 @@ def test_bad_start_up_parameters_are_refused(override):
             PredictorNode()
     finally:
         rclpy.try_shutdown()
+
+
+def test_slow_ticks_are_skipped_not_queued_and_reported_as_overruns(node, monkeypatch):
+    """A tick of 2.5 periods: the timer does not run the missed ticks back to back afterwards,
+    every tick that runs still publishes predictions, and each one counts as an overrun."""
+    import time
+    for k in range(12):
+        node._on_odometry(good("car/0", k))
+    real_tick, starts = node.core.tick, []
+
+    def slow_tick(*args, **kwargs):
+        starts.append(time.monotonic())
+        time.sleep(2.5 * node._period_ms / 1e3)
+        return real_tick(*args, **kwargs)
+
+    monkeypatch.setattr(node.core, "tick", slow_tick)
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    end = time.monotonic() + 1.6
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    executor.remove_node(node)
+    period_s = node._period_ms / 1e3
+    assert 3 <= len(starts) <= 1.6 / (2.5 * period_s) + 1           # about 6, not the 16 of a 10 Hz queue
+    assert min(b - a for a, b in zip(starts, starts[1:])) >= 2.4 * period_s  # no catch-up bursts
+    assert len(node.published["predictions"]) == len(starts)
+    assert all(len(msg.joint_names) == 1 for msg in node.published["predictions"])
+    assert int(diagnostics(node)["overruns"]) == len(starts)

@@ -157,3 +157,13 @@ def test_cdr_encoded_predictions_deserialize_to_the_message(targets, rng):
     if targets:
         assert decoded.points[5].time_from_start.nanosec == 500_000_000
         assert decoded.points[2].transforms[0].translation.x == pytest.approx(arrays[0][0, 2, 0])
+
+
+def test_allocator_tuning_applies_on_glibc():
+    import platform
+    from recog_ros.runtime import MMAP_THRESHOLD, tune_allocator
+    line = tune_allocator()
+    if platform.libc_ver()[0] == "glibc":
+        assert line.startswith("allocator: glibc mmap threshold") and f"{MMAP_THRESHOLD >> 20} MiB" in line
+    else:
+        assert "left as is" in line
