@@ -140,11 +140,19 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
 
 
 def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None, naive_ticks: int = 3,
-              json_path: Path | None = None) -> dict:
+              json_path: Path | None = None, compare_reference: bool = False) -> dict:
     allocator = tune_allocator()  # what the node does at start-up
     model, _ = load_checkpoint(checkpoint, device)
     tracks, lanelet_map = _scene()
-    rows = [bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks) for n in vehicle_counts]
+    rows = []
+    for n in vehicle_counts:
+        row = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks)
+        if compare_reference:  # same scene and seed, right after, with the plain module forward
+            reference = bench_ticks(model.set_fast_inference(False), tracks, lanelet_map, n, ticks, device, 0)
+            model.set_fast_inference(True)
+            row["reference"] = {k: reference[k] for k in ("p50_ms", "p95_ms", "p99_ms")}
+            row["reference"]["forward_ms"] = reference["breakdown_ms"]["forward_ms"]
+        rows.append(row)
     result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
               "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": torch.get_num_threads(),
                           "torch": torch.__version__, "device": device,
@@ -163,6 +171,13 @@ def format_table(result: dict) -> str:
         lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | {r['naive_p95_ms']} | "
                      f"{r['speedup_p95']}x | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
                      f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} |")
+    if any("reference" in r for r in result["ticks"]):
+        lines += ["", "| vehicles | p50 ms | reference p50 ms | p95 ms | reference p95 ms | forward ms | "
+                  "reference forward ms |", "|" + "---|" * 7]
+        for r in (r for r in result["ticks"] if "reference" in r):
+            ref = r["reference"]
+            lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {ref['p50_ms']} | {r['p95_ms']} | {ref['p95_ms']} | "
+                         f"{r['breakdown_ms']['forward_ms']} | {ref['forward_ms']} |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s")
     machine = result["machine"]
     lines.append(f"{machine['cpu']}, torch {machine['torch']} with {machine['torch_threads']} threads on "

@@ -203,7 +203,8 @@ def _add_replay(sub):
 def _cmd_bench(args) -> int:
     from .bench import format_table, run_bench
     counts = [int(v) for v in args.vehicles.split(",")]
-    result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks, args.json)
+    result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks, args.json,
+                       args.compare_reference)
     print(format_table(result))
     return 0
 
@@ -216,6 +217,8 @@ def _add_bench(sub):
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
     p.add_argument("--json", type=Path)
+    p.add_argument("--compare-reference", action="store_true",
+                   help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no inference paths)")
     p.set_defaults(func=_cmd_bench)
 
 

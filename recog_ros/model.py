@@ -67,6 +67,8 @@ def _act() -> nn.Module:
 class MapEncoder(nn.Module):
     """[Conv(8,k16,s4), LeakyReLU, BN], [Conv(16,k8,s4), ...], [Conv(32,k4,s2), ...], FC, FC."""
 
+    fast_inference = True  # fold BatchNorm at inference (ReCoG.set_fast_inference)
+
     def __init__(self, feature: int):
         super().__init__()
         self.conv = nn.Sequential(
@@ -77,7 +79,7 @@ class MapEncoder(nn.Module):
                                 nn.Linear(128, feature), _act())
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        if self.training or torch.is_grad_enabled():
+        if self.training or torch.is_grad_enabled() or not self.fast_inference:
             return self.fc(self.conv(patches.unsqueeze(1)))
         return self._forward_folded(patches.unsqueeze(1))
 
@@ -104,6 +106,8 @@ class MapEncoder(nn.Module):
 
 
 class ReCoG(nn.Module):
+    fast_inference = True  # TorchScript GRU loops without autograd (set_fast_inference)
+
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
@@ -130,9 +134,18 @@ class ReCoG(nn.Module):
         self.fc4 = nn.Linear(c.dec_hidden, 2)
         self.act = _act()
 
+    def set_fast_inference(self, enabled: bool) -> ReCoG:
+        """Use (True, the default) or bypass the inference-only code paths: the TorchScript GRU
+        loops and the folded BatchNorm. Bypassed, inference runs the plain nn.GRU / nn.BatchNorm2d
+        modules (the reference that `recog bench --compare-reference` times against)."""
+        for module in self.modules():
+            if isinstance(module, (ReCoG, MapEncoder)):
+                module.fast_inference = enabled
+        return self
+
     def encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
         """(V, Th, F) -> (V, feature): Emb -> RNN_enc -> FC1."""
-        if self.config.rnn == "gru" and not torch.is_grad_enabled():
+        if self.config.rnn == "gru" and self.fast_inference and not torch.is_grad_enabled():
             return self.act(self.fc1(self._encode_last_state(histories)))
         _, state = self.encoder(self.act(self.embed(histories * INPUT_SCALE)))
         last = state[0] if isinstance(state, tuple) else state
@@ -164,7 +177,7 @@ class ReCoG(nn.Module):
             h = self.act(self.gnn2(h, graph.edge_index))
             g = self.act(self.fc3(h[graph.target_node]))
             decoder_input = torch.cat([g, target_features], dim=1)
-        if self.config.rnn == "gru" and not torch.is_grad_enabled():
+        if self.config.rnn == "gru" and self.fast_inference and not torch.is_grad_enabled():
             out = self._decode_constant_input(decoder_input)
         else:
             out, _ = self.decoder(decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1))

@@ -177,10 +177,12 @@ def test_inference_paths_equal_the_training_modules(rng):
     graph = random_batch(config, rng)
     graph.patches = (torch.rand(graph.patches.shape, generator=generator) < 0.1).float()
     with torch.no_grad():
-        fast = model(graph)                 # inference GRU loops (no autograd)
+        fast = model(graph)                                  # inference-only paths
+        reference = model.set_fast_inference(False)(graph)   # nn.GRU and nn.BatchNorm2d modules
     with torch.enable_grad():
-        reference = model(graph).detach()   # nn.GRU encoder and decoder
+        training = model.set_fast_inference(True)(graph).detach()  # autograd never takes the fast paths
     torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(training, reference, rtol=0, atol=0)
 
 
 def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_path):
