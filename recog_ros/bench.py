@@ -148,8 +148,10 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
     for n in vehicle_counts:
         row = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks)
         if compare_reference:  # same scene and seed, right after, with the plain module forward
-            reference = bench_ticks(model.set_fast_inference(False), tracks, lanelet_map, n, ticks, device, 0)
-            model.set_fast_inference(True)
+            try:
+                reference = bench_ticks(model.set_fast_inference(False), tracks, lanelet_map, n, ticks, device, 0)
+            finally:
+                model.set_fast_inference(True)
             row["reference"] = {k: reference[k] for k in ("p50_ms", "p95_ms", "p99_ms")}
             row["reference"]["forward_ms"] = reference["breakdown_ms"]["forward_ms"]
         rows.append(row)

@@ -60,8 +60,11 @@ def _rnn(kind: str, size_in: int, hidden: int, layers: int) -> nn.Module:
     return cls(size_in, hidden, num_layers=layers, batch_first=True)
 
 
+LEAKY_SLOPE = 0.1  # every LeakyReLU of the model (the inference paths call F.leaky_relu_ with it)
+
+
 def _act() -> nn.Module:
-    return nn.LeakyReLU(0.1)
+    return nn.LeakyReLU(LEAKY_SLOPE)
 
 
 class MapEncoder(nn.Module):
@@ -79,7 +82,7 @@ class MapEncoder(nn.Module):
                                 nn.Linear(128, feature), _act())
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
-        if self.training or torch.is_grad_enabled() or not self.fast_inference:
+        if not _use_inference_path(self):
             return self.fc(self.conv(patches.unsqueeze(1)))
         return self._forward_folded(patches.unsqueeze(1))
 
@@ -87,7 +90,7 @@ class MapEncoder(nn.Module):
         """Inference with each (eval-mode) BatchNorm folded into the next convolution or linear
         layer: BN(y) = a y + c per channel, so W (a y + c) + b = (W a) y + (W c + b) (the convolutions
         have no padding, so this is exact up to rounding). Saves a full pass over every feature map."""
-        conv, negative_slope = self.conv, 0.1
+        conv = self.conv
         a, c = None, None
         for k in range(0, 9, 3):
             layer, bn = conv[k], conv[k + 2]
@@ -95,13 +98,13 @@ class MapEncoder(nn.Module):
             if a is not None:
                 bias = bias + (weight * c[None, :, None, None]).sum((1, 2, 3))
                 weight = weight * a[None, :, None, None]
-            x = F.leaky_relu_(F.conv2d(x, weight, bias, layer.stride), negative_slope)
+            x = F.leaky_relu_(F.conv2d(x, weight, bias, layer.stride), LEAKY_SLOPE)
             a = bn.weight / torch.sqrt(bn.running_var + bn.eps)
             c = bn.bias - bn.running_mean * a
         fc = self.fc[1]
         area = x.shape[2] * x.shape[3]                      # Flatten is channel-major
         a, c = a.repeat_interleave(area), c.repeat_interleave(area)
-        x = F.leaky_relu_(F.linear(x.flatten(1), fc.weight * a, fc.bias + fc.weight @ c), negative_slope)
+        x = F.leaky_relu_(F.linear(x.flatten(1), fc.weight * a, fc.bias + fc.weight @ c), LEAKY_SLOPE)
         return self.fc[4](self.fc[3](x))
 
 
@@ -145,7 +148,7 @@ class ReCoG(nn.Module):
 
     def encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
         """(V, Th, F) -> (V, feature): Emb -> RNN_enc -> FC1."""
-        if self.config.rnn == "gru" and self.fast_inference and not torch.is_grad_enabled():
+        if self.config.rnn == "gru" and _use_inference_path(self):
             return self.act(self.fc1(self._encode_last_state(histories)))
         _, state = self.encoder(self.act(self.embed(histories * INPUT_SCALE)))
         last = state[0] if isinstance(state, tuple) else state
@@ -157,7 +160,8 @@ class ReCoG(nn.Module):
         kept (nn.GRU also stores every step's output)."""
         e = self.encoder
         v, th, _ = histories.shape
-        embedded = F.leaky_relu_(self.embed(histories.transpose(0, 1).reshape(th * v, -1) * INPUT_SCALE), 0.1)
+        embedded = F.leaky_relu_(self.embed(histories.transpose(0, 1).reshape(th * v, -1) * INPUT_SCALE),
+                                 LEAKY_SLOPE)
         steps = torch.addmm(e.bias_ih_l0, embedded, e.weight_ih_l0.t()).view(th, v, -1)
         with torch.jit.optimized_execution(False):
             return _gru_last_state_loop(steps, e.weight_hh_l0.t(), e.bias_hh_l0)
@@ -177,7 +181,7 @@ class ReCoG(nn.Module):
             h = self.act(self.gnn2(h, graph.edge_index))
             g = self.act(self.fc3(h[graph.target_node]))
             decoder_input = torch.cat([g, target_features], dim=1)
-        if self.config.rnn == "gru" and self.fast_inference and not torch.is_grad_enabled():
+        if self.config.rnn == "gru" and _use_inference_path(self):
             out = self._decode_constant_input(decoder_input)
         else:
             out, _ = self.decoder(decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1))
@@ -200,9 +204,15 @@ class ReCoG(nn.Module):
         return states.transpose(0, 1)
 
 
+def _use_inference_path(module: nn.Module) -> bool:
+    """The inference-only code runs for eval-mode modules without autograd, unless switched off
+    (ReCoG.set_fast_inference); training and the reference always use the plain modules."""
+    return module.fast_inference and not module.training and not torch.is_grad_enabled()
+
+
 def _script(function):
-    """TorchScript for the decoder's step loop: it runs the Tf steps without Python between them
-    (about 20 % faster on 2 cores; docs/benchmarks.md). torch.jit is deprecated in favour of
+    """TorchScript for the GRU step loops: they run without Python between the steps
+    (docs/benchmarks.md compares them with nn.GRU). torch.jit is deprecated in favour of
     torch.compile, which needs a C++ toolchain at run time and measured slower here; the plain
     function is used wherever scripting is unavailable."""
     with warnings.catch_warnings():

@@ -1,8 +1,8 @@
 """Process settings for low-latency CPU inference.
 
 glibc's malloc returns large freed blocks to the kernel (mmap / heap trimming) and then takes
-them back on the next tick, so every tick page-faults its activations in again: on the 2-core
-reference VM that is about 10 % of a tick (docs/benchmarks.md). Raising the thresholds keeps the
+them back on the next tick, so every tick page-faults its activations in again (on the 2-core
+reference VM this halved the minor faults of a forward-pass loop; docs/benchmarks.md). Raising the thresholds keeps the
 tick's working set mapped, the same effect the PyTorch CPU tuning guide gets from jemalloc or
 tcmalloc, without a preload. Memory stays bounded: at most ``TRIM_THRESHOLD`` of freed memory
 is kept.
