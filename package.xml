@@ -22,8 +22,8 @@
   <exec_depend>python3-pyproj</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- torch, torch-geometric, rosbags, mcap have no rosdep keys: install them with
-       `pip install -r requirements.txt` (see README). -->
+  <!-- torch, torch-geometric, numba, rosbags, mcap come pinned from pip (torch has no rosdep
+       key): `pip install -r requirements.txt` (see README). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -10,7 +10,6 @@ form one PyG ``Batch`` and go through one forward pass.
 """
 from __future__ import annotations
 
-import warnings
 from dataclasses import asdict, dataclass
 from typing import List
 
@@ -19,6 +18,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 from torch_geometric.data import Batch
+
+from . import cpu_kernels
 
 INPUT_DIMS = {"d2": 2, "d4": 4, "d5": 5}
 # fixed unit scales: inputs enter in tens of metres (and m/s), outputs leave in metres; this keeps
@@ -109,7 +110,7 @@ class MapEncoder(nn.Module):
 
 
 class ReCoG(nn.Module):
-    fast_inference = True  # TorchScript GRU loops without autograd (set_fast_inference)
+    fast_inference = True  # compiled GRU loops without autograd (set_fast_inference)
 
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -138,8 +139,8 @@ class ReCoG(nn.Module):
         self.act = _act()
 
     def set_fast_inference(self, enabled: bool) -> ReCoG:
-        """Use (True, the default) or bypass the inference-only code paths: the TorchScript GRU
-        loops and the folded BatchNorm. Bypassed, inference runs the plain nn.GRU / nn.BatchNorm2d
+        """Use (True, the default) or bypass the inference-only code paths: the compiled GRU
+        loops (cpu_kernels) and the folded BatchNorm. Bypassed, inference runs the plain nn.GRU / nn.BatchNorm2d
         modules (the reference that `recog bench --compare-reference` times against)."""
         for module in self.modules():
             if isinstance(module, (ReCoG, MapEncoder)):
@@ -148,23 +149,31 @@ class ReCoG(nn.Module):
 
     def encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
         """(V, Th, F) -> (V, feature): Emb -> RNN_enc -> FC1."""
-        if self.config.rnn == "gru" and _use_inference_path(self):
+        if self._use_gru_kernels(histories):
             return self.act(self.fc1(self._encode_last_state(histories)))
         _, state = self.encoder(self.act(self.embed(histories * INPUT_SCALE)))
         last = state[0] if isinstance(state, tuple) else state
         return self.act(self.fc1(last[-1]))
 
+    def _use_gru_kernels(self, tensor: torch.Tensor) -> bool:
+        """The compiled GRU loops serve CPU float32 inference when Numba is installed; CUDA,
+        training, LSTM models and the reference run nn.GRU / nn.LSTM."""
+        return (self.config.rnn == "gru" and cpu_kernels.AVAILABLE and tensor.device.type == "cpu"
+                and tensor.dtype == torch.float32 and _use_inference_path(self))
+
     def _encode_last_state(self, histories: torch.Tensor) -> torch.Tensor:
         """The 1-layer GRU encoder for inference: every step's input projection is one matrix
-        product over (Th V) rows, the Th-step loop runs in TorchScript, and only the last state is
-        kept (nn.GRU also stores every step's output)."""
+        product over (Th V) rows, then the Th-step loop runs compiled (cpu_kernels) and keeps only
+        the last state (nn.GRU also stores every step's output)."""
         e = self.encoder
         v, th, _ = histories.shape
+        hidden = e.hidden_size
         embedded = F.leaky_relu_(self.embed(histories.transpose(0, 1).reshape(th * v, -1) * INPUT_SCALE),
                                  LEAKY_SLOPE)
-        steps = torch.addmm(e.bias_ih_l0, embedded, e.weight_ih_l0.t()).view(th, v, -1)
-        with torch.jit.optimized_execution(False):
-            return _gru_last_state_loop(steps, e.weight_hh_l0.t(), e.bias_hh_l0)
+        bias = e.bias_ih_l0 + F.pad(e.bias_hh_l0[:2 * hidden], (0, hidden))  # b_hh[r, z] folded in
+        steps = torch.addmm(bias, embedded, e.weight_ih_l0.t()).view(th, v, -1)
+        return torch.from_numpy(cpu_kernels.gru_last_state(
+            steps.numpy(), e.weight_hh_l0.detach().t().numpy(), e.bias_hh_l0.detach()[2 * hidden:].numpy()))
 
     def forward(self, graph: Batch) -> torch.Tensor:
         """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
@@ -181,7 +190,7 @@ class ReCoG(nn.Module):
             h = self.act(self.gnn2(h, graph.edge_index))
             g = self.act(self.fc3(h[graph.target_node]))
             decoder_input = torch.cat([g, target_features], dim=1)
-        if self.config.rnn == "gru" and _use_inference_path(self):
+        if self._use_gru_kernels(decoder_input):
             out = self._decode_constant_input(decoder_input)
         else:
             out, _ = self.decoder(decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1))
@@ -191,77 +200,24 @@ class ReCoG(nn.Module):
         """The 2-layer GRU decoder for inference. Its input is the same at every step, so the
         first layer's input projection is computed once instead of Tf times; layer 1's recurrent
         product and layer 2's input product (both of layer 1's new state) are one matrix product;
-        the Tf-step loop runs in TorchScript, without Python between the steps. Same numbers as
-        nn.GRU up to float rounding (the tests compare them)."""
+        the Tf-step loop runs compiled (cpu_kernels). Same numbers as nn.GRU up to float rounding
+        (the tests compare them)."""
         d = self.decoder
-        gi0 = torch.addmm(d.bias_ih_l0, x, d.weight_ih_l0.t())
+        hidden = d.hidden_size
+        rz = lambda b: F.pad(b[:2 * hidden], (0, hidden))  # noqa: E731 - b_hh[r, z] folded into the input side
+        gi0 = torch.addmm(d.bias_ih_l0 + rz(d.bias_hh_l0), x, d.weight_ih_l0.t())
         w_shared = torch.cat([d.weight_hh_l0, d.weight_ih_l1]).t()
-        b_shared = torch.cat([d.bias_hh_l0, d.bias_ih_l1])
-        # plain interpretation: the profiling executor would re-specialise for every new batch size
-        with torch.jit.optimized_execution(False):
-            states = _gru2_constant_input_loop(gi0, w_shared, b_shared, d.weight_hh_l1.t(), d.bias_hh_l1,
-                                               self.config.tf)
-        return states.transpose(0, 1)
+        states = cpu_kernels.gru2_constant_input(
+            gi0.numpy(), w_shared.detach().numpy(), (d.bias_ih_l1 + rz(d.bias_hh_l1)).detach().numpy(),
+            d.weight_hh_l1.detach().t().numpy(), d.bias_hh_l0.detach()[2 * hidden:].numpy(),
+            d.bias_hh_l1.detach()[2 * hidden:].numpy(), self.config.tf)
+        return torch.from_numpy(states).transpose(0, 1)
 
 
 def _use_inference_path(module: nn.Module) -> bool:
     """The inference-only code runs for eval-mode modules without autograd, unless switched off
     (ReCoG.set_fast_inference); training and the reference always use the plain modules."""
     return module.fast_inference and not module.training and not torch.is_grad_enabled()
-
-
-def _script(function):
-    """TorchScript for the GRU step loops: they run without Python between the steps
-    (docs/benchmarks.md compares them with nn.GRU). torch.jit is deprecated in favour of
-    torch.compile, which needs a C++ toolchain at run time and measured slower here; the plain
-    function is used wherever scripting is unavailable."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        try:
-            return torch.jit.script(function)
-        except Exception:  # noqa: BLE001 - any failure to script leaves correct eager code
-            return function
-
-
-@_script
-def _gru_update(gi: torch.Tensor, gh: torch.Tensor, h: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-    """One GRU step from the input and hidden projections (gate order r, z, n as in nn.GRU) in
-    five tensor operations, h' = n + z (h - n) with n = tanh(gi_n + r gh_n), written into `out`."""
-    hidden = h.shape[1]
-    rz = torch.sigmoid(gi.narrow(1, 0, 2 * hidden) + gh.narrow(1, 0, 2 * hidden))
-    n = torch.tanh(torch.addcmul(gi.narrow(1, 2 * hidden, hidden), rz.narrow(1, 0, hidden),
-                                 gh.narrow(1, 2 * hidden, hidden)))
-    return torch.lerp(n, h, rz.narrow(1, hidden, hidden), out=out)
-
-
-@_script
-def _gru_last_state_loop(steps: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
-    """(Th, V, 3H) input projections -> (V, H) last state, from the zero state."""
-    v = steps.shape[1]
-    h = torch.zeros(v, w_hh.shape[0], dtype=steps.dtype, device=steps.device)
-    h = _gru_update(steps[0], b_hh.expand(v, -1), h, torch.empty_like(h))
-    for t in range(1, steps.shape[0]):
-        h = _gru_update(steps[t], torch.addmm(b_hh, h, w_hh), h, torch.empty_like(h))
-    return h
-
-
-@_script
-def _gru2_constant_input_loop(gi0: torch.Tensor, w_shared: torch.Tensor, b_shared: torch.Tensor,
-                              w_hh1: torch.Tensor, b_hh1: torch.Tensor, steps: int) -> torch.Tensor:
-    """(B, 3H) layer-1 input projection -> (steps, B, H) layer-2 states (time-major, so each
-    step writes one contiguous block and no stacking copy is needed)."""
-    hidden = w_hh1.shape[0]
-    batch = gi0.shape[0]
-    h0 = torch.zeros(batch, hidden, dtype=gi0.dtype, device=gi0.device)
-    states = torch.empty(steps + 1, batch, hidden, dtype=gi0.dtype, device=gi0.device)
-    states[0].zero_()
-    shared = b_shared.expand(batch, -1)                          # product of the zero state
-    for t in range(steps):
-        h0 = _gru_update(gi0, shared.narrow(1, 0, 3 * hidden), h0, torch.empty_like(h0))
-        shared = torch.addmm(b_shared, h0, w_shared)
-        h1 = states[t]
-        _gru_update(shared.narrow(1, 3 * hidden, 3 * hidden), torch.addmm(b_hh1, h1, w_hh1), h1, states[t + 1])
-    return states[1:]
 
 
 def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hist: np.ndarray,

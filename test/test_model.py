@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from recog_ros import cpu_kernels
 from recog_ros.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.errors import CheckpointError
 from recog_ros.evaluate import constant_velocity, displacement_metrics, evaluate, write_tables
@@ -162,7 +163,7 @@ def test_metrics_and_table_layout(toy_root, tmp_path):
 
 
 def test_inference_paths_equal_the_training_modules(rng):
-    """The inference-only code (TorchScript encoder and decoder loops, BatchNorm folded into the next layer)
+    """The inference-only code (compiled encoder and decoder loops, BatchNorm folded into the next layer)
     gives the numbers of nn.GRU and nn.BatchNorm2d, with non-trivial running statistics."""
     config = ModelConfig(variant="GH", th=5, tf=12)
     model = ReCoG(config).eval()
@@ -177,6 +178,7 @@ def test_inference_paths_equal_the_training_modules(rng):
     graph = random_batch(config, rng)
     graph.patches = (torch.rand(graph.patches.shape, generator=generator) < 0.1).float()
     with torch.no_grad():
+        assert model._use_gru_kernels(graph.histories) == cpu_kernels.AVAILABLE
         fast = model(graph)                                  # inference-only paths
         reference = model.set_fast_inference(False)(graph)   # nn.GRU and nn.BatchNorm2d modules
     with torch.enable_grad():
