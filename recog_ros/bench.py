@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import cpu_kernels
 from .checkpoint import load_checkpoint
 from .interaction import InteractionRoot, read_lanelet_map
 from .interaction.lanelet_map import LaneletMap, MapWay
@@ -158,7 +159,7 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
     result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
               "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": torch.get_num_threads(),
                           "torch": torch.__version__, "device": device,
-                          "allocator": allocator}}
+                          "allocator": allocator, "gru_kernels": cpu_kernels.describe()}}
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(result, indent=2) + "\n")
@@ -183,5 +184,5 @@ def format_table(result: dict) -> str:
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s")
     machine = result["machine"]
     lines.append(f"{machine['cpu']}, torch {machine['torch']} with {machine['torch_threads']} threads on "
-                 f"{machine['device']}; {machine['allocator']}")
+                 f"{machine['device']}; {machine['allocator']}; {machine.get('gru_kernels', '')}")
     return "\n".join(lines)

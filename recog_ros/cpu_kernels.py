@@ -140,6 +140,13 @@ if AVAILABLE:
 else:
     BLAS = "none"
 
+def describe() -> str:
+    """One line for the node's start-up log and the bench: which GRU path CPU inference takes."""
+    if not AVAILABLE:
+        return "GRU kernels: numba is not installed, CPU inference runs nn.GRU"
+    return f"GRU kernels: Numba {numba.__version__}, products through {BLAS}"
+
+
 def gru_last_state(steps: np.ndarray, w_hh: np.ndarray, b_hn: np.ndarray) -> np.ndarray:
     """Last state of a 1-layer GRU from the zero state.
 

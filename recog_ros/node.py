@@ -27,6 +27,7 @@ from msg_adapters.markers import marker_array_to_states
 from msg_adapters.time import ns_to_stamp
 from msg_adapters.trajectory import encode_predictions_cdr
 
+from . import cpu_kernels
 from .checkpoint import load_checkpoint
 from .errors import RecogError
 from .predictor_core import Predictor
@@ -270,6 +271,7 @@ def main(args=None) -> None:
         allocator = tune_allocator()
         node = PredictorNode()
         node.get_logger().info(allocator)
+        node.get_logger().info(cpu_kernels.describe())
         rclpy.spin(node)
     except (RecogError, InvalidParameterValueException) as error:
         print(f"predictor: error: {error}", file=sys.stderr)
