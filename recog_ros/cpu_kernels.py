@@ -1,15 +1,15 @@
 """Compiled kernels for CPU inference (Numba): the GRU step loops of the encoder and decoder.
 
 A GRU step at the node's batch sizes (50-200 rows, hidden 64 / 128) is one small matrix
-product plus a few thousand gate evaluations. Run as PyTorch operations, each step is a dozen dispatched
-tensor ops whose overhead rivals the arithmetic. Here the whole Th- or Tf-step loop is one
-compiled function: each step is one BLAS product (MKL's ``sgemm`` from the torch build when it
+product plus a few thousand gate evaluations. Run as PyTorch operations, each step is a dozen
+dispatched tensor ops whose overhead rivals the arithmetic. Here the whole Th- or Tf-step loop is
+one compiled function: each step is one BLAS product (MKL's ``sgemm`` from the torch build when it
 exports one, NumPy's BLAS otherwise) and one fused, vectorised pass over the gates, with nothing
 in between. Gate order (r, z, n) and the update h' = (1 - z) n + z h are those of ``nn.GRU``;
-``test/test_model.py`` compares both.
+``test/test_cpu_kernels.py`` compares both.
 
-Biases are folded before the loop: the caller adds b_hh[r, z] to the input projection, so a step
-only needs b_hh[n] separately (it sits inside r * (W_hn h + b_hn)).
+Biases are folded before the loop (``model.fold_hidden_bias``): the caller adds b_hh[r, z] to the
+input projection, so a step only needs b_hh[n] separately (it sits inside r * (W_hn h + b_hn)).
 
 tanh is Eigen's float32 rational approximation (within a few ulp of libm's, clamped where tanh
 rounds to +-1) so that the gate loop vectorises; sigmoid(x) = (1 + tanh(x / 2)) / 2.
@@ -139,6 +139,7 @@ if AVAILABLE:
         return states
 else:
     BLAS = "none"
+
 
 def describe() -> str:
     """One line for the node's start-up log and the bench: which GRU path CPU inference takes."""

@@ -140,8 +140,8 @@ class ReCoG(nn.Module):
 
     def set_fast_inference(self, enabled: bool) -> ReCoG:
         """Use (True, the default) or bypass the inference-only code paths: the compiled GRU
-        loops (cpu_kernels) and the folded BatchNorm. Bypassed, inference runs the plain nn.GRU / nn.BatchNorm2d
-        modules (the reference that `recog bench --compare-reference` times against)."""
+        loops (cpu_kernels) and the folded BatchNorm. Bypassed, inference runs the plain nn.GRU /
+        nn.BatchNorm2d modules (the reference that `recog bench --compare-reference` times against)."""
         for module in self.modules():
             if isinstance(module, (ReCoG, MapEncoder)):
                 module.fast_inference = enabled
@@ -167,13 +167,12 @@ class ReCoG(nn.Module):
         the last state (nn.GRU also stores every step's output)."""
         e = self.encoder
         v, th, _ = histories.shape
-        hidden = e.hidden_size
         embedded = F.leaky_relu_(self.embed(histories.transpose(0, 1).reshape(th * v, -1) * INPUT_SCALE),
                                  LEAKY_SLOPE)
-        bias = e.bias_ih_l0 + F.pad(e.bias_hh_l0[:2 * hidden], (0, hidden))  # b_hh[r, z] folded in
+        bias, b_hn = fold_hidden_bias(e.bias_ih_l0, e.bias_hh_l0)
         steps = torch.addmm(bias, embedded, e.weight_ih_l0.t()).view(th, v, -1)
-        return torch.from_numpy(cpu_kernels.gru_last_state(
-            steps.numpy(), e.weight_hh_l0.detach().t().numpy(), e.bias_hh_l0.detach()[2 * hidden:].numpy()))
+        return torch.from_numpy(cpu_kernels.gru_last_state(steps.numpy(), e.weight_hh_l0.detach().t().numpy(),
+                                                           b_hn.detach().numpy()))
 
     def forward(self, graph: Batch) -> torch.Tensor:
         """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
@@ -203,15 +202,21 @@ class ReCoG(nn.Module):
         the Tf-step loop runs compiled (cpu_kernels). Same numbers as nn.GRU up to float rounding
         (the tests compare them)."""
         d = self.decoder
-        hidden = d.hidden_size
-        rz = lambda b: F.pad(b[:2 * hidden], (0, hidden))  # noqa: E731 - b_hh[r, z] folded into the input side
-        gi0 = torch.addmm(d.bias_ih_l0 + rz(d.bias_hh_l0), x, d.weight_ih_l0.t())
+        bias0, b_hn0 = fold_hidden_bias(d.bias_ih_l0, d.bias_hh_l0)
+        bias1, b_hn1 = fold_hidden_bias(d.bias_ih_l1, d.bias_hh_l1)
+        gi0 = torch.addmm(bias0, x, d.weight_ih_l0.t())
         w_shared = torch.cat([d.weight_hh_l0, d.weight_ih_l1]).t()
         states = cpu_kernels.gru2_constant_input(
-            gi0.numpy(), w_shared.detach().numpy(), (d.bias_ih_l1 + rz(d.bias_hh_l1)).detach().numpy(),
-            d.weight_hh_l1.detach().t().numpy(), d.bias_hh_l0.detach()[2 * hidden:].numpy(),
-            d.bias_hh_l1.detach()[2 * hidden:].numpy(), self.config.tf)
+            gi0.numpy(), w_shared.detach().numpy(), bias1.detach().numpy(), d.weight_hh_l1.detach().t().numpy(),
+            b_hn0.detach().numpy(), b_hn1.detach().numpy(), self.config.tf)
         return torch.from_numpy(states).transpose(0, 1)
+
+
+def fold_hidden_bias(b_ih: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """nn.GRU's biases as cpu_kernels takes them: (b_ih + b_hh[r, z], 3H) for the input side and
+    b_hh[n] (H), which stays inside r * (W_hn h + b_hn)."""
+    hidden = b_hh.shape[0] // 3
+    return b_ih + F.pad(b_hh[:2 * hidden], (0, hidden)), b_hh[2 * hidden:]
 
 
 def _use_inference_path(module: nn.Module) -> bool:

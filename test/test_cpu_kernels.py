@@ -2,15 +2,11 @@
 import numpy as np
 import pytest
 import torch
-from torch.nn import functional as F
 
 from recog_ros import cpu_kernels
+from recog_ros.model import fold_hidden_bias
 
 pytestmark = pytest.mark.skipif(not cpu_kernels.AVAILABLE, reason="numba is not installed")
-
-
-def _rz(bias: torch.Tensor, hidden: int) -> torch.Tensor:
-    return F.pad(bias[:2 * hidden], (0, hidden))
 
 
 def _numpy(t: torch.Tensor) -> np.ndarray:
@@ -23,9 +19,9 @@ def test_last_state_equals_nn_gru(rows, steps, hidden):
     gru = torch.nn.GRU(5, hidden, batch_first=True)
     x = torch.randn(rows, steps, 5) * 3  # large inputs drive the gates into saturation too
     _, reference = gru(x)
-    projections = (x @ gru.weight_ih_l0.t() + gru.bias_ih_l0 + _rz(gru.bias_hh_l0, hidden)).transpose(0, 1)
-    last = cpu_kernels.gru_last_state(_numpy(projections), _numpy(gru.weight_hh_l0.t()),
-                                      _numpy(gru.bias_hh_l0[2 * hidden:]))
+    bias, b_hn = fold_hidden_bias(gru.bias_ih_l0, gru.bias_hh_l0)
+    projections = (x @ gru.weight_ih_l0.t() + bias).transpose(0, 1)
+    last = cpu_kernels.gru_last_state(_numpy(projections), _numpy(gru.weight_hh_l0.t()), _numpy(b_hn))
     np.testing.assert_allclose(last, _numpy(reference[0]), rtol=1e-5, atol=2e-6)
 
 
@@ -35,11 +31,11 @@ def test_two_layer_constant_input_equals_nn_gru(rows, steps, hidden):
     gru = torch.nn.GRU(6, hidden, num_layers=2, batch_first=True)
     x = torch.randn(rows, 6)
     reference, _ = gru(x.unsqueeze(1).expand(-1, steps, -1))
+    bias0, b_hn0 = fold_hidden_bias(gru.bias_ih_l0, gru.bias_hh_l0)
+    bias1, b_hn1 = fold_hidden_bias(gru.bias_ih_l1, gru.bias_hh_l1)
     states = cpu_kernels.gru2_constant_input(
-        _numpy(x @ gru.weight_ih_l0.t() + gru.bias_ih_l0 + _rz(gru.bias_hh_l0, hidden)),
-        _numpy(torch.cat([gru.weight_hh_l0, gru.weight_ih_l1]).t()),
-        _numpy(gru.bias_ih_l1 + _rz(gru.bias_hh_l1, hidden)), _numpy(gru.weight_hh_l1.t()),
-        _numpy(gru.bias_hh_l0[2 * hidden:]), _numpy(gru.bias_hh_l1[2 * hidden:]), steps)
+        _numpy(x @ gru.weight_ih_l0.t() + bias0), _numpy(torch.cat([gru.weight_hh_l0, gru.weight_ih_l1]).t()),
+        _numpy(bias1), _numpy(gru.weight_hh_l1.t()), _numpy(b_hn0), _numpy(b_hn1), steps)
     assert states.shape == (steps, rows, hidden)
     np.testing.assert_allclose(states.transpose(1, 0, 2), _numpy(reference), rtol=1e-5, atol=2e-6)
 
