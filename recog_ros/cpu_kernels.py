@@ -89,18 +89,25 @@ if AVAILABLE:
     def _gates(gi, gi_col, gi_bias, gh, b_hn, h, out):
         """out = GRU update of h from gi[:, gi_col:gi_col + 3H] + gi_bias and gh (no bias) + b_hn.
 
-        Column offsets instead of slices keep every array C-contiguous (so the loop vectorises);
-        `out` must not alias `h` (the callers alternate two buffers).
+        Row views with non-negative indices keep every access a contiguous vector load (a column
+        offset added to the index made Numba emit wraparound-checked gathers). r and z are
+        computed for the whole row first, then n: two short dependency chains per element
+        instead of one long one (r feeds n), which about halves the pass. `out` must not
+        alias `h` (the callers alternate two buffers).
         """
         rows, hidden = h.shape
         half = np.float32(0.5)
+        rz = np.empty(2 * hidden, np.float32)
         for i in range(rows):
+            g = gi[i, gi_col:gi_col + 3 * hidden]
+            q = gh[i]
+            h_row = h[i]
+            out_row = out[i]
+            for j in range(2 * hidden):
+                rz[j] = half + half * _tanh(half * (g[j] + gi_bias[j] + q[j]))
             for j in range(hidden):
-                r = half + half * _tanh(half * (gi[i, gi_col + j] + gi_bias[j] + gh[i, j]))
-                z = half + half * _tanh(half * (gi[i, gi_col + hidden + j] + gi_bias[hidden + j] + gh[i, hidden + j]))
-                n = _tanh(gi[i, gi_col + 2 * hidden + j] + gi_bias[2 * hidden + j]
-                          + r * (gh[i, 2 * hidden + j] + b_hn[j]))
-                out[i, j] = n + z * (h[i, j] - n)
+                n = _tanh(g[2 * hidden + j] + gi_bias[2 * hidden + j] + rz[j] * (q[2 * hidden + j] + b_hn[j]))
+                out_row[j] = n + rz[hidden + j] * (h_row[j] - n)
 
     @_jit
     def _gru_last_state(steps, w_hh, b_hn):
