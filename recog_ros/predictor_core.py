@@ -132,8 +132,7 @@ class HistoryBuffers:
         stamps, states, valid = self.ordered(slots)
         big = np.iinfo(np.int64).max // 4
         stamps = np.where(valid, stamps, -big)
-        # index of the last observation at or before each grid time
-        after = (stamps[:, None, :] <= times_ns[None, :, None]).sum(-1) - 1   # (S, T)
+        after = _last_at_or_before(stamps, times_ns)                             # (S, T)
         first_valid = self.capacity - self.count[slots]
         lo = np.clip(after, 0, self.capacity - 1)
         hi = np.clip(after + 1, 0, self.capacity - 1)
@@ -379,6 +378,26 @@ class Predictor:
             for store, paths in ((self.accuracy, predicted), (self.cv_accuracy, cv)):
                 error = np.linalg.norm(paths[rows] - truth[complete, :, :2], axis=-1)
                 store.add(error.mean(axis=1), error[:, -1])
+
+
+_ROW_SPAN = 1 << 40  # ns (about 18 min): stamps are clipped to +-this around the grid
+
+
+def _last_at_or_before(stamps: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
+    """(S, T) index of each row's last stamp <= each grid time (-1 if none); rows are sorted.
+
+    One searchsorted over all rows at once, O(S T log(S C)) instead of comparing every stamp with
+    every grid time: each row's stamps, relative to the grid, are clipped to +-_ROW_SPAN (which
+    keeps their order against any grid time) and shifted into a band of their own.
+    """
+    rows, capacity = stamps.shape
+    base = int(times_ns.min())
+    if int(times_ns.max()) - base >= _ROW_SPAN or rows >= 1 << 20:  # not the node's 3-5 s grids
+        return (stamps[:, None, :] <= times_ns[None, :, None]).sum(-1) - 1
+    band = np.arange(rows, dtype=np.int64)[:, None] * (4 * _ROW_SPAN)
+    keys = (np.clip(stamps - base, -_ROW_SPAN, _ROW_SPAN) + band).ravel()
+    found = np.searchsorted(keys, (times_ns[None, :] - base) + band, side="right")
+    return found - np.arange(rows, dtype=np.int64)[:, None] * capacity - 1
 
 
 def _trailing_true(valid: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from msg_adapters import AdapterError, ObjectState, odometry_to_state, state_to_odometry
 from msg_adapters.markers import marker_array_to_states
 from recog_ros.model import ModelConfig, ReCoG
-from recog_ros.predictor_core import STEP_NS, HistoryBuffers, Predictor
+from recog_ros.predictor_core import STEP_NS, HistoryBuffers, Predictor, _last_at_or_before
 
 S = 1_000_000_000
 
@@ -99,6 +99,23 @@ def test_buffers_property_stamps_stay_sorted(events):
         kept = stamps[row][valid[row]]
         assert np.all(np.diff(kept) > 0)  # strictly increasing: no duplicate or out-of-order entry
         np.testing.assert_allclose(states[row][valid[row], 0] * STEP_NS, kept)  # state matches its stamp
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows=st.lists(st.lists(st.integers(-10**12, 10**12), max_size=12), min_size=1, max_size=6),
+       base=st.sampled_from([0, 1_700_000_000 * S]), start=st.integers(-10**12, 10**12),
+       steps=st.integers(1, 40), spacing=st.sampled_from([STEP_NS, 10**12]))
+def test_last_at_or_before_matches_comparing_every_stamp(rows, base, start, steps, spacing):
+    """The banded searchsorted gives what counting stamps <= t gives (the definition), for
+    epoch-sized stamps, unfilled slots and grids too long for the bands (the fallback)."""
+    capacity = 12
+    stamps = np.full((len(rows), capacity), -(np.iinfo(np.int64).max // 4), np.int64)
+    for r, row in enumerate(rows):  # right-aligned, sorted, like HistoryBuffers.ordered
+        if row:
+            stamps[r, capacity - len(row):] = base + np.sort(np.array(row, np.int64))
+    times = base + start + np.arange(steps, dtype=np.int64) * spacing
+    expected = (stamps[:, None, :] <= times[None, :, None]).sum(-1) - 1
+    np.testing.assert_array_equal(_last_at_or_before(stamps, times), expected)
 
 
 def feed_straight_road(predictor, vehicles=4, steps=40, start=0):
