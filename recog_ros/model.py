@@ -88,25 +88,35 @@ class MapEncoder(nn.Module):
         return self._forward_folded(patches.unsqueeze(1))
 
     def _forward_folded(self, x: torch.Tensor) -> torch.Tensor:
-        """Inference with each (eval-mode) BatchNorm folded into the next convolution or linear
-        layer: BN(y) = a y + c per channel, so W (a y + c) + b = (W a) y + (W c + b) (the convolutions
-        have no padding, so this is exact up to rounding). Saves a full pass over every feature map."""
+        """Inference with each (eval-mode) BatchNorm folded into the next layer (_fold_batch_norm):
+        saves a full pass over every feature map."""
+        convs, (fc_weight, fc_bias) = inference_weights(self, self._fold_batch_norm)
+        for weight, bias, stride in convs:
+            x = F.leaky_relu_(F.conv2d(x, weight, bias, stride), LEAKY_SLOPE)
+        x = F.leaky_relu_(F.linear(x.flatten(1), fc_weight, fc_bias), LEAKY_SLOPE)
+        return self.fc[4](self.fc[3](x))
+
+    def _fold_batch_norm(self):
+        """(weight, bias, stride) of the three convolutions and (weight, bias) of the first linear
+        layer with the BatchNorm before each folded in: BN(y) = a y + c per channel, so
+        W (a y + c) + b = (W a) y + (W c + b); the convolutions have no padding, so this is exact
+        up to rounding."""
         conv = self.conv
         a, c = None, None
+        convs = []
         for k in range(0, 9, 3):
             layer, bn = conv[k], conv[k + 2]
             weight, bias = layer.weight, layer.bias
             if a is not None:
                 bias = bias + (weight * c[None, :, None, None]).sum((1, 2, 3))
                 weight = weight * a[None, :, None, None]
-            x = F.leaky_relu_(F.conv2d(x, weight, bias, layer.stride), LEAKY_SLOPE)
+            convs.append((weight, bias, layer.stride))
             a = bn.weight / torch.sqrt(bn.running_var + bn.eps)
             c = bn.bias - bn.running_mean * a
         fc = self.fc[1]
-        area = x.shape[2] * x.shape[3]                      # Flatten is channel-major
+        area = fc.in_features // conv[6].out_channels       # the last map's pixels; Flatten is channel-major
         a, c = a.repeat_interleave(area), c.repeat_interleave(area)
-        x = F.leaky_relu_(F.linear(x.flatten(1), fc.weight * a, fc.bias + fc.weight @ c), LEAKY_SLOPE)
-        return self.fc[4](self.fc[3](x))
+        return convs, (fc.weight * a, fc.bias + fc.weight @ c)
 
 
 class ReCoG(nn.Module):
@@ -169,10 +179,14 @@ class ReCoG(nn.Module):
         v, th, _ = histories.shape
         embedded = F.leaky_relu_(self.embed(histories.transpose(0, 1).reshape(th * v, -1) * INPUT_SCALE),
                                  LEAKY_SLOPE)
+        w = inference_weights(self.encoder, self._encoder_weights)
+        steps = torch.addmm(w["bias"], embedded, w["w_ih"]).view(th, v, -1)
+        return torch.from_numpy(cpu_kernels.gru_last_state(steps.numpy(), w["w_hh"], w["b_hn"]))
+
+    def _encoder_weights(self) -> dict:
+        e = self.encoder
         bias, b_hn = fold_hidden_bias(e.bias_ih_l0, e.bias_hh_l0)
-        steps = torch.addmm(bias, embedded, e.weight_ih_l0.t()).view(th, v, -1)
-        return torch.from_numpy(cpu_kernels.gru_last_state(steps.numpy(), e.weight_hh_l0.detach().t().numpy(),
-                                                           b_hn.detach().numpy()))
+        return {"bias": bias, "w_ih": e.weight_ih_l0.t(), "w_hh": _c32(e.weight_hh_l0.t()), "b_hn": _c32(b_hn)}
 
     def forward(self, graph: Batch) -> torch.Tensor:
         """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
@@ -201,15 +215,37 @@ class ReCoG(nn.Module):
         product and layer 2's input product (both of layer 1's new state) are one matrix product;
         the Tf-step loop runs compiled (cpu_kernels). Same numbers as nn.GRU up to float rounding
         (the tests compare them)."""
+        w = inference_weights(self.decoder, self._decoder_weights)
+        gi0 = torch.addmm(w["bias0"], x, w["w_ih0"])
+        states = cpu_kernels.gru2_constant_input(gi0.numpy(), w["w_shared"], w["bias1"], w["w_hh1"], w["b_hn0"],
+                                                 w["b_hn1"], self.config.tf)
+        return torch.from_numpy(states).transpose(0, 1)
+
+    def _decoder_weights(self) -> dict:
         d = self.decoder
         bias0, b_hn0 = fold_hidden_bias(d.bias_ih_l0, d.bias_hh_l0)
         bias1, b_hn1 = fold_hidden_bias(d.bias_ih_l1, d.bias_hh_l1)
-        gi0 = torch.addmm(bias0, x, d.weight_ih_l0.t())
-        w_shared = torch.cat([d.weight_hh_l0, d.weight_ih_l1]).t()
-        states = cpu_kernels.gru2_constant_input(
-            gi0.numpy(), w_shared.detach().numpy(), bias1.detach().numpy(), d.weight_hh_l1.detach().t().numpy(),
-            b_hn0.detach().numpy(), b_hn1.detach().numpy(), self.config.tf)
-        return torch.from_numpy(states).transpose(0, 1)
+        return {"bias0": bias0, "w_ih0": d.weight_ih_l0.t(), "b_hn0": _c32(b_hn0), "b_hn1": _c32(b_hn1),
+                "bias1": _c32(bias1), "w_hh1": _c32(d.weight_hh_l1.t()),
+                "w_shared": _c32(torch.cat([d.weight_hh_l0, d.weight_ih_l1]).t())}
+
+
+def inference_weights(module: nn.Module, build):
+    """``build()``'s weight layouts (transposed, folded, contiguous) for the inference paths,
+    kept on the module until any of its parameters or buffers is replaced or changed in place
+    (an optimizer step, ``load_state_dict``, ``copy_``: each bumps the tensor's version counter)."""
+    key = tuple((t.data_ptr(), t._version) for t in (*module.parameters(), *module.buffers()))
+    cached = module.__dict__.get("_inference_weights")
+    if cached is None or cached[0] != key:
+        with torch.no_grad():
+            cached = (key, build())
+        module.__dict__["_inference_weights"] = cached
+    return cached[1]
+
+
+def _c32(tensor: torch.Tensor) -> np.ndarray:
+    """A C-contiguous float32 copy for the compiled kernels (detached from the parameter)."""
+    return np.ascontiguousarray(tensor.detach().numpy(), dtype=np.float32)
 
 
 def fold_hidden_bias(b_ih: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -185,6 +185,16 @@ def test_inference_paths_equal_the_training_modules(rng):
         training = model.set_fast_inference(True)(graph).detach()  # autograd never takes the fast paths
     torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(training, reference, rtol=0, atol=0)
+    # the prepared inference weights follow in-place changes (optimizer steps, load_state_dict)
+    with torch.no_grad():
+        model.decoder.weight_hh_l1.mul_(1.5)
+        model.encoder.bias_hh_l0.add_(0.3)
+        model.map_encoder.conv[5].running_var.mul_(2.0)
+        model.set_fast_inference(True)
+        changed = model(graph)
+        changed_reference = model.set_fast_inference(False)(graph)
+    assert not torch.allclose(changed, fast, rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(changed, changed_reference, rtol=1e-5, atol=1e-5)
 
 
 def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_path):
