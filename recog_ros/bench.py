@@ -3,8 +3,8 @@
 Scene: a SUMO roundabout scene simulated on the spot, tiled side by side (copies 400 m apart,
 each with its own time offset) until N vehicles with full histories drive at once, about 20 per
 copy, so neighbour counts stay realistic. Each tick feeds every vehicle's observation through
-``Predictor.observe`` (what the Odometry callback does), runs ``Predictor.tick`` and encodes the
-predictions message (``encode_predictions_cdr``, what the node publishes). The same ticks also run
+``Predictor.observe`` (what the Odometry callback does), runs ``Predictor.tick`` (with the node's
+inference threads, ``--inference-threads``) and encodes the predictions message (``encode_predictions_cdr``, what the node publishes). The same ticks also run
 through a per-target (unbatched) implementation to show what batching buys.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from .interaction.lanelet_map import LaneletMap, MapWay
 from .model import build_graph_batch
 from .predictor_core import STEP_NS, Predictor
 from .raster import MapRaster
-from .runtime import tune_allocator
+from .runtime import configure_inference_threads, tune_allocator
 from .samples import build_recording_samples
 
 COPY_SPACING_M = 400.0
@@ -88,12 +88,13 @@ def naive_tick(predictor: Predictor, now_ns: int) -> None:
 
 
 def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str, naive_ticks: int,
-                seed: int = 0) -> dict:
+                seed: int = 0, inference_threads: int = 1) -> dict:
     from msg_adapters.trajectory import encode_predictions_cdr
     rng = np.random.default_rng(seed)
     th = model.config.th
     states, labels, raster = tiled_vehicles(tracks, lanelet_map, vehicles, th + ticks, rng)
-    predictor = Predictor(model, raster, min_history_steps=th, device=device)
+    predictor = Predictor(model, raster, min_history_steps=th, device=device, inference_threads=inference_threads)
+    predictor.warm_up()
     latencies, parts = [], []
     for k in range(th + ticks):
         stamp = (k + 1) * STEP_NS
@@ -119,6 +120,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
         t0 = time.perf_counter()
         naive_tick(predictor, stamp)
         naive.append((time.perf_counter() - t0) * 1e3)
+    predictor.close()
     lat = np.array(latencies[1:] if len(latencies) > 1 else latencies)  # first tick warms caches
     p95 = float(np.percentile(lat, 95))
     naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
@@ -141,29 +143,47 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
 
 
 def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None, naive_ticks: int = 3,
-              json_path: Path | None = None, compare_reference: bool = False) -> dict:
+              json_path: Path | None = None, compare_reference: bool = False, inference_threads: int = 0) -> dict:
     allocator = tune_allocator()  # what the node does at start-up
-    model, _ = load_checkpoint(checkpoint, device)
-    tracks, lanelet_map = _scene()
-    rows = []
-    for n in vehicle_counts:
-        row = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks)
-        if compare_reference:  # same scene and seed, right after, with the plain module forward
-            try:
-                reference = bench_ticks(model.set_fast_inference(False), tracks, lanelet_map, n, ticks, device, 0)
-            finally:
-                model.set_fast_inference(True)
-            row["reference"] = {k: reference[k] for k in ("p50_ms", "p95_ms", "p99_ms")}
-            row["reference"]["forward_ms"] = reference["breakdown_ms"]["forward_ms"]
-        rows.append(row)
-    result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
-              "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": torch.get_num_threads(),
-                          "torch": torch.__version__, "device": device,
-                          "allocator": allocator, "gru_kernels": cpu_kernels.describe()}}
+    default_torch_threads = torch.get_num_threads()
+    threads, threads_line = (configure_inference_threads(inference_threads) if device == "cpu"
+                             else (1, "inference: one forward pass per tick on cuda"))
+    node_torch_threads = torch.get_num_threads()
+    try:
+        model, _ = load_checkpoint(checkpoint, device)
+        tracks, lanelet_map = _scene()
+        rows = []
+        for n in vehicle_counts:
+            row = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks, inference_threads=threads)
+            if compare_reference:  # same scene and seed, right after: what the inference work changed
+                try:  # the plain module forward (nn.GRU, nn.BatchNorm2d), same threads
+                    reference = bench_ticks(model.set_fast_inference(False), tracks, lanelet_map, n, ticks, device, 0,
+                                            inference_threads=threads)
+                finally:
+                    model.set_fast_inference(True)
+                row["reference"] = _summary(reference)
+                if threads > 1:  # one forward pass of all targets at torch's default thread count
+                    torch.set_num_threads(default_torch_threads)
+                    try:
+                        row["one_forward"] = _summary(bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0))
+                    finally:
+                        torch.set_num_threads(node_torch_threads)
+            rows.append(row)
+        torch.set_num_threads(default_torch_threads)  # offline evaluation: one big batch at a time, every core
+        result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
+                  "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": node_torch_threads,
+                              "eval_torch_threads": default_torch_threads, "inference_threads": threads,
+                              "torch": torch.__version__, "device": device, "allocator": allocator, "gru_kernels": cpu_kernels.describe(), "inference": threads_line}}
+    finally:  # the node keeps its setting; a library caller gets torch back as it was
+        torch.set_num_threads(default_torch_threads)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(result, indent=2) + "\n")
     return result
+
+
+def _summary(row: dict) -> dict:
+    return {**{k: row[k] for k in ("p50_ms", "p95_ms", "p99_ms")}, "forward_ms": row["breakdown_ms"]["forward_ms"]}
 
 
 def format_table(result: dict) -> str:
@@ -175,14 +195,16 @@ def format_table(result: dict) -> str:
                      f"{r['speedup_p95']}x | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
                      f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} |")
     if any("reference" in r for r in result["ticks"]):
-        lines += ["", "| vehicles | p50 ms | reference p50 ms | p95 ms | reference p95 ms | forward ms | "
-                  "reference forward ms |", "|" + "---|" * 7]
+        lines += ["", "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | reference p50 ms | "
+                  "reference p95 ms | forward ms | one forward ms | reference forward ms |", "|" + "---|" * 10]
         for r in (r for r in result["ticks"] if "reference" in r):
-            ref = r["reference"]
-            lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {ref['p50_ms']} | {r['p95_ms']} | {ref['p95_ms']} | "
-                         f"{r['breakdown_ms']['forward_ms']} | {ref['forward_ms']} |")
-    lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s")
+            ref, one = r["reference"], r.get("one_forward", {})
+            lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {one.get('p50_ms', '-')} | "
+                         f"{one.get('p95_ms', '-')} | {ref['p50_ms']} | {ref['p95_ms']} | "
+                         f"{r['breakdown_ms']['forward_ms']} | {one.get('forward_ms', '-')} | {ref['forward_ms']} |")
+    lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
+                 f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
     machine = result["machine"]
-    lines.append(f"{machine['cpu']}, torch {machine['torch']} with {machine['torch_threads']} threads on "
-                 f"{machine['device']}; {machine['allocator']}; {machine.get('gru_kernels', '')}")
+    lines.append(f"{machine['cpu']}, torch {machine['torch']} on {machine['device']}; "
+                 f"{machine.get('inference', '')}; {machine['allocator']}; {machine.get('gru_kernels', '')}")
     return "\n".join(lines)

@@ -204,7 +204,7 @@ def _cmd_bench(args) -> int:
     from .bench import format_table, run_bench
     counts = [int(v) for v in args.vehicles.split(",")]
     result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks, args.json,
-                       args.compare_reference)
+                       args.compare_reference, args.inference_threads)
     print(format_table(result))
     return 0
 
@@ -217,8 +217,11 @@ def _add_bench(sub):
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
     p.add_argument("--json", type=Path)
+    p.add_argument("--inference-threads", type=int, default=0,
+                   help="threads running the model, one shard of the targets each (the node's parameter); 0 = one per core")
     p.add_argument("--compare-reference", action="store_true",
-                   help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no inference paths)")
+                   help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no inference paths) "
+                        "and, with several inference threads, as one forward pass at torch's default threads")
     p.set_defaults(func=_cmd_bench)
 
 

@@ -31,7 +31,7 @@ from . import cpu_kernels
 from .checkpoint import load_checkpoint
 from .errors import RecogError
 from .predictor_core import Predictor
-from .runtime import tune_allocator
+from .runtime import configure_inference_threads, tune_allocator
 
 DIAGNOSTIC_NAME = "recog_ros/predictor"
 FALLBACKS = ("constant_velocity", "none")
@@ -65,6 +65,9 @@ class PredictorNode(Node):
         self.declare_parameter("target_agent_types", ["car"], _descriptor("agent types that are predicted (the part of child_frame_id before the id)"))
         self.declare_parameter("map_file", "", _descriptor("Lanelet2 OSM to rasterize instead of waiting for /map", read_only=True))
         self.declare_parameter("map_frame", "map", _descriptor("the only accepted input frame_id", read_only=True))
+        self.declare_parameter("inference_threads", 0, _descriptor(
+            "CPU threads running the model, each one shard of the targets; 0 = one per core", int_range=(0, 256),
+            read_only=True))
 
         p = self.get_parameter
         checkpoint = p("checkpoint").value or None
@@ -78,14 +81,18 @@ class PredictorNode(Node):
             from .interaction import read_lanelet_map
             from .raster import MapRaster
             raster = MapRaster.from_lanelet_map(read_lanelet_map(p("map_file").value))
+        threads, threads_line = (configure_inference_threads(p("inference_threads").value) if device == "cpu"
+                                 else (1, "inference: one forward pass per tick on cuda"))
         self.core = Predictor(model, raster, p("neighbour_radius_m").value, p("min_history_steps").value,
                               p("fallback").value, p("max_targets").value,
-                              tuple(p("target_agent_types").value), p("history_timeout_s").value, device)
+                              tuple(p("target_agent_types").value), p("history_timeout_s").value, device,
+                              threads)
         config = model.config
         self.core.warm_up()  # the first forward pass allocates; keep that out of the first tick
         self.get_logger().info(
             f"model {config.variant}/{config.rnn}/{config.gnn}/{config.inputs} Th={config.th} Tf={config.tf} "
             f"from {checkpoint or 'the packaged checkpoint'}; map: {'map_file' if raster else 'waiting for /map'}")
+        self.get_logger().info(threads_line)
         self._warned_no_map = False
         self._rejected = 0
         self._overruns = 0
@@ -177,6 +184,12 @@ class PredictorNode(Node):
             self.get_logger().error(f"/map rejected, keeping the previous map: {error}")
             return
         self.get_logger().info(f"map received: {msg.info.width} x {msg.info.height} cells at {msg.info.resolution:.2f} m")
+
+    def destroy_node(self) -> None:
+        core = getattr(self, "core", None)
+        if core is not None:
+            core.close()
+        super().destroy_node()
 
     # ---------------------------------------------------------------- tick
     def _on_tick(self) -> None:

@@ -1,4 +1,8 @@
-"""The predictor's tick logic without ROS: history buffers, per-tick graphs, one batched forward pass.
+"""The predictor's tick logic without ROS: history buffers, per-tick graphs, batched forward passes.
+
+All model targets of a tick go through the model together: one batched forward pass, or on a
+multi-core CPU one batched forward pass per shard of the targets, the shards in parallel threads
+(``inference_threads``; each target's graph is self-contained, so the shards are independent).
 
 Everything is keyed by the object's ``child_frame_id`` and timed by message stamps (never the
 wall clock). The node (``node.py``) only converts messages and calls :class:`Predictor`.
@@ -6,8 +10,10 @@ wall clock). The node (``node.py``) only converts messages and calls :class:`Pre
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +24,7 @@ from .model import ReCoG, build_graph_batch
 from .raster import MapRaster
 from .samples import STATE_DIM, target_heading, to_local
 
+MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than they save
 STEP_NS = 100_000_000
 STEP_S = 0.1
 JUMP_BACK_NS = 1_000_000_000  # a stamp this far behind the newest one means the source restarted
@@ -218,10 +225,14 @@ class Predictor:
     def __init__(self, model: ReCoG, raster: MapRaster | None = None, radius_m: float = 20.0,
                  min_history_steps: int = 10, fallback: str = "constant_velocity", max_targets: int = 0,
                  target_agent_types: tuple[str, ...] = ("car",), history_timeout_s: float = 1.0,
-                 device: str = "cpu"):
+                 device: str = "cpu", inference_threads: int = 1):
         self.model = model.to(device).eval()
         self.config = model.config
         self.device = device
+        # CUDA runs one forward; on the CPU each thread runs one shard of the targets
+        self.inference_threads = max(1, int(inference_threads)) if torch.device(device).type == "cpu" else 1
+        self._pool = (ThreadPoolExecutor(self.inference_threads - 1, thread_name_prefix="recog_forward")
+                      if self.inference_threads > 1 else None)
         self.raster = raster
         self.radius_m = radius_m
         self.min_history_steps = min_history_steps
@@ -234,14 +245,43 @@ class Predictor:
         self.accuracy = RollingAccuracy()
         self.cv_accuracy = RollingAccuracy()
 
-    def warm_up(self, targets: int = 8) -> None:
-        """One throw-away forward pass so that lazy allocations do not land on the first tick."""
+    def warm_up(self) -> None:
+        """One throw-away forward pass (in every inference thread) so that lazy allocations and
+        per-thread start-up do not land on the first tick."""
         c = self.config
+        targets = MIN_TARGETS_PER_SHARD * self.inference_threads
         patches = np.zeros((targets, 160, 160), np.float32) if c.variant == "GH" else None
-        graph = build_graph_batch(c, np.zeros((targets, c.th, 5), np.float32), np.zeros((targets, c.th, 5), np.float32),
-                                  np.ones(targets, np.int64), patches, self.device)
-        with torch.inference_mode():
-            self.model(graph)
+        self._forward(np.zeros((targets, c.th, 5), np.float32), np.zeros((targets, c.th, 5), np.float32),
+                      np.ones(targets, np.int64), patches)
+
+    def close(self) -> None:
+        """Stop the inference threads (the node calls this when it is destroyed)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+            self.inference_threads = 1
+
+    def _forward(self, target_hist: np.ndarray, neighbour_hist: np.ndarray, counts: np.ndarray,
+                 patches: np.ndarray | None) -> np.ndarray:
+        """(B, Tf, 2) model paths in each target's frame: the targets in contiguous shards, one
+        batched graph and forward pass per shard, shard 0 on the calling thread."""
+        b = len(counts)
+        shards = max(1, min(self.inference_threads, b // MIN_TARGETS_PER_SHARD))
+        bounds = np.linspace(0, b, shards + 1).round().astype(np.int64)
+        rows = np.concatenate([[0], np.cumsum(counts)])[bounds]   # neighbour rows are grouped by target
+
+        def forward(k: int) -> np.ndarray:
+            lo, hi = bounds[k], bounds[k + 1]
+            graph = build_graph_batch(self.config, target_hist[lo:hi], neighbour_hist[rows[k]:rows[k + 1]],
+                                      counts[lo:hi], None if patches is None else patches[lo:hi], self.device)
+            with torch.inference_mode():
+                return self.model(graph).cpu().numpy()
+
+        if shards == 1:
+            return forward(0)
+        others = [self._pool.submit(forward, k) for k in range(1, shards)]
+        first = forward(0)
+        return np.concatenate([first] + [future.result() for future in others])
 
     def observe(self, label: str, agent: str, stamp_ns: int, x, y, vx, vy, yaw) -> str:
         outcome = self.buffers.add(label, agent, stamp_ns, (x, y, vx, vy, yaw))
@@ -335,10 +375,8 @@ class Predictor:
                     patches = np.zeros((use_model.size, 160, 160), np.float32)
             timings["map_ms"] = (clock() - t2) * 1e3
             t3 = clock()
-            graph = build_graph_batch(self.config, target_local.astype(np.float32),
-                                      nbr_local.astype(np.float32), counts, patches, self.device)
-            with torch.inference_mode():
-                local_paths = self.model(graph).cpu().numpy().astype(np.float64)
+            local_paths = self._forward(target_local.astype(np.float32), nbr_local.astype(np.float32), counts,
+                                        patches).astype(np.float64)
             timings["forward_ms"] = (clock() - t3) * 1e3
         t4 = clock()
         chosen = np.concatenate([use_model, use_cv]).astype(np.int64)
@@ -378,6 +416,14 @@ class Predictor:
             for store, paths in ((self.accuracy, predicted), (self.cv_accuracy, cv)):
                 error = np.linalg.norm(paths[rows] - truth[complete, :, :2], axis=-1)
                 store.add(error.mean(axis=1), error[:, -1])
+
+
+def default_inference_threads() -> int:
+    """The CPU cores this process may run on (the node's ``inference_threads: 0``)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
 
 
 _ROW_SPAN = 1 << 40  # ns (about 18 min): stamps are clipped to +-this around the grid

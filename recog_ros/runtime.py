@@ -1,4 +1,4 @@
-"""Process settings for low-latency CPU inference.
+"""Process settings for low-latency CPU inference: the allocator and the inference threads.
 
 glibc's malloc returns large freed blocks to the kernel (mmap / heap trimming) and then takes
 them back on the next tick, so every tick page-faults its activations in again (on the 2-core
@@ -31,3 +31,25 @@ def tune_allocator() -> str:
         return "allocator: glibc mallopt refused the thresholds; left as is"
     return (f"allocator: glibc mmap threshold {MMAP_THRESHOLD >> 20} MiB, trim threshold "
             f"{TRIM_THRESHOLD >> 20} MiB (keeps a tick's working set mapped)")
+
+
+def configure_inference_threads(requested: int) -> tuple[int, str]:
+    """How many threads run the model, and torch's intra-op threads to go with them.
+
+    ``requested`` 0 means one per CPU core this process may use. With more than one, each thread
+    runs its shard of the tick's targets with torch (and MKL) at one thread, so the shards do not
+    oversubscribe the cores; with one, the single forward pass keeps torch's own thread count.
+    On the 2-core reference VM two shards at one thread each beat one forward pass at two
+    threads (docs/benchmarks.md): small per-step products scale poorly across threads, and the
+    sequential GRU gate passes and Python glue run on one core.
+    Returns (threads, a line for the log).
+    """
+    import torch
+    from .predictor_core import default_inference_threads
+    if requested < 0:
+        raise ValueError(f"inference_threads must be >= 0 (0 = one per core), got {requested}")
+    threads = requested or default_inference_threads()
+    if threads > 1:
+        torch.set_num_threads(1)
+    return threads, (f"inference: {threads} thread(s), one shard of the targets each, torch at "
+                     f"{torch.get_num_threads()} intra-op thread(s)")

@@ -3,12 +3,17 @@ from __future__ import annotations
 
 import json
 
+import torch
+
 from recog_ros.bench import format_table, run_bench
 
 
 def test_bench_writes_the_documented_json(tmp_path):
     path = tmp_path / "bench.json"
-    result = run_bench([4, 25], ticks=3, device="cpu", naive_ticks=1, json_path=path, compare_reference=True)
+    threads = torch.get_num_threads()
+    result = run_bench([4, 25], ticks=3, device="cpu", naive_ticks=1, json_path=path, compare_reference=True,
+                       inference_threads=2)
+    assert torch.get_num_threads() == threads  # the caller's torch setting is restored
     written = json.loads(path.read_text())
     assert written == json.loads(json.dumps(result))
     assert [row["vehicles"] for row in written["ticks"]] == [4, 25]
@@ -17,7 +22,8 @@ def test_bench_writes_the_documented_json(tmp_path):
         assert set(row["breakdown_ms"]) == {"observe_ms", "buffers_ms", "graph_ms", "map_ms", "forward_ms",
                                             "message_ms"}
         assert 0 < row["p50_ms"] <= row["p95_ms"] <= row["p99_ms"]
-        assert row["naive_p95_ms"] > 0 and row["reference"]["p50_ms"] > 0
+        assert row["naive_p95_ms"] > 0 and row["reference"]["p50_ms"] > 0 and row["one_forward"]["p50_ms"] > 0
     assert written["eval_samples_per_s"] > 0
     table = format_table(written)
-    assert "| 25 |" in table and "reference p50 ms" in table and "allocator:" in table
+    assert "| 25 |" in table and "reference p50 ms" in table and "one forward p95 ms" in table
+    assert "allocator:" in table and "inference: 2 thread(s)" in table

@@ -125,6 +125,25 @@ def feed_straight_road(predictor, vehicles=4, steps=40, start=0):
         predictor.observe("pedestrian/bicycle/P1", "pedestrian/bicycle", k * STEP_NS, 5.0, 5.0, 0.0, 1.0, 1.57)
 
 
+def test_sharded_forward_gives_the_single_forward_paths():
+    """inference_threads > 1 splits the targets into shards (each with its own neighbours), one
+    forward pass per thread; the result is the one-pass result, row for row."""
+    model = ReCoG(ModelConfig(th=10, tf=12))
+    single = Predictor(model, None, min_history_steps=10)
+    sharded = Predictor(model, None, min_history_steps=10, inference_threads=3)
+    try:
+        for predictor in (single, sharded):
+            predictor.warm_up()
+            feed_straight_road(predictor, vehicles=30, steps=12)
+        one, three = single.tick(), sharded.tick()
+    finally:
+        sharded.close()
+    assert one.labels == three.labels and len(one.labels) == 30 and not three.fallback.any()
+    np.testing.assert_allclose(three.paths, one.paths, rtol=1e-5, atol=1e-5)
+    assert sharded.inference_threads == 1  # closed: later ticks run on the calling thread
+    np.testing.assert_allclose(sharded.tick().paths, one.paths, rtol=1e-5, atol=1e-5)
+
+
 def test_tick_predicts_every_present_target_in_one_pass():
     config = ModelConfig(th=10, tf=12)
     predictor = Predictor(ReCoG(config), None, min_history_steps=10)
@@ -184,3 +203,22 @@ def test_allocator_tuning_applies_on_glibc():
         assert line.startswith("allocator: glibc mmap threshold") and f"{MMAP_THRESHOLD >> 20} MiB" in line
     else:
         assert "left as is" in line
+
+
+def test_inference_threads_set_torch_to_one_thread_per_shard():
+    import torch
+    from recog_ros.predictor_core import default_inference_threads
+    from recog_ros.runtime import configure_inference_threads
+    before = torch.get_num_threads()
+    try:
+        assert configure_inference_threads(1) == (1, f"inference: 1 thread(s), one shard of the targets each, "
+                                                     f"torch at {before} intra-op thread(s)")
+        assert torch.get_num_threads() == before  # one forward pass keeps torch's own threads
+        threads, line = configure_inference_threads(0)
+        assert threads == default_inference_threads() >= 1
+        assert torch.get_num_threads() == (1 if threads > 1 else before)
+        assert configure_inference_threads(3)[0] == 3 and torch.get_num_threads() == 1
+        with pytest.raises(ValueError, match="inference_threads must be >= 0"):
+            configure_inference_threads(-1)
+    finally:
+        torch.set_num_threads(before)
