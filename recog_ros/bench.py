@@ -14,6 +14,7 @@ import platform
 import resource
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -87,48 +88,82 @@ def naive_tick(predictor: Predictor, now_ns: int) -> None:
             predictor.model(graph)
 
 
+@dataclass(frozen=True)
+class Variant:
+    """One way of running the tick: inference threads, torch's intra-op threads, and whether the
+    model's inference-only paths are on (ReCoG.set_fast_inference)."""
+
+    inference_threads: int
+    torch_threads: int
+    fast_inference: bool = True
+
+
 def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str, naive_ticks: int,
-                seed: int = 0, inference_threads: int = 1) -> dict:
+                variants: list[Variant], seed: int = 0) -> list[dict]:
+    """Tick latency of each variant on the same scene, the variants taking turns tick by tick
+    (so a slow phase of a shared host hits all of them alike); the per-target implementation
+    runs ``naive_ticks`` times after them with the first variant's settings."""
     from msg_adapters.trajectory import encode_predictions_cdr
     rng = np.random.default_rng(seed)
     th = model.config.th
     states, labels, raster = tiled_vehicles(tracks, lanelet_map, vehicles, th + ticks, rng)
-    predictor = Predictor(model, raster, min_history_steps=th, device=device, inference_threads=inference_threads)
-    predictor.warm_up()
-    latencies, parts = [], []
-    for k in range(th + ticks):
-        stamp = (k + 1) * STEP_NS
-        t0 = time.perf_counter()
-        for v, label in enumerate(labels):  # the Odometry callback's work, minus message parsing
-            predictor.observe(label, "car", stamp, *states[k, v])
-        observe_ms = (time.perf_counter() - t0) * 1e3
-        if k < th - 1:
-            continue
-        result = predictor.tick(stamp)
-        t1 = time.perf_counter()
-        encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws, result.velocities)
-        message_ms = (time.perf_counter() - t1) * 1e3
-        total = result.timings_ms["total_ms"] + message_ms
-        latencies.append(total)
-        parts.append({"observe_ms": observe_ms, "buffers_ms": result.timings_ms.get("buffers_ms", 0.0),
-                      "graph_ms": result.timings_ms.get("graph_ms", 0.0), "map_ms": result.timings_ms.get("map_ms", 0.0),
-                      "forward_ms": result.timings_ms.get("forward_ms", 0.0),
-                      "message_ms": message_ms + result.timings_ms.get("output_ms", 0.0)})
-        assert len(result.labels) == vehicles and not result.fallback.any()
-    naive = []
-    for _ in range(naive_ticks):
-        t0 = time.perf_counter()
-        naive_tick(predictor, stamp)
-        naive.append((time.perf_counter() - t0) * 1e3)
-    predictor.close()
-    lat = np.array(latencies[1:] if len(latencies) > 1 else latencies)  # first tick warms caches
-    p95 = float(np.percentile(lat, 95))
+    predictors = []
+    for variant in variants:
+        _apply(model, variant)
+        predictors.append(Predictor(model, raster, min_history_steps=th, device=device,
+                                    inference_threads=variant.inference_threads))
+        predictors[-1].warm_up()
+    latencies = [[] for _ in variants]
+    parts = [[] for _ in variants]
+    try:
+        for k in range(th + ticks):
+            stamp = (k + 1) * STEP_NS
+            for i, (variant, predictor) in enumerate(zip(variants, predictors)):
+                _apply(model, variant)
+                t0 = time.perf_counter()
+                for v, label in enumerate(labels):  # the Odometry callback's work, minus message parsing
+                    predictor.observe(label, "car", stamp, *states[k, v])
+                observe_ms = (time.perf_counter() - t0) * 1e3
+                if k < th - 1:
+                    continue
+                result = predictor.tick(stamp)
+                t1 = time.perf_counter()
+                encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws, result.velocities)
+                message_ms = (time.perf_counter() - t1) * 1e3
+                latencies[i].append(result.timings_ms["total_ms"] + message_ms)
+                timings = result.timings_ms
+                parts[i].append({"observe_ms": observe_ms, "buffers_ms": timings.get("buffers_ms", 0.0),
+                                 "graph_ms": timings.get("graph_ms", 0.0), "map_ms": timings.get("map_ms", 0.0),
+                                 "forward_ms": timings.get("forward_ms", 0.0),
+                                 "message_ms": message_ms + timings.get("output_ms", 0.0)})
+                assert len(result.labels) == vehicles and not result.fallback.any()
+        _apply(model, variants[0])
+        naive = []
+        for _ in range(naive_ticks):
+            t0 = time.perf_counter()
+            naive_tick(predictors[0], stamp)
+            naive.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        for predictor in predictors:
+            predictor.close()
+        _apply(model, variants[0])
     naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
-    return {"vehicles": vehicles, "ticks": len(lat), "p50_ms": round(float(np.percentile(lat, 50)), 2),
-            "p95_ms": round(p95, 2), "p99_ms": round(float(np.percentile(lat, 99)), 2),
-            "naive_p95_ms": round(naive_p95, 2), "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "breakdown_ms": {k: round(float(np.median([p[k] for p in parts[1:] or parts])), 2) for k in parts[0]}}
+    rows = []
+    for lat, part in zip(latencies, parts):
+        lat = np.array(lat[1:] if len(lat) > 1 else lat)  # the first tick warms caches
+        p95 = float(np.percentile(lat, 95))
+        rows.append({"vehicles": vehicles, "ticks": len(lat), "p50_ms": round(float(np.percentile(lat, 50)), 2),
+                     "p95_ms": round(p95, 2), "p99_ms": round(float(np.percentile(lat, 99)), 2),
+                     "naive_p95_ms": round(naive_p95, 2), "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
+                     "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                     "breakdown_ms": {key: round(float(np.median([p[key] for p in part[1:] or part])), 2)
+                                      for key in part[0]}})
+    return rows
+
+
+def _apply(model, variant: Variant) -> None:
+    torch.set_num_threads(variant.torch_threads)
+    model.set_fast_inference(variant.fast_inference)
 
 
 def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
@@ -148,42 +183,37 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
     default_torch_threads = torch.get_num_threads()
     threads, threads_line = (configure_inference_threads(inference_threads) if device == "cpu"
                              else (1, "inference: one forward pass per tick on cuda"))
-    node_torch_threads = torch.get_num_threads()
+    node = Variant(threads, torch.get_num_threads())
+    variants = [node]
+    if compare_reference:  # what the inference work changed: a second pass, the variants taking turns
+        variants.append(Variant(threads, node.torch_threads, fast_inference=False))  # plain nn.GRU / BatchNorm2d
+        if threads > 1:  # one forward pass of all targets at torch's default thread count
+            variants.append(Variant(1, default_torch_threads))
     try:
         model, _ = load_checkpoint(checkpoint, device)
         tracks, lanelet_map = _scene()
         rows = []
         for n in vehicle_counts:
-            row = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks, inference_threads=threads)
-            if compare_reference:  # same scene and seed, right after: what the inference work changed
-                try:  # the plain module forward (nn.GRU, nn.BatchNorm2d), same threads
-                    reference = bench_ticks(model.set_fast_inference(False), tracks, lanelet_map, n, ticks, device, 0,
-                                            inference_threads=threads)
-                finally:
-                    model.set_fast_inference(True)
-                row["reference"] = _summary(reference)
-                if threads > 1:  # one forward pass of all targets at torch's default thread count
-                    torch.set_num_threads(default_torch_threads)
-                    try:
-                        row["one_forward"] = _summary(bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0))
-                    finally:
-                        torch.set_num_threads(node_torch_threads)
+            row, = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks, [node])
+            if len(variants) > 1:  # the node's way again, taking turns with the others
+                compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0, variants)
+                for name, other in zip(("interleaved", "reference", "one_forward"), compared):
+                    row[name] = {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
+                                 "forward_ms": other["breakdown_ms"]["forward_ms"]}
             rows.append(row)
         torch.set_num_threads(default_torch_threads)  # offline evaluation: one big batch at a time, every core
         result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
-                  "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": node_torch_threads,
+                  "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": node.torch_threads,
                               "eval_torch_threads": default_torch_threads, "inference_threads": threads,
-                              "torch": torch.__version__, "device": device, "allocator": allocator, "gru_kernels": cpu_kernels.describe(), "inference": threads_line}}
+                              "torch": torch.__version__, "device": device, "allocator": allocator,
+                              "gru_kernels": cpu_kernels.describe(), "inference": threads_line,
+                              "compared": "interleaved tick by tick" if len(variants) > 1 else None}}
     finally:  # the node keeps its setting; a library caller gets torch back as it was
         torch.set_num_threads(default_torch_threads)
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(result, indent=2) + "\n")
     return result
-
-
-def _summary(row: dict) -> dict:
-    return {**{k: row[k] for k in ("p50_ms", "p95_ms", "p99_ms")}, "forward_ms": row["breakdown_ms"]["forward_ms"]}
 
 
 def format_table(result: dict) -> str:
@@ -198,10 +228,10 @@ def format_table(result: dict) -> str:
         lines += ["", "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | reference p50 ms | "
                   "reference p95 ms | forward ms | one forward ms | reference forward ms |", "|" + "---|" * 10]
         for r in (r for r in result["ticks"] if "reference" in r):
-            ref, one = r["reference"], r.get("one_forward", {})
-            lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {one.get('p50_ms', '-')} | "
+            node, ref, one = r["interleaved"], r["reference"], r.get("one_forward", {})
+            lines.append(f"| {r['vehicles']} | {node['p50_ms']} | {node['p95_ms']} | {one.get('p50_ms', '-')} | "
                          f"{one.get('p95_ms', '-')} | {ref['p50_ms']} | {ref['p95_ms']} | "
-                         f"{r['breakdown_ms']['forward_ms']} | {one.get('forward_ms', '-')} | {ref['forward_ms']} |")
+                         f"{node['forward_ms']} | {one.get('forward_ms', '-')} | {ref['forward_ms']} |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
                  f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
     machine = result["machine"]

@@ -23,6 +23,7 @@ def test_bench_writes_the_documented_json(tmp_path):
                                             "message_ms"}
         assert 0 < row["p50_ms"] <= row["p95_ms"] <= row["p99_ms"]
         assert row["naive_p95_ms"] > 0 and row["reference"]["p50_ms"] > 0 and row["one_forward"]["p50_ms"] > 0
+        assert row["interleaved"]["p50_ms"] > 0
     assert written["eval_samples_per_s"] > 0
     table = format_table(written)
     assert "| 25 |" in table and "reference p50 ms" in table and "one forward p95 ms" in table
