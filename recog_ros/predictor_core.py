@@ -437,6 +437,8 @@ def _last_at_or_before(stamps: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
     keeps their order against any grid time) and shifted into a band of their own.
     """
     rows, capacity = stamps.shape
+    if rows == 0 or times_ns.size == 0:
+        return np.zeros((rows, times_ns.size), np.int64)
     base = int(times_ns.min())
     if int(times_ns.max()) - base >= _ROW_SPAN or rows >= 1 << 20:  # not the node's 3-5 s grids
         return (stamps[:, None, :] <= times_ns[None, :, None]).sum(-1) - 1

@@ -116,6 +116,8 @@ def test_last_at_or_before_matches_comparing_every_stamp(rows, base, start, step
     times = base + start + np.arange(steps, dtype=np.int64) * spacing
     expected = (stamps[:, None, :] <= times[None, :, None]).sum(-1) - 1
     np.testing.assert_array_equal(_last_at_or_before(stamps, times), expected)
+    assert _last_at_or_before(stamps[:0], times).shape == (0, steps)
+    assert _last_at_or_before(stamps, times[:0]).shape == (len(rows), 0)
 
 
 def feed_straight_road(predictor, vehicles=4, steps=40, start=0):
