@@ -233,14 +233,28 @@ class ReCoG(nn.Module):
 def inference_weights(module: nn.Module, build):
     """``build()``'s weight layouts (transposed, folded, contiguous) for the inference paths,
     kept on the module until any of its parameters or buffers is replaced or changed in place
-    (an optimizer step, ``load_state_dict``, ``copy_``: each bumps the tensor's version counter)."""
-    key = tuple((t.data_ptr(), t._version) for t in (*module.parameters(), *module.buffers()))
+    (an optimizer step, ``load_state_dict``, ``copy_``: each bumps the tensor's version counter).
+
+    The tensors are looked up by name on every call and compared by identity, storage and version
+    (tens of microseconds; walking the tree with ``module.parameters()`` cost about 0.2 ms). The
+    cache holds the tensors it was built from, so a replaced one cannot come back at its address.
+    """
     cached = module.__dict__.get("_inference_weights")
-    if cached is None or cached[0] != key:
-        with torch.no_grad():
-            cached = (key, build())
-        module.__dict__["_inference_weights"] = cached
-    return cached[1]
+    if cached is not None:
+        names, tensors, versions, value = cached
+        current = [getattr(owner, name) for owner, name in names]
+        if all(a is b for a, b in zip(current, tensors)) and _versions(current) == versions:
+            return value
+    names = [(owner, name) for owner in module.modules() for name in (*owner._parameters, *owner._buffers)]
+    tensors = [getattr(owner, name) for owner, name in names]
+    with torch.no_grad():
+        value = build()
+    module.__dict__["_inference_weights"] = (names, tensors, _versions(tensors), value)
+    return value
+
+
+def _versions(tensors) -> tuple:
+    return tuple((0, 0) if t is None else (t.data_ptr(), t._version) for t in tensors)
 
 
 def _c32(tensor: torch.Tensor) -> np.ndarray:

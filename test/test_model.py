@@ -195,6 +195,14 @@ def test_inference_paths_equal_the_training_modules(rng):
         changed_reference = model.set_fast_inference(False)(graph)
     assert not torch.allclose(changed, fast, rtol=1e-3, atol=1e-3)
     torch.testing.assert_close(changed, changed_reference, rtol=1e-5, atol=1e-5)
+    # ... and a parameter replaced by a new one (a fresh tensor starts at version 0 again)
+    with torch.no_grad():
+        conv = model.map_encoder.conv[3]
+        conv.weight = torch.nn.Parameter(conv.weight * 3.0)
+        replaced = model.set_fast_inference(True)(graph)
+        replaced_reference = model.set_fast_inference(False)(graph)
+    assert (replaced - changed).abs().max() > 1e-3  # far beyond the 1e-5 the paths agree to
+    torch.testing.assert_close(replaced, replaced_reference, rtol=1e-5, atol=1e-5)
 
 
 def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_path):
