@@ -154,7 +154,8 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
         p95 = float(np.percentile(lat, 95))
         rows.append({"vehicles": vehicles, "ticks": len(lat), "p50_ms": round(float(np.percentile(lat, 50)), 2),
                      "p95_ms": round(p95, 2), "p99_ms": round(float(np.percentile(lat, 99)), 2),
-                     "naive_p95_ms": round(naive_p95, 2), "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
+                     "naive_p95_ms": round(naive_p95, 2) if naive else None,  # None, not NaN: valid JSON
+                     "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
                      "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                      "breakdown_ms": {key: round(float(np.median([p[key] for p in part[1:] or part])), 2)
                                       for key in part[0]}})
@@ -221,8 +222,9 @@ def format_table(result: dict) -> str:
              "observe | buffers | graph | map | forward | message |", "|" + "---|" * 13]
     for r in result["ticks"]:
         b = r["breakdown_ms"]
-        lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | {r['naive_p95_ms']} | "
-                     f"{r['speedup_p95']}x | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
+        naive, speedup = ("-", "-") if r["speedup_p95"] is None else (r["naive_p95_ms"], f"{r['speedup_p95']}x")
+        lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | {naive} | "
+                     f"{speedup} | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
                      f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} |")
     if any("reference" in r for r in result["ticks"]):
         lines += ["", "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | reference p50 ms | "
