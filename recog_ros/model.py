@@ -236,8 +236,8 @@ def inference_weights(module: nn.Module, build):
     (an optimizer step, ``load_state_dict``, ``copy_``: each bumps the tensor's version counter).
 
     The tensors are looked up by name on every call and compared by identity, storage and version
-    (tens of microseconds; walking the tree with ``module.parameters()`` cost about 0.2 ms). The
-    cache holds the tensors it was built from, so a replaced one cannot come back at its address.
+    (10-35 us per module, about half of walking the tree with ``module.parameters()``). The cache
+    holds the tensors it was built from, so a replaced one cannot come back at its address.
     """
     cached = module.__dict__.get("_inference_weights")
     if cached is not None:
