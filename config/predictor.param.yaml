@@ -14,4 +14,4 @@
     target_agent_types: ["car"]    # agent types predicted (child_frame_id = <agent_type>/<track_id>)
     map_file: ""                   # Lanelet2 OSM to rasterize instead of subscribing to /map
     map_frame: map                 # the only accepted input frame_id
-    inference_threads: 0           # CPU threads running the model, one shard of the targets each; 0 = one per core
+    inference_threads: 0           # CPU threads running the model, one shard of the targets each; 0 = one per core, at most 4

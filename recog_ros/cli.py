@@ -218,7 +218,8 @@ def _add_bench(sub):
     p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
     p.add_argument("--json", type=Path)
     p.add_argument("--inference-threads", type=int, default=0,
-                   help="threads running the model, one shard of the targets each (the node's parameter); 0 = one per core")
+                   help="threads running the model, one shard of the targets each (the node's parameter); "
+                        "0 = one per core, at most 4")
     p.add_argument("--compare-reference", action="store_true",
                    help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no inference paths) "
                         "and, with several inference threads, as one forward pass at torch's default threads")

@@ -66,8 +66,8 @@ class PredictorNode(Node):
         self.declare_parameter("map_file", "", _descriptor("Lanelet2 OSM to rasterize instead of waiting for /map", read_only=True))
         self.declare_parameter("map_frame", "map", _descriptor("the only accepted input frame_id", read_only=True))
         self.declare_parameter("inference_threads", 0, _descriptor(
-            "CPU threads running the model, each one shard of the targets; 0 = one per core", int_range=(0, 256),
-            read_only=True))
+            "CPU threads running the model, each one shard of the targets; 0 = one per core, at most 4",
+            int_range=(0, 256), read_only=True))
 
         p = self.get_parameter
         checkpoint = p("checkpoint").value or None

@@ -33,23 +33,29 @@ def tune_allocator() -> str:
             f"{TRIM_THRESHOLD >> 20} MiB (keeps a tick's working set mapped)")
 
 
+AUTO_INFERENCE_THREADS_MAX = 4  # each shard's Python holds the GIL for a few ms; more shards queue on it
+
+
 def configure_inference_threads(requested: int) -> tuple[int, str]:
     """How many threads run the model, and torch's intra-op threads to go with them.
 
-    ``requested`` 0 means one per CPU core this process may use. With more than one, each thread
-    runs its shard of the tick's targets with torch (and MKL) at one thread, so the shards do not
-    oversubscribe the cores; with one, the single forward pass keeps torch's own thread count.
-    On the 2-core reference VM two shards at one thread each beat one forward pass at two
-    threads (docs/benchmarks.md): small per-step products scale poorly across threads, and the
-    sequential GRU gate passes and Python glue run on one core.
+    ``requested`` 0 means one per CPU core this process may use, at most
+    ``AUTO_INFERENCE_THREADS_MAX``. With more than one thread, each runs its shard of the tick's
+    targets with torch (and MKL) at cores // threads intra-op threads, so the shards together use
+    every core without oversubscribing them; with one, the single forward pass keeps torch's own
+    thread count. On the 2-core reference VM two shards at one intra-op thread each beat one
+    forward pass at two (docs/benchmarks.md): small per-step products scale poorly across threads,
+    and the sequential GRU gate passes and the Python between operations run on one core. The cap
+    and the split on machines with more cores are untested guesses; set ``requested`` to choose.
     Returns (threads, a line for the log).
     """
     import torch
     from .predictor_core import default_inference_threads
     if requested < 0:
         raise ValueError(f"inference_threads must be >= 0 (0 = one per core), got {requested}")
-    threads = requested or default_inference_threads()
+    cores = default_inference_threads()
+    threads = requested or min(cores, AUTO_INFERENCE_THREADS_MAX)
     if threads > 1:
-        torch.set_num_threads(1)
+        torch.set_num_threads(max(1, cores // threads))
     return threads, (f"inference: {threads} thread(s), one shard of the targets each, torch at "
                      f"{torch.get_num_threads()} intra-op thread(s)")

@@ -207,19 +207,21 @@ def test_allocator_tuning_applies_on_glibc():
         assert "left as is" in line
 
 
-def test_inference_threads_set_torch_to_one_thread_per_shard():
+def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
     import torch
-    from recog_ros.predictor_core import default_inference_threads
-    from recog_ros.runtime import configure_inference_threads
+    from recog_ros import predictor_core
+    from recog_ros.runtime import AUTO_INFERENCE_THREADS_MAX, configure_inference_threads
     before = torch.get_num_threads()
     try:
         assert configure_inference_threads(1) == (1, f"inference: 1 thread(s), one shard of the targets each, "
                                                      f"torch at {before} intra-op thread(s)")
         assert torch.get_num_threads() == before  # one forward pass keeps torch's own threads
-        threads, line = configure_inference_threads(0)
-        assert threads == default_inference_threads() >= 1
-        assert torch.get_num_threads() == (1 if threads > 1 else before)
-        assert configure_inference_threads(3)[0] == 3 and torch.get_num_threads() == 1
+        monkeypatch.setattr(predictor_core, "default_inference_threads", lambda: 2)
+        assert configure_inference_threads(0)[0] == 2 and torch.get_num_threads() == 1  # the reference VM
+        monkeypatch.setattr(predictor_core, "default_inference_threads", lambda: 16)
+        assert configure_inference_threads(0)[0] == AUTO_INFERENCE_THREADS_MAX
+        assert torch.get_num_threads() == 16 // AUTO_INFERENCE_THREADS_MAX
+        assert configure_inference_threads(3)[0] == 3 and torch.get_num_threads() == 5
         with pytest.raises(ValueError, match="inference_threads must be >= 0"):
             configure_inference_threads(-1)
     finally:
