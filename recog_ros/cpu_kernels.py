@@ -163,7 +163,7 @@ def gru_last_state(steps: np.ndarray, w_hh: np.ndarray, b_hn: np.ndarray) -> np.
     """
     if steps.shape[1] == 0:
         return np.zeros((0, w_hh.shape[0]), np.float32)
-    return _gru_last_state(_c32(steps), _c32(w_hh), _c32(b_hn))
+    return _gru_last_state(as_kernel_array(steps), as_kernel_array(w_hh), as_kernel_array(b_hn))
 
 
 def gru2_constant_input(gi0: np.ndarray, w_shared: np.ndarray, b_ih1: np.ndarray, w_hh1: np.ndarray,
@@ -177,9 +177,10 @@ def gru2_constant_input(gi0: np.ndarray, w_shared: np.ndarray, b_ih1: np.ndarray
     """
     if gi0.shape[0] == 0:
         return np.zeros((steps, 0, w_hh1.shape[0]), np.float32)
-    return _gru2_constant_input(_c32(gi0), _c32(w_shared), _c32(b_ih1), _c32(w_hh1), _c32(b_hn0), _c32(b_hn1),
-                                int(steps))
+    arrays = (as_kernel_array(a) for a in (gi0, w_shared, b_ih1, w_hh1, b_hn0, b_hn1))
+    return _gru2_constant_input(*arrays, int(steps))
 
 
-def _c32(array: np.ndarray) -> np.ndarray:
+def as_kernel_array(array: np.ndarray) -> np.ndarray:
+    """C-contiguous float32, what every kernel takes (no copy when it already is)."""
     return np.ascontiguousarray(array, dtype=np.float32)

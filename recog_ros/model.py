@@ -11,7 +11,6 @@ form one PyG ``Batch`` and go through one forward pass.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import List
 
 import numpy as np
 import torch
@@ -175,7 +174,6 @@ class ReCoG(nn.Module):
         """The 1-layer GRU encoder for inference: every step's input projection is one matrix
         product over (Th V) rows, then the Th-step loop runs compiled (cpu_kernels) and keeps only
         the last state (nn.GRU also stores every step's output)."""
-        e = self.encoder
         v, th, _ = histories.shape
         embedded = F.leaky_relu_(self.embed(histories.transpose(0, 1).reshape(th * v, -1) * INPUT_SCALE),
                                  LEAKY_SLOPE)
@@ -258,8 +256,8 @@ def _versions(tensors) -> tuple:
 
 
 def _c32(tensor: torch.Tensor) -> np.ndarray:
-    """A C-contiguous float32 copy for the compiled kernels (detached from the parameter)."""
-    return np.ascontiguousarray(tensor.detach().numpy(), dtype=np.float32)
+    """The layout the compiled kernels take (cpu_kernels.as_kernel_array), detached from the parameter."""
+    return cpu_kernels.as_kernel_array(tensor.detach().numpy())
 
 
 def fold_hidden_bias(b_ih: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
