@@ -36,7 +36,7 @@ def marker_array_to_states(msg: MarkerArray, buffers=None, expected_frame: str =
             slot = buffers.slot_of.get(label) if buffers is not None else None
             if slot is not None and buffers.count[slot]:
                 last = (buffers.head[slot] - 1) % buffers.capacity
-                dt = (stamp - buffers.last_stamps(slot)) / 1e9
+                dt = (stamp - buffers.stamps[slot, last]) / 1e9
                 if dt > 0:
                     vx = (p.x - buffers.states[slot, last, 0]) / dt
                     vy = (p.y - buffers.states[slot, last, 1]) / dt

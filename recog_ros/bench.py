@@ -4,8 +4,9 @@ Scene: a SUMO roundabout scene simulated on the spot, tiled side by side (copies
 each with its own time offset) until N vehicles with full histories drive at once, about 20 per
 copy, so neighbour counts stay realistic. Each tick feeds every vehicle's observation through
 ``Predictor.observe`` (what the Odometry callback does), runs ``Predictor.tick`` (with the node's
-inference threads, ``--inference-threads``) and encodes the predictions message (``encode_predictions_cdr``, what the node publishes). The same ticks also run
-through a per-target (unbatched) implementation to show what batching buys.
+inference threads, ``--inference-threads``) and encodes the predictions message
+(``encode_predictions_cdr``, what the node publishes). The same ticks also run through a
+per-target (unbatched) implementation to show what batching buys.
 """
 from __future__ import annotations
 
@@ -137,16 +138,15 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                                  "forward_ms": timings.get("forward_ms", 0.0),
                                  "message_ms": message_ms + timings.get("output_ms", 0.0)})
                 assert len(result.labels) == vehicles and not result.fallback.any()
-        _apply(model, variants[0])
-        naive = []
-        for _ in range(naive_ticks):
-            t0 = time.perf_counter()
-            naive_tick(predictors[0], stamp)
-            naive.append((time.perf_counter() - t0) * 1e3)
     finally:
         for predictor in predictors:
             predictor.close()
         _apply(model, variants[0])
+    naive = []
+    for _ in range(naive_ticks):  # one target at a time: needs the buffers, not the inference threads
+        t0 = time.perf_counter()
+        naive_tick(predictors[0], stamp)
+        naive.append((time.perf_counter() - t0) * 1e3)
     naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
     rows = []
     for lat, part in zip(latencies, parts):

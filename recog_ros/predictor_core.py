@@ -10,7 +10,6 @@ wall clock). The node (``node.py``) only converts messages and calls :class:`Pre
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -416,14 +415,6 @@ class Predictor:
             for store, paths in ((self.accuracy, predicted), (self.cv_accuracy, cv)):
                 error = np.linalg.norm(paths[rows] - truth[complete, :, :2], axis=-1)
                 store.add(error.mean(axis=1), error[:, -1])
-
-
-def default_inference_threads() -> int:
-    """The CPU cores this process may run on (the node's ``inference_threads: 0``)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 _ROW_SPAN = 1 << 40  # ns (about 18 min): stamps are clipped to +-this around the grid

@@ -2,15 +2,16 @@
 
 glibc's malloc returns large freed blocks to the kernel (mmap / heap trimming) and then takes
 them back on the next tick, so every tick page-faults its activations in again (on the 2-core
-reference VM this halved the minor faults of a forward-pass loop; docs/benchmarks.md). Raising the thresholds keeps the
-tick's working set mapped, the same effect the PyTorch CPU tuning guide gets from jemalloc or
-tcmalloc, without a preload. Memory stays bounded: at most ``TRIM_THRESHOLD`` of freed memory
+reference VM this halved the minor faults of a forward-pass loop; docs/benchmarks.md). Raising the
+thresholds keeps the tick's working set mapped, the same effect the PyTorch CPU tuning guide gets
+from jemalloc or tcmalloc, without a preload. Memory stays bounded: at most ``TRIM_THRESHOLD`` of freed memory
 is kept.
 """
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 
 MMAP_THRESHOLD = 64 << 20   # blocks below this come from the heap, not fresh mmaps
 TRIM_THRESHOLD = 256 << 20  # freed memory kept at the top of the heap before trimming
@@ -33,6 +34,14 @@ def tune_allocator() -> str:
             f"{TRIM_THRESHOLD >> 20} MiB (keeps a tick's working set mapped)")
 
 
+def default_inference_threads() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 AUTO_INFERENCE_THREADS_MAX = 4  # each shard's Python holds the GIL for a few ms; more shards queue on it
 
 
@@ -50,7 +59,6 @@ def configure_inference_threads(requested: int) -> tuple[int, str]:
     Returns (threads, a line for the log).
     """
     import torch
-    from .predictor_core import default_inference_threads
     if requested < 0:
         raise ValueError(f"inference_threads must be >= 0 (0 = one per core), got {requested}")
     cores = default_inference_threads()

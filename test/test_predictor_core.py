@@ -209,16 +209,16 @@ def test_allocator_tuning_applies_on_glibc():
 
 def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
     import torch
-    from recog_ros import predictor_core
+    from recog_ros import runtime
     from recog_ros.runtime import AUTO_INFERENCE_THREADS_MAX, configure_inference_threads
     before = torch.get_num_threads()
     try:
         assert configure_inference_threads(1) == (1, f"inference: 1 thread(s), one shard of the targets each, "
                                                      f"torch at {before} intra-op thread(s)")
         assert torch.get_num_threads() == before  # one forward pass keeps torch's own threads
-        monkeypatch.setattr(predictor_core, "default_inference_threads", lambda: 2)
+        monkeypatch.setattr(runtime, "default_inference_threads", lambda: 2)
         assert configure_inference_threads(0)[0] == 2 and torch.get_num_threads() == 1  # the reference VM
-        monkeypatch.setattr(predictor_core, "default_inference_threads", lambda: 16)
+        monkeypatch.setattr(runtime, "default_inference_threads", lambda: 16)
         assert configure_inference_threads(0)[0] == AUTO_INFERENCE_THREADS_MAX
         assert torch.get_num_threads() == 16 // AUTO_INFERENCE_THREADS_MAX
         assert configure_inference_threads(3)[0] == 3 and torch.get_num_threads() == 5
