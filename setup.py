@@ -8,7 +8,7 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(include=["recog_ros", "recog_ros.*", "msg_adapters", "msg_adapters.*"]),
-    package_data={"recog_ros": ["models/*.pt", "models/*.md"]},
+    package_data={"recog_ros.model": ["packaged/*.pt", "packaged/*.md"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -23,8 +23,8 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            "predictor = recog_ros.node:main",
-            "recog = recog_ros.cli:main",
+            "predictor = recog_ros.ros.node:main",
+            "recog = recog_ros.tools.cli:main",
         ],
     },
 )

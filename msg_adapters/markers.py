@@ -1,21 +1,37 @@
-"""visualization_msgs/MarkerArray object lists (one CUBE per object) -> ObjectState.
+"""
+visualization_msgs/MarkerArray in and out.
 
-``ns`` is the agent type, ``id`` the track id, pose the centre; velocity is estimated from the
-object's previous observation in the history buffers (zero for a first sighting).
+In: object lists of one CUBE per object (``ns`` = agent type, ``id`` = track id, pose = centre);
+velocity is estimated from the object's previous observation, which the caller looks up.
+Out: the predictions drawn for RViz / Foxglove, one LINE_STRIP and one TEXT label per target.
 """
 from __future__ import annotations
 
+import zlib
+from typing import Callable
 
+import numpy as np
+from geometry_msgs.msg import Point
 from visualization_msgs.msg import Marker, MarkerArray
 
-from recog_ros.geometry import quaternion_to_yaw
+from recog_ros.common.frames import MAP_FRAME, quaternion_to_yaw
 
-from .odometry import AdapterError, ObjectState, check_finite
-from .time import stamp_to_ns
+from .odometry import AdapterError, check_finite, ObjectState
+from .time import ns_to_stamp, stamp_to_ns
+
+LastObservation = Callable[[str], "tuple[int, np.ndarray] | None"]
+MARKER_POINT_STRIDE = 5  # every 0.5 s: enough for a line in RViz, a fifth of the message
 
 
-def marker_array_to_states(msg: MarkerArray, buffers=None, expected_frame: str = "map"):
-    """(states, errors): one bad marker becomes an error and the rest still convert."""
+def marker_array_to_states(msg: MarkerArray, last_observation: LastObservation | None = None,
+                           expected_frame: str = MAP_FRAME):
+    """
+    Convert the CUBE markers of an object list; return (states, errors).
+
+    One bad marker becomes an error and the rest still convert. ``last_observation(label)``
+    gives (stamp ns, state) of the object's newest observation, for the velocity estimate
+    (``HistoryBuffers.last_observation``); without it, or for a first sighting, velocity is 0.
+    """
     states, errors = [], []
     for marker in msg.markers:
         if marker.action != Marker.ADD or marker.type != Marker.CUBE:
@@ -33,15 +49,51 @@ def marker_array_to_states(msg: MarkerArray, buffers=None, expected_frame: str =
             stamp = stamp_to_ns(marker.header.stamp)
             yaw = float(quaternion_to_yaw(o.x, o.y, o.z, o.w))
             vx = vy = 0.0
-            slot = buffers.slot_of.get(label) if buffers is not None else None
-            if slot is not None and buffers.count[slot]:
-                last = (buffers.head[slot] - 1) % buffers.capacity
-                dt = (stamp - buffers.stamps[slot, last]) / 1e9
+            last = last_observation(label) if last_observation is not None else None
+            if last is not None:
+                dt = (stamp - last[0]) / 1e9
                 if dt > 0:
-                    vx = (p.x - buffers.states[slot, last, 0]) / dt
-                    vy = (p.y - buffers.states[slot, last, 1]) / dt
+                    vx = (p.x - last[1][0]) / dt
+                    vy = (p.y - last[1][1]) / dt
             states.append(ObjectState(label, marker.ns, stamp, float(p.x), float(p.y), vx, vy, yaw,
                                       float(marker.scale.x), float(marker.scale.y)))
         except AdapterError as error:
             errors.append(error)
     return states, errors
+
+
+def marker_id(label: str) -> int:
+    """
+    Return the marker id of an object: its track id where that is a number, else a hash.
+
+    The hash is CRC-32 of the label, the same in every run (Python's ``hash`` of a string is not).
+    """
+    track = label.rpartition("/")[2]
+    return int(track) % 2**31 if track.isdigit() else zlib.crc32(label.encode()) % 2**31
+
+
+def predictions_to_markers(stamp_ns: int, frame_id: str, labels, paths: np.ndarray,
+                           fallback: np.ndarray) -> MarkerArray:
+    """DELETEALL, then per target a LINE_STRIP (``ns`` recog) and a TEXT label (``ns`` recog_label)."""
+    clear = Marker(action=Marker.DELETEALL)
+    clear.header.frame_id = frame_id
+    markers = [clear]
+    stamp = ns_to_stamp(stamp_ns)
+    for i, label in enumerate(labels):
+        ident = marker_id(label)
+        line = Marker(ns="recog", id=ident, type=Marker.LINE_STRIP, action=Marker.ADD)
+        line.header.frame_id, line.header.stamp = frame_id, stamp
+        line.scale.x = 0.3
+        line.color.a, line.color.r, line.color.g = 1.0, float(fallback[i]), 0.6
+        line.pose.orientation.w = 1.0
+        line.points = [Point(x=x, y=y) for x, y in paths[i, ::MARKER_POINT_STRIDE].tolist()]
+        text = Marker(ns="recog_label", id=ident, type=Marker.TEXT_VIEW_FACING, action=Marker.ADD)
+        text.header = line.header
+        text.pose.position.x, text.pose.position.y = float(paths[i, 0, 0]), float(paths[i, 0, 1])
+        text.pose.position.z = 2.0
+        text.pose.orientation.w = 1.0
+        text.scale.z = 1.5
+        text.color.a = text.color.r = text.color.g = text.color.b = 1.0
+        text.text = label + (" (cv)" if fallback[i] else "")
+        markers += [line, text]
+    return MarkerArray(markers=markers)

@@ -1,10 +1,11 @@
 """nav_msgs/OccupancyGrid <-> MapRaster (values 0..1 scaled to 0..100, origin bottom-left)."""
 from __future__ import annotations
 
+import numpy as np
 from nav_msgs.msg import OccupancyGrid
 
-from recog_ros.bag import grid_values, raster_from_grid_values
-from recog_ros.raster import MapRaster
+from recog_ros.common.errors import InputFileError
+from recog_ros.data.raster import grid_values, MapRaster, raster_from_grid_values
 
 from .time import ns_to_stamp
 
@@ -24,14 +25,12 @@ def raster_to_occupancy_grid(raster: MapRaster, stamp_ns: int, frame_id: str = "
 
 
 def occupancy_grid_to_raster(msg: OccupancyGrid) -> MapRaster:
-    """Raises BagError (a RecogError) for inconsistent sizes or out-of-range values."""
+    """Raise InputFileError (a RecogError) for inconsistent sizes or out-of-range values."""
     info = msg.info
     q = info.origin.orientation
     if abs(q.x) + abs(q.y) + abs(q.z) > 1e-6:
-        from recog_ros.errors import InputFileError
         raise InputFileError("OccupancyGrid", "rotated grid origins are not supported",
                              column="info.origin.orientation", value=(q.x, q.y, q.z, q.w))
-    import numpy as np
     data = np.frombuffer(bytes(np.asarray(msg.data, dtype=np.int8).tobytes()), dtype=np.int8)
     return raster_from_grid_values(data, int(info.width), int(info.height), float(info.resolution),
                                    float(info.origin.position.x), float(info.origin.position.y))

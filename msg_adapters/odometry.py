@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 from nav_msgs.msg import Odometry
 
-from recog_ros.errors import RecogError
-from recog_ros.geometry import body_to_world, quaternion_to_yaw, world_to_body, yaw_to_quaternion
+from recog_ros.common.errors import RecogError
+from recog_ros.common.frames import body_to_world, MAP_FRAME, quaternion_to_yaw, world_to_body, yaw_to_quaternion
 
 from .time import ns_to_stamp, stamp_to_ns
 
@@ -46,7 +46,7 @@ def check_finite(label: str, **values: float) -> None:
             raise AdapterError(f"object {label!r}: {name} is {value} (not finite)")
 
 
-def odometry_to_state(msg: Odometry, expected_frame: str = "map") -> ObjectState:
+def odometry_to_state(msg: Odometry, expected_frame: str = MAP_FRAME) -> ObjectState:
     label = msg.child_frame_id
     agent = split_label(label)
     if msg.header.frame_id != expected_frame:
@@ -66,7 +66,7 @@ def odometry_to_state(msg: Odometry, expected_frame: str = "map") -> ObjectState
                        float(vx), float(vy), yaw)
 
 
-def state_to_odometry(state: ObjectState, frame_id: str = "map") -> Odometry:
+def state_to_odometry(state: ObjectState, frame_id: str = MAP_FRAME) -> Odometry:
     msg = Odometry()
     msg.header.stamp = ns_to_stamp(state.stamp_ns)
     msg.header.frame_id = frame_id

@@ -14,9 +14,10 @@ from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Transform, Twist
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
+from recog_ros.common.frames import STEP_NS
+
 from .time import ns_to_stamp
 
-STEP_NS = 100_000_000
 _CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
 
 

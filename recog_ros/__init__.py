@@ -1,9 +1,18 @@
-"""recog_ros: ReCoG trajectory prediction for ROS 2.
+"""
+recog_ros: ReCoG trajectory prediction for ROS 2.
 
-Layout: ``interaction`` (INTERACTION-format data: tracks, Lanelet2 maps, projection),
-``raster`` (top-view map rasters and local crops), ``bag`` (rosbag2 MCAP writing and reading),
-``synth`` (SUMO scene generation), ``samples`` / ``model`` / ``train`` / ``evaluate``
-(the learning side), ``predictor_core`` (the node's ROS-free tick logic), ``node`` and
-``replay`` (the ROS layer). Only ``node`` and ``replay`` import rclpy.
+The subpackages are the layers, each importing only those listed before it
+(``test/test_layers.py`` enforces it; ``docs/design-notes.md`` gives the reasons):
+
+- ``common``: errors and the frames module (target frame, 0.1 s step, patch size, neighbours);
+- ``data``: INTERACTION tracks and Lanelet2 maps, map rasters, rosbag2 bags, SUMO scenes;
+- ``model``: the paper's network, its graph builder, checkpoints, the prepared inference model;
+- ``learning``: training samples, training, evaluation (data + model);
+- ``predictor``: the node's tick without ROS: history, targets, scoring, parameters (data + model);
+- ``ros``: the ``predictor`` node and ``recog replay``, the only modules importing rclpy;
+- ``tools``: the ``recog`` command line, bench, demo and plots.
+
+``msg_adapters`` (beside this package) turns ROS messages into core types and back; it imports
+``common``, ``data`` and ``predictor`` types, and is imported by ``ros`` and ``tools``.
 """
 __version__ = "0.1.0"

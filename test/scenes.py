@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from recog_ros.interaction.lanelet_map import Lanelet, LaneletMap, MapWay, write_lanelet_map
-from recog_ros.interaction.tracks import CAR, PEDESTRIAN, tracks_from_arrays, write_track_csv
+from recog_ros.data.interaction.lanelet_map import Lanelet, LaneletMap, MapWay, write_lanelet_map
+from recog_ros.data.interaction.tracks import CAR, PEDESTRIAN, tracks_from_arrays, write_track_csv
 
 
 def toy_map() -> LaneletMap:
@@ -62,7 +62,7 @@ def write_toy_root(root: Path, layout: str = "v1.x") -> Path:
     if layout == "v1.x":
         write_track_csv(toy_tracks(), root / "recorded_trackfiles" / "toy_road" / "vehicle_tracks_000.csv")
     else:
-        from recog_ros.interaction.tracks import Tracks
+        from recog_ros.data.interaction.tracks import Tracks
         parts = [toy_tracks(case_id=c, frames=40) for c in (1, 2)]
         merged = Tracks(source="toy", **{k: np.concatenate([getattr(p, k) for p in parts])
                                          for k in Tracks.ARRAYS})

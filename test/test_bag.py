@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from recog_ros.bag import TOPIC_CLOCK, TOPIC_MAP, TOPIC_OBJECTS, bag_summary, read_bag
-from recog_ros.cli import main as recog
-from recog_ros.errors import BagError
-from recog_ros.interaction import InteractionRoot, read_lanelet_map
-from recog_ros.raster import MapRaster
+from recog_ros.data.bag import TOPIC_CLOCK, TOPIC_MAP, TOPIC_OBJECTS, bag_summary, read_bag
+from recog_ros.tools.cli import main as recog
+from recog_ros.common.errors import BagError
+from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
+from recog_ros.data.raster import MapRaster
 
 
 @pytest.fixture
@@ -95,7 +95,7 @@ def test_occupancy_grid_adapter_round_trip_and_validation(toy_root):
     from nav_msgs.msg import OccupancyGrid
 
     from msg_adapters import occupancy_grid_to_raster, raster_to_occupancy_grid
-    from recog_ros.errors import RecogError
+    from recog_ros.common.errors import RecogError
 
     raster = MapRaster.from_lanelet_map(read_lanelet_map(toy_root / "maps" / "toy_road.osm"))
     msg = raster_to_occupancy_grid(raster, 5 * 10**9)

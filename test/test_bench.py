@@ -5,7 +5,7 @@ import json
 
 import torch
 
-from recog_ros.bench import format_table, run_bench
+from recog_ros.tools.bench import format_table, run_bench
 
 
 def test_bench_writes_the_documented_json(tmp_path):

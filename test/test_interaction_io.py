@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recog_ros.errors import MapFileError, TrackFileError
-from recog_ros.interaction import InteractionRoot, read_lanelet_map, read_track_csv
-from recog_ros.interaction.projection import latlon_to_xy, xy_to_latlon
+from recog_ros.common.errors import MapFileError, TrackFileError
+from recog_ros.data.interaction import InteractionRoot, read_lanelet_map, read_track_csv
+from recog_ros.data.interaction.projection import latlon_to_xy, xy_to_latlon
 from scenes import toy_map, toy_tracks
 
 HEADER = "track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width\n"

@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from recog_ros import cpu_kernels
-from recog_ros.checkpoint import load_checkpoint, save_checkpoint
-from recog_ros.errors import CheckpointError
-from recog_ros.evaluate import constant_velocity, displacement_metrics, evaluate, write_tables
-from recog_ros.interaction.tracks import Tracks
-from recog_ros.model import ModelConfig, ReCoG, ade_loss, build_graph_batch
-from recog_ros.samples import build_recording_samples, build_samples
+from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
+from recog_ros.common.errors import CheckpointError
+from recog_ros.learning.evaluate import constant_velocity, displacement_metrics, evaluate, write_tables
+from recog_ros.data.interaction.tracks import Tracks
+from recog_ros.model.graph import build_graph_batch
+from recog_ros.model.inference import InferenceModel
+from recog_ros.model.network import ade_loss, ModelConfig, ReCoG
+from recog_ros.learning.samples import build_recording_samples, build_samples
 from scenes import toy_tracks
 
 
@@ -96,7 +97,7 @@ def test_samples_pad_and_mask_short_neighbour_histories():
 def test_tiny_dataset_is_overfit(toy_root, tmp_path):
     samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
     samples.save(tmp_path / "cache")
-    from recog_ros.train import make_batch
+    from recog_ros.learning.train import make_batch
     torch.manual_seed(0)
     config = ModelConfig(variant="GH", th=10, tf=10)
     model = ReCoG(config)
@@ -163,8 +164,9 @@ def test_metrics_and_table_layout(toy_root, tmp_path):
 
 
 def test_inference_paths_equal_the_training_modules(rng):
-    """The inference-only code (compiled encoder and decoder loops, BatchNorm folded into the next layer)
-    gives the numbers of nn.GRU and nn.BatchNorm2d, with non-trivial running statistics."""
+    """The prepared inference model (compiled encoder and decoder loops, BatchNorm folded into the
+    next layer) gives the numbers of nn.GRU and nn.BatchNorm2d, with non-trivial running statistics."""
+    from recog_ros.model import gru_kernels
     config = ModelConfig(variant="GH", th=5, tf=12)
     model = ReCoG(config).eval()
     generator = torch.Generator().manual_seed(0)
@@ -177,32 +179,23 @@ def test_inference_paths_equal_the_training_modules(rng):
             bn.bias.copy_(torch.randn(size, generator=generator))
     graph = random_batch(config, rng)
     graph.patches = (torch.rand(graph.patches.shape, generator=generator) < 0.1).float()
+    prepared = InferenceModel(model)
+    assert prepared.gru_kernels == gru_kernels.AVAILABLE and prepared.folded_map
+    fast = prepared(graph)
     with torch.no_grad():
-        assert model._use_gru_kernels(graph.histories) == cpu_kernels.AVAILABLE
-        fast = model(graph)                                  # inference-only paths
-        reference = model.set_fast_inference(False)(graph)   # nn.GRU and nn.BatchNorm2d modules
-    with torch.enable_grad():
-        training = model.set_fast_inference(True)(graph).detach()  # autograd never takes the fast paths
+        reference = model(graph)                 # nn.GRU and nn.BatchNorm2d modules
     torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(training, reference, rtol=0, atol=0)
-    # the prepared inference weights follow in-place changes (optimizer steps, load_state_dict)
+    # weights changed later (in place, or a parameter replaced) are followed by a new preparation
     with torch.no_grad():
         model.decoder.weight_hh_l1.mul_(1.5)
         model.encoder.bias_hh_l0.add_(0.3)
         model.map_encoder.conv[5].running_var.mul_(2.0)
-        model.set_fast_inference(True)
-        changed = model(graph)
-        changed_reference = model.set_fast_inference(False)(graph)
-    assert not torch.allclose(changed, fast, rtol=1e-3, atol=1e-3)
-    torch.testing.assert_close(changed, changed_reference, rtol=1e-5, atol=1e-5)
-    # ... and a parameter replaced by a new one (a fresh tensor starts at version 0 again)
-    with torch.no_grad():
         conv = model.map_encoder.conv[3]
         conv.weight = torch.nn.Parameter(conv.weight * 3.0)
-        replaced = model.set_fast_inference(True)(graph)
-        replaced_reference = model.set_fast_inference(False)(graph)
-    assert (replaced - changed).abs().max() > 1e-3  # far beyond the 1e-5 the paths agree to
-    torch.testing.assert_close(replaced, replaced_reference, rtol=1e-5, atol=1e-5)
+        changed_reference = model(graph)
+    changed = InferenceModel(model)(graph)
+    assert (changed - fast).abs().max() > 1e-3  # far beyond the 1e-5 the paths agree to
+    torch.testing.assert_close(changed, changed_reference, rtol=1e-5, atol=1e-5)
 
 
 def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_path):
@@ -213,7 +206,7 @@ def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_pa
     samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.2, progress=False)
     samples.save(tmp_path / "cache")
     torchrun = Path(sys.executable).parent / "torchrun"
-    result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.cli", "train",
+    result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.tools.cli", "train",
                              "--data", str(tmp_path / "cache"), "--val", str(tmp_path / "cache"), "--epochs", "2",
                              "--batch-size", "8", "--out", str(tmp_path / "ddp.pt")],
                             capture_output=True, text=True, timeout=300)

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recog_ros.bag import read_bag
-from recog_ros.checkpoint import PACKAGED, load_checkpoint
-from recog_ros.demo import run_node_on_bag, summarise
-from recog_ros.predictor_core import paths_to_map
-from recog_ros.samples import SampleSet, build_recording_samples
-from recog_ros.train import predict
+from recog_ros.data.bag import read_bag
+from recog_ros.model.checkpoint import PACKAGED, load_checkpoint
+from recog_ros.tools.demo import run_node_on_bag, summarise
+from recog_ros.common.frames import local_to_map
+from recog_ros.learning.samples import SampleSet, build_recording_samples
+from recog_ros.learning.train import predict
 
 BAG = Path(__file__).parents[1] / "bags" / "sumo_roundabout_s100"
 pytestmark = pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")
@@ -68,13 +68,13 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     samples = SampleSet.from_arrays(offline, ["bag"], [read_bag(BAG)[1]]).subset(matched)
     local = predict(model, samples)
     pose = samples.pose
-    offline_map = paths_to_map(local.astype(np.float64), pose[:, :2], pose[:, 2])
-    truth_map = paths_to_map(samples.future.astype(np.float64), pose[:, :2], pose[:, 2])
+    offline_map = local_to_map(local.astype(np.float64), pose[:, :2], pose[:, 2])
+    truth_map = local_to_map(samples.future.astype(np.float64), pose[:, :2], pose[:, 2])
     online = np.array(online)
     online_ade = np.linalg.norm(online - truth_map, axis=-1).mean()
     offline_ade = np.linalg.norm(offline_map - truth_map, axis=-1).mean()
     assert online_ade == pytest.approx(offline_ade, rel=0.01)
     velocity = offline["target_hist"][matched][:, -1, 2:4]
     cv_local = velocity[:, None, :] * (np.arange(1, tf + 1) * 0.1)[None, :, None]
-    cv_ade = np.linalg.norm(paths_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map, axis=-1).mean()
+    cv_ade = np.linalg.norm(local_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map, axis=-1).mean()
     assert online_ade < cv_ade

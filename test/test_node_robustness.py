@@ -11,15 +11,15 @@ from rclpy.serialization import deserialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from msg_adapters import ObjectState, state_to_odometry
-from recog_ros.checkpoint import save_checkpoint
-from recog_ros.model import ModelConfig, ReCoG
+from recog_ros.model.checkpoint import save_checkpoint
+from recog_ros.model.network import ModelConfig, ReCoG
 
 S, STEP = 1_000_000_000, 100_000_000
 
 
 @pytest.fixture
 def node(tmp_path, monkeypatch):
-    from recog_ros.node import PredictorNode
+    from recog_ros.ros.node import PredictorNode
     checkpoint = tmp_path / "small.pt"
     save_checkpoint(checkpoint, ReCoG(ModelConfig(th=10, tf=10)), {})
     rclpy.init(args=["--ros-args", "-p", f"checkpoint:={checkpoint}", "-p", "min_history_steps:=5",
@@ -107,14 +107,14 @@ def test_invalid_parameter_is_refused(node):
     result = node.set_parameters([Parameter("fallback", value="teleport")])[0]
     assert not result.successful and "constant_velocity" in result.reason
     assert node.set_parameters([Parameter("neighbour_radius_m", value=30.0)])[0].successful
-    assert node.core.radius_m == 30.0
+    assert node.core.settings.neighbour_radius_m == 30.0
 
 
 @pytest.mark.parametrize("override", ["fallback:=teleport", "rate_hz:=500.0", "device:=tpu"])
 def test_bad_start_up_parameters_are_refused(override):
     from rclpy.exceptions import InvalidParameterValueException
 
-    from recog_ros.node import PredictorNode
+    from recog_ros.ros.node import PredictorNode
     rclpy.init(args=["--ros-args", "-p", override])
     try:
         with pytest.raises(InvalidParameterValueException):

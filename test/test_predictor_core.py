@@ -10,8 +10,10 @@ from hypothesis import strategies as st
 
 from msg_adapters import AdapterError, ObjectState, odometry_to_state, state_to_odometry
 from msg_adapters.markers import marker_array_to_states
-from recog_ros.model import ModelConfig, ReCoG
-from recog_ros.predictor_core import STEP_NS, HistoryBuffers, Predictor, _last_at_or_before
+from recog_ros.model.network import ModelConfig, ReCoG
+from recog_ros.common.frames import STEP_NS
+from recog_ros.predictor.core import Predictor
+from recog_ros.predictor.history import HistoryBuffers, last_at_or_before
 
 S = 1_000_000_000
 
@@ -64,7 +66,7 @@ def test_markers_estimate_velocity_from_history_and_isolate_bad_markers():
         m.pose.orientation.w = 1.0
         return m
     msg = MarkerArray(markers=[cube("car", 4, 12.0), cube("car", 5, math.nan), cube("car", 6, 1.0, "odom")])
-    states, errors = marker_array_to_states(msg, buffers)
+    states, errors = marker_array_to_states(msg, buffers.last_observation)
     assert [s.label for s in states] == ["car/4"] and states[0].vx == pytest.approx(4.0)
     assert len(errors) == 2 and "car/5" in str(errors[0]) and "odom" in str(errors[1])
 
@@ -115,9 +117,9 @@ def test_last_at_or_before_matches_comparing_every_stamp(rows, base, start, step
             stamps[r, capacity - len(row):] = base + np.sort(np.array(row, np.int64))
     times = base + start + np.arange(steps, dtype=np.int64) * spacing
     expected = (stamps[:, None, :] <= times[None, :, None]).sum(-1) - 1
-    np.testing.assert_array_equal(_last_at_or_before(stamps, times), expected)
-    assert _last_at_or_before(stamps[:0], times).shape == (0, steps)
-    assert _last_at_or_before(stamps, times[:0]).shape == (len(rows), 0)
+    np.testing.assert_array_equal(last_at_or_before(stamps, times), expected)
+    assert last_at_or_before(stamps[:0], times).shape == (0, steps)
+    assert last_at_or_before(stamps, times[:0]).shape == (len(rows), 0)
 
 
 def feed_straight_road(predictor, vehicles=4, steps=40, start=0):
@@ -142,7 +144,7 @@ def test_sharded_forward_gives_the_single_forward_paths():
         sharded.close()
     assert one.labels == three.labels and len(one.labels) == 30 and not three.fallback.any()
     np.testing.assert_allclose(three.paths, one.paths, rtol=1e-5, atol=1e-5)
-    assert sharded.inference_threads == 1  # closed: later ticks run on the calling thread
+    assert sharded.forward.threads == 1  # closed: later ticks run on the calling thread
     np.testing.assert_allclose(sharded.tick().paths, one.paths, rtol=1e-5, atol=1e-5)
 
 
@@ -163,7 +165,8 @@ def test_tick_predicts_every_present_target_in_one_pass():
     for i, label in enumerate(result.labels):
         v = int(label.split("/")[1])
         np.testing.assert_allclose(result.paths[i, 0], (10.0 * 2.7 + 8.0 * v, 3.5 * (v % 2)))
-    predictor.max_targets, predictor.fallback = 2, "none"
+    predictor.update("max_targets", 2)
+    predictor.update("fallback", "none")
     assert len(predictor.tick().labels) == 2
 
 
@@ -172,12 +175,12 @@ def test_realized_accuracy_is_measured_once_the_future_arrives():
     predictor = Predictor(ReCoG(config), None, min_history_steps=5)
     feed_straight_road(predictor, steps=10)
     predictor.tick()
-    assert predictor.cv_accuracy.summary()[2] == 0
+    assert predictor.score.constant_velocity.summary()[2] == 0
     feed_straight_road(predictor, steps=10, start=10)
     predictor.tick()
-    ade, fde, n = predictor.cv_accuracy.summary()
+    ade, fde, n = predictor.score.constant_velocity.summary()
     assert n == 4 and ade == pytest.approx(0.0, abs=1e-9)  # constant velocity is exact on this road
-    assert predictor.accuracy.summary()[2] == 4
+    assert predictor.score.model.summary()[2] == 4
 
 
 @pytest.mark.parametrize("targets", [0, 1, 3])
@@ -199,7 +202,7 @@ def test_cdr_encoded_predictions_deserialize_to_the_message(targets, rng):
 
 def test_allocator_tuning_applies_on_glibc():
     import platform
-    from recog_ros.runtime import MMAP_THRESHOLD, tune_allocator
+    from recog_ros.ros.process import MMAP_THRESHOLD, tune_allocator
     line = tune_allocator()
     if platform.libc_ver()[0] == "glibc":
         assert line.startswith("allocator: glibc mmap threshold") and f"{MMAP_THRESHOLD >> 20} MiB" in line
@@ -209,8 +212,8 @@ def test_allocator_tuning_applies_on_glibc():
 
 def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
     import torch
-    from recog_ros import runtime
-    from recog_ros.runtime import AUTO_INFERENCE_THREADS_MAX, configure_inference_threads
+    from recog_ros.predictor import runtime
+    from recog_ros.predictor.runtime import AUTO_INFERENCE_THREADS_MAX, configure_inference_threads
     before = torch.get_num_threads()
     try:
         assert configure_inference_threads(1) == (1, f"inference: 1 thread(s), one shard of the targets each, "

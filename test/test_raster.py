@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recog_ros.interaction.lanelet_map import LaneletMap, MapWay
-from recog_ros.raster import PATCH_PX, RESOLUTION_M, MapRaster
+from recog_ros.data.interaction.lanelet_map import LaneletMap, MapWay
+from recog_ros.data.raster import PATCH_PX, RESOLUTION_M, MapRaster
 from scenes import toy_map
 
 

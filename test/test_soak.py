@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from recog_ros.bag import read_bag
-from recog_ros.model import ModelConfig, ReCoG
-from recog_ros.predictor_core import Predictor
+from recog_ros.data.bag import read_bag
+from recog_ros.model.network import ModelConfig, ReCoG
+from recog_ros.predictor.core import Predictor
 
 BAG = Path(__file__).parents[1] / "bags" / "sumo_intersection_s100"
 
@@ -38,7 +38,7 @@ def test_looped_bag_shows_no_growth():
             tick_ms.append(result.timings_ms.get("total_ms", 0.0))
             held.append(result.tracks_held)
         loops.append({"rss": rss_mb(), "tick_p50": float(np.median(tick_ms)), "held": max(held),
-                      "pending": len(predictor.pending), "slots": predictor.buffers.stamps.shape[0],
+                      "pending": len(predictor.score.pending), "slots": predictor.buffers.stamps.shape[0],
                       "seconds": time.perf_counter() - started})
     first, last = loops[1], loops[-1]  # loop 0 warms caches and allocators
     assert last["rss"] - first["rss"] < 20.0, loops

@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recog_ros.bag import read_bag, write_scene_bag
-from recog_ros.interaction import InteractionRoot, read_lanelet_map
-from recog_ros.raster import MapRaster
-from recog_ros.synth import FAMILIES, generate_scene, scenario_name
-from recog_ros.synth.checks import interaction_report, physics_report, share_outside_lanes
+from recog_ros.data.bag import read_bag, write_scene_bag
+from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
+from recog_ros.data.raster import MapRaster
+from recog_ros.data.synth import FAMILIES, generate_scene, scenario_name
+from recog_ros.data.synth.checks import interaction_report, physics_report, share_outside_lanes
 
 
 @pytest.fixture(scope="module")

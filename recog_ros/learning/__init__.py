@@ -1,0 +1,1 @@
+"""Learning: training samples from recordings (``samples``), ``train`` and ``evaluate``."""

@@ -1,0 +1,132 @@
+"""``recog train``: the paper's schedule (Adam 1e-3 halved after epochs 1, 2, 4, 6; ADE loss).
+
+One process on CPU by default; under ``torchrun`` it runs DistributedDataParallel (gloo on CPU,
+nccl on CUDA), each rank on its share of the samples, rank 0 writing the best-on-val checkpoint.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..common.errors import RecogError
+from ..model.checkpoint import save_checkpoint
+from ..model.graph import build_graph_batch
+from ..model.inference import InferenceModel
+from ..model.network import ModelConfig, ReCoG, ade_loss
+from .samples import SampleSet, is_validation_recording
+
+MILESTONES = (1, 2, 4, 6)
+
+
+def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, device="cpu"):
+    """(graph batch, future tensor) of the chosen samples."""
+    hist, _, counts = samples.neighbours_of(index)
+    patches = samples.map_crops(index) if config.variant == "GH" else None
+    graph = build_graph_batch(config, samples.target_hist[index], hist, counts, patches, device)
+    return graph, torch.from_numpy(samples.future[index]).to(device)
+
+
+def predict(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu") -> np.ndarray:
+    """(N, Tf, 2) predictions in each sample's local frame."""
+    runner = InferenceModel(model)
+    out = []
+    for start in range(0, len(samples), batch_size):
+        index = np.arange(start, min(start + batch_size, len(samples)))
+        graph, _ = make_batch(samples, index, model.config, device)
+        out.append(runner(graph).cpu().numpy())
+    return np.concatenate(out) if out else np.zeros((0, samples.tf, 2), np.float32)
+
+
+def split_train_val(samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
+    """Whole scenarios (recordings) held out deterministically when no --val is given."""
+    held = np.array([is_validation_recording(name) for name in samples.scenarios])
+    if held.all() or not held.any():
+        held = np.zeros(len(samples.scenarios), bool)
+        held[-1] = len(samples.scenarios) > 1
+    is_val = held[samples.scenario_index]
+    if not is_val.any():
+        raise RecogError("cannot hold out validation data from a single recording: pass --val DIR")
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    return rank, world
+
+
+def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_size: int = 64,
+          val: Path | None = None, seed: int = 0, device: str = "cpu", progress: bool = True,
+          max_samples: int | None = None) -> dict:
+    from tqdm import tqdm
+
+    rank, world = _distributed()
+    if world > 1:
+        import torch.distributed as dist
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+        if device == "cuda":
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RecogError("--device cuda given but no CUDA device is available")
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    samples = SampleSet.load(data)
+    if samples.th < config.th or samples.tf != config.tf:
+        raise RecogError(f"{data}: samples have Th={samples.th}, Tf={samples.tf}; the model needs "
+                         f"Th<={samples.th} and Tf={config.tf}")
+    if val is not None:
+        val_samples = SampleSet.load(val)
+        train_index = np.arange(len(samples))
+    else:
+        train_index, val_index = split_train_val(samples)
+        val_samples = samples.subset(val_index)
+    if max_samples:
+        train_index = rng.permutation(train_index)[:max_samples]
+    model = ReCoG(config).to(device)
+    wrapped = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+        wrapped = DistributedDataParallel(model, device_ids=None if device == "cpu" else [torch.cuda.current_device()])
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(MILESTONES), gamma=0.5)
+    history, best, started = [], float("inf"), time.time()
+    for epoch in range(1, epochs + 1):
+        model.train()
+        order = rng.permutation(train_index)[rank::world]
+        # every rank runs the same number of steps (DDP needs matching collectives)
+        steps = len(train_index) // world // batch_size or 1
+        running, bar = 0.0, tqdm(range(steps), desc=f"epoch {epoch}/{epochs}", disable=not progress or rank)
+        for step in bar:
+            index = order[step * batch_size:(step + 1) * batch_size]
+            if index.size == 0:
+                index = order[:batch_size]
+            graph, future = make_batch(samples, index, config, device)
+            loss = ade_loss(wrapped(graph), future)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            running = loss.item() if step == 0 else 0.98 * running + 0.02 * loss.item()
+            bar.set_postfix(loss=f"{running:.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
+        schedule.step()
+        val_prediction = predict(model, val_samples, device=device)
+        val_ade = float(np.linalg.norm(val_prediction - val_samples.future, axis=-1).mean())
+        history.append({"epoch": epoch, "train_ade": running, "val_ade": val_ade,
+                        "seconds": round(time.time() - started, 1)})
+        if rank == 0:
+            print(json.dumps(history[-1]), flush=True)
+            if val_ade < best:
+                best = val_ade
+                summary = {"train_data": str(data), "val_data": str(val or data),
+                           "train_samples": int(len(train_index)), "val_samples": len(val_samples),
+                           "scenarios": samples.scenarios, "stride_s": samples.meta.get("stride_s"),
+                           "epochs": epochs, "batch_size": batch_size, "seed": seed, "world_size": world}
+                save_checkpoint(out, model, summary, {"best_val_ade": best, "history": history})
+    if world > 1:
+        import torch.distributed as dist
+        dist.destroy_process_group()
+    return {"best_val_ade": best, "history": history, "seconds": round(time.time() - started, 1)}

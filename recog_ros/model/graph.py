@@ -1,0 +1,74 @@
+"""
+The batched heterogeneous graph of ReCoG, built with array arithmetic.
+
+Graph of one sample, nodes in the order [target v1, neighbours..., map node]; edges
+E = {v1 -> v_j, j = 1..N-1} U {v_j -> v1, j = 1..N} (DESIGN.md section 2). All graphs of a batch
+form one PyG ``Batch`` and go through one forward pass; no per-graph Python objects are made.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch_geometric.data import Batch
+
+from .network import INPUT_DIMS, ModelConfig
+
+
+def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hist: np.ndarray,
+                      neighbour_counts: np.ndarray, patches: np.ndarray | None,
+                      device: str | torch.device = "cpu") -> Batch:
+    """
+    One PyG Batch of B graphs.
+
+    target_hist (B, Th, 5), neighbour_hist (sum(counts), Th, 5) grouped by sample in order,
+    patches (B, PATCH_PX, PATCH_PX) for GH.
+    """
+    dims = INPUT_DIMS[config.inputs]
+    b = target_hist.shape[0]
+    counts = np.asarray(neighbour_counts, np.int64) if config.variant != "R" else np.zeros(b, np.int64)
+    has_map = config.variant == "GH"
+    vehicles_per_graph = 1 + counts
+    nodes_per_graph = vehicles_per_graph + int(has_map)
+    node_start = np.concatenate([[0], np.cumsum(nodes_per_graph)[:-1]])
+    vehicle_start = np.concatenate([[0], np.cumsum(vehicles_per_graph)[:-1]])
+    # vehicle rows: [target_0, nbrs_0..., target_1, nbrs_1...]
+    histories = np.zeros((int(vehicles_per_graph.sum()), config.th, dims), np.float32)
+    histories[vehicle_start] = target_hist[:, -config.th:, :dims]
+    if counts.sum():
+        nbr_rows = np.repeat(vehicle_start + 1 - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        histories[nbr_rows] = neighbour_hist[:, -config.th:, :dims]
+    batch = Batch()
+    batch.histories = torch.from_numpy(histories).to(device)
+    batch.target_vehicle = torch.from_numpy(vehicle_start).to(device)
+    batch.num_graphs_ = b
+    if config.variant == "R":
+        return batch
+    graph_of_vehicle = np.repeat(np.arange(b), vehicles_per_graph)
+    rank_in_graph = np.arange(histories.shape[0]) - vehicle_start[graph_of_vehicle]
+    vehicle_node = node_start[graph_of_vehicle] + rank_in_graph
+    total_nodes = int(nodes_per_graph.sum())
+    x = np.zeros((total_nodes, config.feature + 2), np.float32)
+    x[vehicle_node, -1] = 1.0                       # vehicle one-hot [0, 1]
+    map_node = node_start + vehicles_per_graph      # last node of each graph
+    if has_map:
+        x[map_node, -2] = 1.0                       # map one-hot [1, 0]
+    target_node = node_start
+    # edges: target -> every vehicle (self included), every node (map included) -> target
+    target_of_vehicle = target_node[graph_of_vehicle]
+    out_src, out_dst = target_of_vehicle, vehicle_node
+    others = vehicle_node[rank_in_graph > 0]
+    in_src = [others]
+    in_dst = [target_of_vehicle[rank_in_graph > 0]]
+    if has_map:
+        in_src.append(map_node)
+        in_dst.append(target_node)
+    edge_index = np.stack([np.concatenate([out_src, *in_src]), np.concatenate([out_dst, *in_dst])])
+    batch.x_template = torch.from_numpy(x).to(device)
+    batch.edge_index = torch.from_numpy(edge_index.astype(np.int64)).to(device)
+    batch.vehicle_node = torch.from_numpy(vehicle_node).to(device)
+    batch.target_node = torch.from_numpy(target_node).to(device)
+    batch.batch = torch.from_numpy(np.repeat(np.arange(b), nodes_per_graph)).to(device)
+    if has_map:
+        batch.map_node = torch.from_numpy(map_node).to(device)
+        batch.patches = torch.from_numpy(np.ascontiguousarray(patches, np.float32)).to(device)
+    return batch

@@ -1,0 +1,176 @@
+"""
+A loaded ReCoG prepared once for inference: the same stages, faster kernels where they apply.
+
+Training and evaluation code calls the network (``ReCoG.forward``); the node, ``recog eval`` and
+the bench call :class:`InferenceModel`, which runs the network's own stages and swaps three of
+them on the CPU:
+
+- the history encoder's and the decoder's GRU step loops run compiled (``gru_kernels``); the
+  decoder's input is the same at every step, so layer 1's input product is computed once;
+- each eval-mode BatchNorm of the map encoder is folded into the next layer's weights.
+
+The weight layouts these need (transposed, bias-folded, BatchNorm-folded) are built once, when
+the model is prepared, not on every call: prepare again after changing weights (the node and
+``recog eval`` load a checkpoint and never change it).
+On CUDA, with LSTM models, or without Numba the network's own modules run.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+from torch_geometric.data import Batch
+
+from . import gru_kernels
+from .network import LEAKY_SLOPE, MapEncoder, ReCoG
+
+
+def fold_hidden_bias(b_ih: torch.Tensor, b_hh: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """
+    Return nn.GRU's biases as gru_kernels takes them.
+
+    (b_ih + b_hh[r, z], 3H) for the input side and b_hh[n] (H), which stays inside
+    r * (W_hn h + b_hn).
+    """
+    hidden = b_hh.shape[0] // 3
+    return b_ih + F.pad(b_hh[:2 * hidden], (0, hidden)), b_hh[2 * hidden:]
+
+
+def fold_batch_norm(encoder: MapEncoder):
+    """
+    Fold each eval-mode BatchNorm of the map encoder into the layer after it.
+
+    BN(y) = a y + c per channel, so W (a y + c) + b = (W a) y + (W c + b); the convolutions have
+    no padding, so this is exact up to rounding. Returns (weight, bias, stride) of the three
+    convolutions and (weight, bias) of the first linear layer.
+    """
+    conv = encoder.conv
+    a, c = None, None
+    convs = []
+    for k in range(0, 9, 3):
+        layer, bn = conv[k], conv[k + 2]
+        weight, bias = layer.weight, layer.bias
+        if a is not None:
+            bias = bias + (weight * c[None, :, None, None]).sum((1, 2, 3))
+            weight = weight * a[None, :, None, None]
+        convs.append((weight, bias, layer.stride))
+        a = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        c = bn.bias - bn.running_mean * a
+    fc = encoder.fc[1]
+    area = fc.in_features // conv[6].out_channels  # the last map's pixels; Flatten is channel-major
+    a, c = a.repeat_interleave(area), c.repeat_interleave(area)
+    return convs, (fc.weight * a, fc.bias + fc.weight @ c)
+
+
+def _kernel_array(tensor: torch.Tensor) -> np.ndarray:
+    return gru_kernels.as_kernel_array(tensor.detach().numpy())
+
+
+class InferenceModel:
+    """``model`` in eval mode with its inference weight layouts built once (see the module)."""
+
+    def __init__(self, model: ReCoG):
+        self.model = model.eval()
+        self.config = model.config
+        device = next(model.parameters()).device
+        on_cpu = device.type == "cpu"
+        self.gru_kernels = on_cpu and self.config.rnn == "gru" and gru_kernels.AVAILABLE
+        self.folded_map = on_cpu and self.config.variant == "GH"
+        with torch.no_grad():
+            if self.gru_kernels:
+                self._encoder = self._encoder_weights()
+                self._decoder = self._decoder_weights()
+            if self.folded_map:
+                self._map = fold_batch_norm(model.map_encoder)
+
+    def describe(self) -> str:
+        """One line for logs: which paths this model takes."""
+        parts = [gru_kernels.describe() if self.gru_kernels else "GRU loops: torch's nn modules",
+                 "map encoder: BatchNorm folded" if self.folded_map else "map encoder: torch's nn modules"]
+        return "; ".join(parts)
+
+    def __call__(self, graph: Batch) -> torch.Tensor:
+        """(B, Tf, 2) paths in each target's frame, the numbers of ``ReCoG.forward``."""
+        model = self.model
+        with torch.inference_mode():
+            features = (self._encode_histories(graph.histories) if self.gru_kernels
+                        else model.encode_histories(graph.histories))
+            map_features = None
+            if self.config.variant == "GH":
+                map_features = (self._encode_map(graph.patches) if self.folded_map
+                                else model.map_encoder(graph.patches))
+            decoder_input = model.interact(graph, features, map_features)
+            if self.gru_kernels:
+                return self._decode(decoder_input)
+            return model.decode(decoder_input)
+
+    # ------------------------------------------------------------------ history encoder
+    def _encoder_weights(self) -> dict:
+        e = self.model.encoder
+        bias, b_hn = fold_hidden_bias(e.bias_ih_l0, e.bias_hh_l0)
+        return {"bias": bias.clone(), "w_ih": e.weight_ih_l0.detach().t().clone(),
+                "w_hh": _kernel_array(e.weight_hh_l0.t()), "b_hn": _kernel_array(b_hn)}
+
+    def _encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
+        """
+        Run the 1-layer GRU encoder with compiled steps.
+
+        Every step's input projection is one matrix product over (Th V) rows; the Th-step loop
+        runs compiled and keeps only the last state (nn.GRU also stores every step's output).
+        """
+        v, th, _ = histories.shape
+        w = self._encoder
+        embedded = self.model.embed_inputs(histories.transpose(0, 1).reshape(th * v, -1))
+        steps = torch.addmm(w["bias"], embedded, w["w_ih"]).view(th, v, -1)
+        last = gru_kernels.gru_last_state(steps.numpy(), w["w_hh"], w["b_hn"])
+        return self.model.history_features(torch.from_numpy(last))
+
+    # ------------------------------------------------------------------ map encoder
+    def _encode_map(self, patches: torch.Tensor) -> torch.Tensor:
+        convs, (fc_weight, fc_bias) = self._map
+        x = patches.unsqueeze(1)
+        for weight, bias, stride in convs:
+            x = F.leaky_relu_(F.conv2d(x, weight, bias, stride), LEAKY_SLOPE)
+        x = F.leaky_relu_(F.linear(x.flatten(1), fc_weight, fc_bias), LEAKY_SLOPE)
+        fc = self.model.map_encoder.fc
+        return fc[4](fc[3](x))
+
+    # ------------------------------------------------------------------ decoder
+    def _decoder_weights(self) -> dict:
+        d = self.model.decoder
+        bias0, b_hn0 = fold_hidden_bias(d.bias_ih_l0, d.bias_hh_l0)
+        bias1, b_hn1 = fold_hidden_bias(d.bias_ih_l1, d.bias_hh_l1)
+        return {"bias0": bias0.clone(), "w_ih0": d.weight_ih_l0.detach().t().clone(),
+                "b_hn0": _kernel_array(b_hn0), "b_hn1": _kernel_array(b_hn1),
+                "bias1": _kernel_array(bias1), "w_hh1": _kernel_array(d.weight_hh_l1.t()),
+                "w_shared": _kernel_array(torch.cat([d.weight_hh_l0, d.weight_ih_l1]).t())}
+
+    def _decode(self, x: torch.Tensor) -> torch.Tensor:
+        """
+        Run the 2-layer GRU decoder with compiled steps.
+
+        Its input is the same at every step, so layer 1's input projection is computed once;
+        layer 1's recurrent product and layer 2's input product (both of layer 1's new state)
+        are one matrix product.
+        """
+        w = self._decoder
+        gi0 = torch.addmm(w["bias0"], x, w["w_ih0"])
+        states = gru_kernels.gru2_constant_input(gi0.numpy(), w["w_shared"], w["bias1"], w["w_hh1"],
+                                                 w["b_hn0"], w["b_hn1"], self.config.tf)
+        return self.model.positions(torch.from_numpy(states).transpose(0, 1))
+
+
+class ReferenceModel:
+    """The network's own modules under ``inference_mode``: what :class:`InferenceModel` is checked
+    and timed against (``recog bench --compare-reference``)."""
+
+    def __init__(self, model: ReCoG):
+        self.model = model.eval()
+        self.config = model.config
+
+    def describe(self) -> str:
+        return "reference: torch's nn modules"
+
+    def __call__(self, graph: Batch) -> torch.Tensor:
+        with torch.inference_mode():
+            return self.model(graph)

@@ -1,0 +1,154 @@
+"""
+ReCoG (Mo, Xing, Lv): RNN + CNN encoders, a two-layer GNN over a heterogeneous graph, RNN decoder.
+
+Variants (the paper's ablation): ``R`` (target RNN only), ``GR`` (vehicle-only graph), ``GH``
+(vehicles + one map node = ReCoG). Encoders are swappable: RNN ``gru``/``lstm``, GNN ``gat``/``gcn``,
+inputs ``d2`` (x, y), ``d4`` (+ vx, vy), ``d5`` (+ psi).
+
+The network is written as its four stages (history encoder, map encoder, interaction, decoder) so
+that ``model.inference`` can run the same stages on other kernels without a second copy of the
+graph part; ``forward`` is the composition and nothing else. Graphs come from ``model.graph``.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+from torch_geometric.data import Batch
+
+INPUT_DIMS = {"d2": 2, "d4": 4, "d5": 5}
+# fixed unit scales: inputs enter in tens of metres (and m/s), outputs leave in metres; this keeps
+# the linear layers near unit gain so Adam at 1e-3 converges within the paper's 10 epochs
+INPUT_SCALE = 0.1
+OUTPUT_SCALE = 10.0
+VARIANTS = ("R", "GR", "GH")
+LEAKY_SLOPE = 0.1  # the paper's only activation: LeakyReLU(0.1)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    variant: str = "GH"
+    rnn: str = "gru"
+    gnn: str = "gat"
+    inputs: str = "d4"
+    th: int = 30
+    tf: int = 50
+    embed: int = 64
+    enc_hidden: int = 64
+    dec_hidden: int = 128
+    feature: int = 64
+    gat_heads: int = 1
+
+    def __post_init__(self):
+        checks = {"variant": (self.variant, VARIANTS), "rnn": (self.rnn, ("gru", "lstm")),
+                  "gnn": (self.gnn, ("gat", "gcn")), "inputs": (self.inputs, tuple(INPUT_DIMS))}
+        for name, (value, allowed) in checks.items():
+            if value not in allowed:
+                raise ValueError(f"model config: {name} must be one of {allowed}, got {value!r}")
+        if self.th < 1 or self.tf < 1:
+            raise ValueError(f"model config: th and tf must be positive, got th={self.th} tf={self.tf}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _rnn(kind: str, size_in: int, hidden: int, layers: int) -> nn.Module:
+    cls = nn.GRU if kind == "gru" else nn.LSTM
+    return cls(size_in, hidden, num_layers=layers, batch_first=True)
+
+
+def _act() -> nn.Module:
+    return nn.LeakyReLU(LEAKY_SLOPE)
+
+
+class MapEncoder(nn.Module):
+    """[Conv(8,k16,s4), LeakyReLU, BN], [Conv(16,k8,s4), ...], [Conv(32,k4,s2), ...], FC, FC."""
+
+    def __init__(self, feature: int):
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(1, 8, 16, 4), _act(), nn.BatchNorm2d(8),
+            nn.Conv2d(8, 16, 8, 4), _act(), nn.BatchNorm2d(16),
+            nn.Conv2d(16, 32, 4, 2), _act(), nn.BatchNorm2d(32))
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(32 * 3 * 3, 128), _act(),
+                                nn.Linear(128, feature), _act())
+
+    def forward(self, patches: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.conv(patches.unsqueeze(1)))
+
+
+class ReCoG(nn.Module):
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.embed = nn.Linear(INPUT_DIMS[c.inputs], c.embed)
+        self.encoder = _rnn(c.rnn, c.embed, c.enc_hidden, 1)
+        self.fc1 = nn.Linear(c.enc_hidden, c.feature)
+        if c.variant == "GH":
+            self.map_encoder = MapEncoder(c.feature)
+        if c.variant in ("GR", "GH"):
+            from torch_geometric.nn import GATConv, GCNConv
+            node_in = c.feature + 2  # + one-hot type: vehicle [0, 1], map [1, 0]
+            if c.gnn == "gat":
+                self.gnn1 = GATConv(node_in, c.feature, heads=c.gat_heads, concat=False, add_self_loops=False)
+                self.gnn2 = GATConv(c.feature, c.feature, heads=c.gat_heads, concat=False, add_self_loops=False)
+            else:
+                self.gnn1 = GCNConv(node_in, c.feature, add_self_loops=False)
+                self.gnn2 = GCNConv(c.feature, c.feature, add_self_loops=False)
+            self.fc3 = nn.Linear(c.feature, c.feature)
+            decoder_in = 2 * c.feature
+        else:
+            decoder_in = c.feature
+        self.decoder = _rnn(c.rnn, decoder_in, c.dec_hidden, 2)
+        self.fc4 = nn.Linear(c.dec_hidden, 2)
+        self.act = _act()
+
+    def embed_inputs(self, states: torch.Tensor) -> torch.Tensor:
+        """Emb: (..., F) vehicle states -> (..., embed)."""
+        return self.act(self.embed(states * INPUT_SCALE))
+
+    def history_features(self, last_state: torch.Tensor) -> torch.Tensor:
+        """FC1 on RNN_enc's last state: (V, enc_hidden) -> (V, feature)."""
+        return self.act(self.fc1(last_state))
+
+    def encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
+        """(V, Th, F) -> (V, feature): Emb -> RNN_enc -> FC1."""
+        _, state = self.encoder(self.embed_inputs(histories))
+        last = state[0] if isinstance(state, tuple) else state
+        return self.history_features(last[-1])
+
+    def interact(self, graph: Batch, vehicle_features: torch.Tensor,
+                 map_features: torch.Tensor | None) -> torch.Tensor:
+        """The graph part: (B, decoder input) per target, [g || r1] (R: r1 alone)."""
+        target_features = vehicle_features[graph.target_vehicle]
+        if self.config.variant == "R":
+            return target_features
+        x = graph.x_template.clone()
+        x[graph.vehicle_node, :-2] = vehicle_features
+        if map_features is not None:
+            x[graph.map_node, :-2] = map_features
+        h = self.act(self.gnn1(x, graph.edge_index))
+        h = self.act(self.gnn2(h, graph.edge_index))
+        g = self.act(self.fc3(h[graph.target_node]))
+        return torch.cat([g, target_features], dim=1)
+
+    def positions(self, decoder_states: torch.Tensor) -> torch.Tensor:
+        """FC4: (B, Tf, dec_hidden) decoder states -> (B, Tf, 2) positions in metres."""
+        return self.fc4(decoder_states) * OUTPUT_SCALE
+
+    def decode(self, decoder_input: torch.Tensor) -> torch.Tensor:
+        """RNN_dec on the same input at every step, then FC4: (B, D) -> (B, Tf, 2)."""
+        states, _ = self.decoder(decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1))
+        return self.positions(states)
+
+    def forward(self, graph: Batch) -> torch.Tensor:
+        """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
+        map_features = self.map_encoder(graph.patches) if self.config.variant == "GH" else None
+        return self.decode(self.interact(graph, self.encode_histories(graph.histories), map_features))
+
+
+def ade_loss(prediction: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
+    """Mean over samples and steps of the Euclidean displacement (the paper's ADE)."""
+    return torch.linalg.vector_norm(prediction - future, dim=-1).mean()

@@ -1,0 +1,56 @@
+"""
+One tick's model targets through the model: one batched forward pass per shard of the targets.
+
+Each target's graph holds its own neighbours and map node, so contiguous shards of the targets
+are independent; on a multi-core CPU each shard runs in its own thread (``inference_threads``),
+shard 0 on the calling thread. CUDA runs one forward pass.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import torch
+
+from ..model.graph import build_graph_batch
+from ..model.inference import InferenceModel, ReferenceModel
+
+MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than they save
+
+
+class ShardedForward:
+    """(B, Tf, 2) model paths in each target's frame, the targets cut into per-thread shards."""
+
+    def __init__(self, runner: InferenceModel | ReferenceModel, device: str = "cpu", threads: int = 1):
+        self.runner = runner
+        self.config = runner.config
+        self.device = device
+        self.threads = max(1, int(threads)) if torch.device(device).type == "cpu" else 1
+        self._pool = (ThreadPoolExecutor(self.threads - 1, thread_name_prefix="recog_forward")
+                      if self.threads > 1 else None)
+
+    def close(self) -> None:
+        """Stop the inference threads."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+            self.threads = 1
+
+    def __call__(self, target_hist: np.ndarray, neighbour_hist: np.ndarray, counts: np.ndarray,
+                 patches: np.ndarray | None) -> np.ndarray:
+        b = len(counts)
+        shards = max(1, min(self.threads, b // MIN_TARGETS_PER_SHARD))
+        bounds = np.linspace(0, b, shards + 1).round().astype(np.int64)
+        rows = np.concatenate([[0], np.cumsum(counts)])[bounds]   # neighbour rows are grouped by target
+
+        def forward(k: int) -> np.ndarray:
+            lo, hi = bounds[k], bounds[k + 1]
+            graph = build_graph_batch(self.config, target_hist[lo:hi], neighbour_hist[rows[k]:rows[k + 1]],
+                                      counts[lo:hi], None if patches is None else patches[lo:hi], self.device)
+            return self.runner(graph).cpu().numpy()
+
+        if shards == 1:
+            return forward(0)
+        others = [self._pool.submit(forward, k) for k in range(1, shards)]
+        first = forward(0)
+        return np.concatenate([first] + [future.result() for future in others])

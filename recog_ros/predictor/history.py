@@ -1,0 +1,180 @@
+"""
+History of every tracked object, keyed by id and timed by message stamps (never the wall clock).
+
+All objects live in two preallocated ring-buffer arrays, so bringing every object onto the
+model's 0.1 s grid is a handful of array operations, not a loop over objects.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..common.frames import STATE_DIM, STEP_NS
+
+JUMP_BACK_NS = 1_000_000_000  # a stamp this far behind the newest one means the source restarted
+
+
+class HistoryBuffers:
+    """Fixed-size ring buffers of stamped states (x, y, vx, vy, yaw), one slot per object."""
+
+    def __init__(self, capacity: int = 80, timeout_s: float = 1.0, max_objects: int = 4096):
+        self.capacity = capacity
+        self.timeout_ns = int(timeout_s * 1e9)
+        self.max_objects = max_objects
+        self.stamps = np.zeros((0, capacity), np.int64)
+        self.states = np.zeros((0, capacity, STATE_DIM), np.float64)
+        self.count = np.zeros(0, np.int64)   # valid entries per slot
+        self.head = np.zeros(0, np.int64)    # next write position per slot
+        self.labels: list[str | None] = []
+        self.agent: list[str] = []
+        self.slot_of: dict[str, int] = {}
+        self.free: list[int] = []
+        self.newest_ns: int | None = None
+
+    def __len__(self) -> int:
+        return len(self.slot_of)
+
+    def clear(self) -> None:
+        self.__init__(self.capacity, self.timeout_ns / 1e9, self.max_objects)
+
+    def _slot(self, label: str, agent: str) -> int:
+        slot = self.slot_of.get(label)
+        if slot is not None:
+            return slot
+        if len(self.slot_of) >= self.max_objects:
+            raise OverflowError(f"history full ({self.max_objects} objects): {label!r} not tracked")
+        if self.free:
+            slot = self.free.pop()
+            self.labels[slot], self.agent[slot] = label, agent
+        else:
+            slot = len(self.labels)
+            grow = max(16, slot)
+            if slot >= self.stamps.shape[0]:
+                self.stamps = np.concatenate([self.stamps, np.zeros((grow, self.capacity), np.int64)])
+                self.states = np.concatenate([self.states, np.zeros((grow, self.capacity, STATE_DIM))])
+                self.count = np.concatenate([self.count, np.zeros(grow, np.int64)])
+                self.head = np.concatenate([self.head, np.zeros(grow, np.int64)])
+            self.labels.append(label)
+            self.agent.append(agent)
+        self.count[slot] = self.head[slot] = 0
+        self.slot_of[label] = slot
+        return slot
+
+    def add(self, label: str, agent: str, stamp_ns: int, state) -> str:
+        """Store one observation. Returns 'ok', 'duplicate' (same stamp: replaced),
+        'out_of_order' (older than the object's newest: dropped) or 'reset' (stamps jumped back:
+        every buffer was cleared before storing)."""
+        result = "ok"
+        if self.newest_ns is not None and stamp_ns < self.newest_ns - JUMP_BACK_NS:
+            self.clear()
+            result = "reset"
+        slot = self._slot(label, agent)
+        n = self.count[slot]
+        if n:
+            last = (self.head[slot] - 1) % self.capacity
+            last_stamp = self.stamps[slot, last]
+            if stamp_ns == last_stamp:
+                self.states[slot, last] = state
+                return "duplicate"
+            if stamp_ns < last_stamp:
+                return "out_of_order"
+        position = self.head[slot]
+        self.stamps[slot, position] = stamp_ns
+        self.states[slot, position] = state
+        self.head[slot] = (position + 1) % self.capacity
+        self.count[slot] = min(n + 1, self.capacity)
+        self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
+        return result
+
+    def last_observation(self, label: str) -> tuple[int, np.ndarray] | None:
+        """(stamp ns, state) of the object's newest observation, or None if it is not held."""
+        slot = self.slot_of.get(label)
+        if slot is None or not self.count[slot]:
+            return None
+        last = (self.head[slot] - 1) % self.capacity
+        return int(self.stamps[slot, last]), self.states[slot, last].copy()
+
+    def last_stamps(self, slots) -> np.ndarray:
+        """Stamp of the newest observation of each chosen slot."""
+        return self.stamps[slots, (self.head[slots] - 1) % self.capacity]
+
+    def prune(self, now_ns: int) -> list[str]:
+        """Forget objects not observed for ``timeout_s`` of message time; returns their labels."""
+        slots = self.active()
+        stale = slots[now_ns - self.last_stamps(slots) > self.timeout_ns]
+        gone = [self.labels[slot] for slot in stale]
+        for label, slot in zip(gone, stale.tolist()):
+            del self.slot_of[label]
+            self.labels[slot] = None
+            self.free.append(slot)
+        return gone
+
+    def active(self) -> np.ndarray:
+        return np.fromiter(self.slot_of.values(), np.int64, len(self.slot_of))
+
+    def ordered(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stamps and states of the chosen slots oldest-first, right-aligned, with a validity mask."""
+        k = np.arange(self.capacity)
+        index = (self.head[slots, None] + k[None, :]) % self.capacity
+        valid = k[None, :] >= self.capacity - self.count[slots, None]
+        rows = slots[:, None]
+        return self.stamps[rows, index], self.states[rows, index], valid
+
+    def resample(self, slots: np.ndarray, times_ns: np.ndarray, tolerance_ns: int = STEP_NS // 2
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """States of each slot at each grid time (linear interpolation between observations,
+        nearest observation within tolerance at the ends); mask False where not covered."""
+        stamps, states, valid = self.ordered(slots)
+        big = np.iinfo(np.int64).max // 4
+        stamps = np.where(valid, stamps, -big)
+        after = last_at_or_before(stamps, times_ns)                             # (S, T)
+        first_valid = self.capacity - self.count[slots]
+        lo = np.clip(after, 0, self.capacity - 1)
+        hi = np.clip(after + 1, 0, self.capacity - 1)
+        rows = np.arange(len(slots))[:, None]
+        t_lo, t_hi = stamps[rows, lo], stamps[rows, hi]
+        have_lo = after >= first_valid[:, None]
+        have_hi = (after + 1 <= self.capacity - 1) & (after + 1 >= first_valid[:, None])
+        span = np.maximum(t_hi - t_lo, 1)
+        w = np.clip((times_ns[None, :] - t_lo) / span, 0.0, 1.0)
+        s_lo, s_hi = states[rows, lo], states[rows, hi]
+        both = have_lo & have_hi
+        out = np.where(both[..., None], s_lo + (s_hi - s_lo) * w[..., None], 0.0)
+        # yaw interpolates on the circle
+        dyaw = (s_hi[..., 4] - s_lo[..., 4] + np.pi) % (2 * np.pi) - np.pi
+        out[..., 4] = np.where(both, s_lo[..., 4] + dyaw * w, 0.0)
+        near_lo = have_lo & (np.abs(times_ns[None, :] - t_lo) <= tolerance_ns)
+        near_hi = have_hi & (np.abs(t_hi - times_ns[None, :]) <= tolerance_ns)
+        only_lo = ~both & near_lo
+        only_hi = ~both & ~near_lo & near_hi
+        out[only_lo] = s_lo[only_lo]
+        out[only_hi] = s_hi[only_hi]
+        return out, both | only_lo | only_hi
+
+
+_ROW_SPAN = 1 << 40  # ns (about 18 min): stamps are clipped to +-this around the grid
+
+
+def last_at_or_before(stamps: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
+    """(S, T) index of each row's last stamp <= each grid time (-1 if none); rows are sorted.
+
+    One searchsorted over all rows at once, O(S T log(S C)) instead of comparing every stamp with
+    every grid time: each row's stamps, relative to the grid, are clipped to +-_ROW_SPAN (which
+    keeps their order against any grid time) and shifted into a band of their own.
+    """
+    rows, capacity = stamps.shape
+    if rows == 0 or times_ns.size == 0:
+        return np.zeros((rows, times_ns.size), np.int64)
+    base = int(times_ns.min())
+    if int(times_ns.max()) - base >= _ROW_SPAN or rows >= 1 << 20:  # not the node's 3-5 s grids
+        return (stamps[:, None, :] <= times_ns[None, :, None]).sum(-1) - 1
+    band = np.arange(rows, dtype=np.int64)[:, None] * (4 * _ROW_SPAN)
+    keys = (np.clip(stamps - base, -_ROW_SPAN, _ROW_SPAN) + band).ravel()
+    found = np.searchsorted(keys, (times_ns[None, :] - base) + band, side="right")
+    return found - np.arange(rows, dtype=np.int64)[:, None] * capacity - 1
+
+
+def trailing_true(valid: np.ndarray) -> np.ndarray:
+    """Length of the run of True at the end of each row."""
+    reversed_ = valid[:, ::-1]
+    first_false = np.where(reversed_.all(1), valid.shape[1], np.argmin(reversed_, axis=1))
+    return first_false

@@ -1,0 +1,132 @@
+"""
+The predictor's parameters: one table that the node, the core and the YAML file all come from.
+
+Each row is a name, a default (whose Python type is the parameter's type), a description, and an
+optional range, list of choices and read-only flag. The node declares its ROS parameters from
+the table (``ros.node``); :class:`Settings` holds the current values for the core;
+:func:`check` is the one validation, used by the node's on-set callback and by the core;
+``config/predictor.param.yaml`` is :func:`yaml_text` (``recog params`` writes it, a test keeps
+the two equal).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Parameter:
+    name: str
+    default: object
+    description: str
+    range: tuple | None = None      # (low, high), inclusive
+    choices: tuple | None = None
+    read_only: bool = False          # fixed at start-up (--params-file or -p)
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("checkpoint", "", "model checkpoint file; empty = the packaged GH model", read_only=True),
+    Parameter("rate_hz", 10.0, "ticks per second (sim time when use_sim_time is true)", (0.5, 50.0),
+              read_only=True),
+    Parameter("neighbour_radius_m", 20.0, "neighbours within this distance join a target's graph",
+              (1.0, 100.0)),
+    Parameter("history_timeout_s", 1.0, "forget objects unseen for this long, by message stamps",
+              (0.1, 30.0)),
+    Parameter("min_history_steps", 10, "0.1 s steps of history a target needs for the model; "
+              "fewer get the fallback", (1, 100)),
+    Parameter("fallback", "constant_velocity", "for targets the model does not cover",
+              choices=("constant_velocity", "none")),
+    Parameter("device", "cpu", "torch device", choices=("cpu", "cuda"), read_only=True),
+    Parameter("max_targets", 0, "model targets per tick, most recently updated first; 0 = all",
+              (0, 10000)),
+    Parameter("target_agent_types", ["car"], "agent types that are predicted (the part of "
+              "child_frame_id before the id)"),
+    Parameter("map_file", "", "Lanelet2 OSM to rasterize instead of waiting for /map", read_only=True),
+    Parameter("map_frame", "map", "the only accepted input frame_id", read_only=True),
+    Parameter("inference_threads", 0, "CPU threads running the model, one shard of the targets "
+              "each; 0 = one per core, at most 4", (0, 256), read_only=True),
+)
+BY_NAME = {p.name: p for p in PARAMETERS}
+
+
+def check(name: str, value):
+    """
+    Return the value as the parameter's type, or raise ValueError saying what is wrong.
+
+    Integers are accepted for float parameters (``-p rate_hz:=10``).
+    """
+    spec = BY_NAME.get(name)
+    if spec is None:
+        raise ValueError(f"unknown parameter {name!r}")
+    kind = spec.kind
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if kind is list:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ValueError(f"{name} must be a list of strings, got {value!r}")
+        if not value or any(not v for v in value):
+            raise ValueError(f"{name} needs at least one name and no empty names, got {list(value)!r}")
+        return list(value)
+    if not isinstance(value, kind) or isinstance(value, bool) != (kind is bool):
+        raise ValueError(f"{name} must be a {kind.__name__}, got {value!r}")
+    if kind is float and not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if spec.range is not None and not spec.range[0] <= value <= spec.range[1]:
+        raise ValueError(f"{name} must lie in [{spec.range[0]}, {spec.range[1]}], got {value!r}")
+    if spec.choices is not None and value not in spec.choices:
+        raise ValueError(f"{name} must be one of {list(spec.choices)}, got {value!r}")
+    return value
+
+
+class Settings:
+    """Current values of every parameter, defaults from the table; assignment is checked."""
+
+    def __init__(self, **values):
+        for spec in PARAMETERS:
+            default = list(spec.default) if spec.kind is list else spec.default
+            object.__setattr__(self, spec.name, default)
+        for name, value in values.items():
+            setattr(self, name, value)
+
+    def __setattr__(self, name: str, value) -> None:
+        object.__setattr__(self, name, check(name, value))
+
+    def as_dict(self) -> dict:
+        return {spec.name: getattr(self, spec.name) for spec in PARAMETERS}
+
+
+def _yaml_value(value) -> str:
+    if isinstance(value, str):
+        return f'"{value}"' if value == "" else value
+    if isinstance(value, list):
+        return "[" + ", ".join(f'"{v}"' for v in value) + "]"
+    return repr(value)
+
+
+def _yaml_comment(spec: Parameter) -> str:
+    text = spec.description
+    if spec.choices:
+        text += ": " + " | ".join(spec.choices)
+    if spec.range:
+        text += f" [{spec.range[0]}, {spec.range[1]}]"
+    if spec.read_only:
+        text += " (read-only)"
+    return text
+
+
+def yaml_text() -> str:
+    """``config/predictor.param.yaml``: every parameter with its default, in ROS 2's layout."""
+    lines = ["# Parameters of the recog_ros predictor node, every one with its default.",
+             "# Written by `recog params --out config/predictor.param.yaml` from",
+             "# recog_ros/predictor/parameters.py; test/test_parameters.py keeps the two equal.",
+             "# Use: predictor --ros-args --params-file config/predictor.param.yaml",
+             "/**:", "  ros__parameters:"]
+    width = max(len(f"{spec.name}: {_yaml_value(spec.default)}") for spec in PARAMETERS)
+    for spec in PARAMETERS:
+        entry = f"{spec.name}: {_yaml_value(spec.default)}"
+        lines.append(f"    {entry.ljust(width)}  # {_yaml_comment(spec)}")
+    return "\n".join(lines) + "\n"

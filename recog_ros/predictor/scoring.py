@@ -1,0 +1,78 @@
+"""
+The node scores its own predictions: realized ADE/FDE once each prediction's future is observed.
+
+Every model prediction is kept, with the constant-velocity path for the same object, until Tf
+steps of message time have passed; then both are compared with what the object actually did
+(its history buffer), so the model and constant velocity are measured on the same objects.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from ..common.frames import STEP_NS
+from .history import HistoryBuffers
+
+
+class RollingAccuracy:
+    """Realized ADE/FDE of past predictions once their future has been observed."""
+
+    def __init__(self, window: int = 500):
+        self.ade = deque(maxlen=window)
+        self.fde = deque(maxlen=window)
+        self.total = np.zeros(3)  # ADE sum, FDE sum, count since start
+
+    def add(self, ade: np.ndarray, fde: np.ndarray) -> None:
+        self.ade.extend(ade.tolist())
+        self.fde.extend(fde.tolist())
+        self.total += (ade.sum(), fde.sum(), ade.size)
+
+    def cumulative(self) -> tuple[float, float, int]:
+        if not self.total[2]:
+            return math.nan, math.nan, 0
+        return self.total[0] / self.total[2], self.total[1] / self.total[2], int(self.total[2])
+
+    def summary(self) -> tuple[float, float, int]:
+        if not self.ade:
+            return math.nan, math.nan, 0
+        return float(np.mean(self.ade)), float(np.mean(self.fde)), len(self.ade)
+
+
+class OnlineScore:
+    """Pending predictions of the model and of constant velocity, scored when their future is in."""
+
+    def __init__(self, tf: int):
+        self.tf = tf
+        self.pending: deque[tuple[int, list[str], np.ndarray, np.ndarray]] = deque()
+        self.model = RollingAccuracy()
+        self.constant_velocity = RollingAccuracy()
+
+    def clear_pending(self) -> None:
+        """Forget unscored predictions (their future can never be observed after a reset)."""
+        self.pending.clear()
+
+    def add(self, stamp_ns: int, labels: list[str], predicted: np.ndarray, cv: np.ndarray) -> None:
+        """Keep (K, Tf, 2) model and constant-velocity paths (point 0 excluded) made at stamp_ns."""
+        if labels:
+            self.pending.append((stamp_ns, labels, predicted, cv))
+
+    def score(self, now_ns: int, buffers: HistoryBuffers) -> None:
+        """Score every pending prediction made Tf steps or more before now_ns."""
+        tf = self.tf
+        while self.pending and self.pending[0][0] + tf * STEP_NS <= now_ns:
+            stamp, labels, predicted, cv = self.pending.popleft()
+            slots_now = [buffers.slot_of.get(label) for label in labels]
+            keep = [i for i, s in enumerate(slots_now) if s is not None]
+            if not keep:
+                continue
+            times = stamp + np.arange(1, tf + 1, dtype=np.int64) * STEP_NS
+            truth, covered = buffers.resample(np.array([slots_now[i] for i in keep]), times)
+            complete = covered.all(axis=1)
+            if not complete.any():
+                continue
+            rows = np.array(keep)[complete]
+            for store, paths in ((self.model, predicted), (self.constant_velocity, cv)):
+                error = np.linalg.norm(paths[rows] - truth[complete, :, :2], axis=-1)
+                store.add(error.mean(axis=1), error[:, -1])

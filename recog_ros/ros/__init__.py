@@ -1,0 +1,1 @@
+"""The ROS layer: the ``predictor`` node and the bag player; the only modules that import rclpy."""

@@ -1,0 +1,102 @@
+"""
+Run the ``predictor`` node on a bag the way a stack would, and record what a planner receives.
+
+The node runs as its own process (use_sim_time, a private ROS_DOMAIN_ID); the bag is replayed
+with /clock by :class:`replay.BagPlayer`; a listener node subscribes to the predictions, the
+diagnostics and the processing times.
+"""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from .replay import BagPlayer
+
+
+def _listen(node, records: dict) -> None:
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+    def on_prediction(msg):
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        paths = np.array([[[t.translation.x, t.translation.y] for t in p.transforms] for p in msg.points])
+        records["predictions"].append((stamp, list(msg.joint_names), paths.transpose(1, 0, 2) if paths.size else paths))
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name == "recog_ros/predictor":
+                records["diagnostics"].append({kv.key: kv.value for kv in status.values})
+
+    node.create_subscription(MultiDOFJointTrajectory, "/predictor/predictions", on_prediction, reliable)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, reliable)
+    node.create_subscription(Float64, "/predictor/debug/processing_time_ms",
+                             lambda m: records["processing_ms"].append(m.data), reliable)
+
+
+def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None, extra_params: list[str] = (),
+                    domain_id: int | None = None, timeout_s: float = 120.0) -> dict:
+    """Start the predictor, replay the bag into it, return what a subscriber received."""
+    domain = domain_id if domain_id is not None else random.randint(1, 200)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    params = ["-p", "use_sim_time:=true", *extra_params]
+    if checkpoint:
+        params += ["-p", f"checkpoint:={checkpoint}"]
+    predictor = subprocess.Popen([sys.executable, "-m", "recog_ros.ros.node", "--ros-args", *params], env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    records = {"predictions": [], "diagnostics": [], "processing_ms": []}
+    rclpy.init()
+    listener = rclpy.create_node("recog_demo_listener")
+    player = BagPlayer(bag, rate)
+    executor = SingleThreadedExecutor()
+    executor.add_node(listener)
+    _listen(listener, records)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        objects = player.publishers_by_topic["/tracking/objects"]
+        deadline = time.monotonic() + timeout_s
+        while objects.get_subscription_count() == 0 or listener.count_publishers("/predictor/predictions") == 0:
+            if predictor.poll() is not None:
+                raise RuntimeError(f"predictor exited early:\n{predictor.stdout.read()}")
+            if time.monotonic() > deadline:
+                raise RuntimeError("predictor did not come up in time")
+            time.sleep(0.2)
+        time.sleep(1.0)
+        published = player.play_once()
+        time.sleep(1.5)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        predictor.send_signal(signal.SIGINT)
+        try:
+            log, _ = predictor.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            predictor.kill()
+            log, _ = predictor.communicate()
+        executor.shutdown()
+        player.destroy_node()
+        listener.destroy_node()
+        rclpy.try_shutdown()
+    records["published"] = published
+    records["log"] = log
+    return records

@@ -1,0 +1,90 @@
+"""``recog replay``: publish a rosbag2 MCAP bag's topics with their recorded QoS, as raw CDR bytes,
+paced by log time, /clock included (what ``ros2 bag play --clock`` does for a node running with
+``use_sim_time:=true``)."""
+from __future__ import annotations
+
+import importlib
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..common.errors import BagError
+from ..data.bag import bag_connections, iter_bag_messages
+
+
+def _message_class(msgtype: str):
+    package, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def _qos(connection) -> QoSProfile:
+    offered = getattr(connection.ext, "offered_qos_profiles", None) or []
+    depth = 100
+    reliable, transient = True, False
+    if offered:
+        q = offered[0]
+        depth = max(int(q.depth), 1)
+        reliable = q.reliability.name != "BEST_EFFORT"
+        transient = q.durability.name == "TRANSIENT_LOCAL"
+    if reliable and not transient:
+        depth = max(depth, 1000)  # writer history: a briefly busy reader must not lose samples
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+
+
+class BagPlayer(Node):
+    def __init__(self, bag: Path, rate: float = 1.0, start_s: float = 0.0):
+        super().__init__("recog_replay")
+        if rate <= 0:
+            raise BagError(bag, "--rate must be positive", value=rate)
+        self.bag, self.rate, self.start_s = Path(bag), rate, start_s
+        self.publishers_by_topic = {}
+        for connection in bag_connections(self.bag):  # offer every topic before the first message
+            if connection.topic not in self.publishers_by_topic:
+                self.publishers_by_topic[connection.topic] = self.create_publisher(
+                    _message_class(connection.msgtype), connection.topic, _qos(connection))
+
+    def play_once(self, should_stop=lambda: False) -> int:
+        """Publish every message once; returns the count."""
+        count, first_log, wall0 = 0, None, None
+        for topic, msgtype, log_ns, raw, connection in iter_bag_messages(self.bag):
+            if topic not in self.publishers_by_topic:
+                self.publishers_by_topic[topic] = self.create_publisher(_message_class(msgtype), topic, _qos(connection))
+            if first_log is None:
+                first_log, wall0 = log_ns, time.monotonic()
+            offset_s = (log_ns - first_log) / 1e9
+            if offset_s < self.start_s and msgtype != "nav_msgs/msg/OccupancyGrid":
+                continue
+            delay = wall0 + (offset_s - self.start_s) / self.rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if should_stop():
+                break
+            self.publishers_by_topic[topic].publish(bytes(raw))
+            count += 1
+        return count
+
+
+def replay(bag: Path, rate: float = 1.0, loop: bool = False, start_s: float = 0.0, wait_s: float = 1.0) -> int:
+    rclpy.init()
+    node = None
+    total = 0
+    try:
+        node = BagPlayer(bag, rate, start_s)
+        time.sleep(wait_s)  # let subscribers match before the first message
+        while rclpy.ok():
+            total += node.play_once(lambda: not rclpy.ok())
+            if not loop:
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return total

@@ -1,0 +1,241 @@
+"""``recog bench``: tick latency of the node's own code path under load, and eval throughput.
+
+Scene: a SUMO roundabout scene simulated on the spot, tiled side by side (copies 400 m apart,
+each with its own time offset) until N vehicles with full histories drive at once, about 20 per
+copy, so neighbour counts stay realistic. Each tick feeds every vehicle's observation through
+``Predictor.observe`` (what the Odometry callback does), runs ``Predictor.tick`` (with the node's
+inference threads, ``--inference-threads``) and encodes the predictions message
+(``encode_predictions_cdr``, what the node publishes). The same ticks also run through a
+per-target (unbatched) implementation to show what batching buys.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import resource
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from msg_adapters.trajectory import encode_predictions_cdr
+
+from ..common.frames import STEP_NS, target_heading, to_local
+from ..data.interaction import InteractionRoot, read_lanelet_map
+from ..data.interaction.lanelet_map import LaneletMap, MapWay
+from ..data.raster import MapRaster
+from ..learning.samples import build_recording_samples, SampleSet
+from ..learning.train import predict
+from ..model.checkpoint import load_checkpoint
+from ..model.graph import build_graph_batch
+from ..model.inference import InferenceModel
+from ..predictor.core import Predictor
+from ..predictor.runtime import configure_inference_threads
+from ..ros.process import tune_allocator
+
+COPY_SPACING_M = 400.0
+PER_COPY = 20
+
+
+def _scene(seed: int = 11):
+    from ..data.synth import generate_scene
+    root = Path(tempfile.mkdtemp(prefix="recog_bench_"))
+    info = generate_scene("roundabout", seed, 3.0, root)
+    interaction = InteractionRoot(root)
+    (_, tracks), = interaction.load(info["scenario"])
+    return tracks, read_lanelet_map(interaction.map_path(info["scenario"]))
+
+
+def tiled_vehicles(tracks, lanelet_map: LaneletMap, vehicles: int, frames: int, rng):
+    """(frames, vehicles, 5) states and labels of `vehicles` windows of real tracks, plus the raster."""
+    lengths = np.bincount(tracks.track_id)
+    long_ids = np.flatnonzero(lengths >= frames)
+    if long_ids.size == 0:
+        raise RuntimeError("bench scene has no track long enough")
+    copies = int(np.ceil(vehicles / PER_COPY))
+    states = np.zeros((frames, vehicles, 5))
+    for v in range(vehicles):
+        track = rng.choice(long_ids)
+        rows = np.flatnonzero(tracks.track_id == track)
+        start = rng.integers(0, rows.size - frames + 1)
+        pick = rows[start:start + frames]
+        copy = v // PER_COPY
+        states[:, v] = np.stack([tracks.x[pick] + copy * COPY_SPACING_M, tracks.y[pick], tracks.vx[pick],
+                                 tracks.vy[pick], tracks.psi[pick]], 1)
+    ways = [MapWay(w.id + 10**6 * c, w.type, w.subtype, w.points + (c * COPY_SPACING_M, 0.0))
+            for c in range(copies) for w in lanelet_map.ways]
+    return states, [f"car/{v}" for v in range(vehicles)], MapRaster.from_lanelet_map(LaneletMap("tiled", ways))
+
+
+def naive_tick(predictor: Predictor, now_ns: int) -> None:
+    """The same prediction, one target at a time (what batching replaces)."""
+    from scipy.spatial import cKDTree
+    b = predictor.buffers
+    slots = b.active()
+    th = predictor.config.th
+    grid = now_ns - np.arange(th - 1, -1, -1, dtype=np.int64) * STEP_NS
+    history, valid = b.resample(slots, grid)
+    current = history[:, -1]
+    tree = cKDTree(current[:, :2])
+    for i in range(len(slots)):
+        heading = target_heading(current[i:i + 1, 2], current[i:i + 1, 3], current[i:i + 1, 4])
+        neighbours = [j for j in tree.query_ball_point(current[i, :2], predictor.settings.neighbour_radius_m) if j != i]
+        origin = current[i:i + 1, :2]
+        target = to_local(history[i:i + 1], origin, heading)
+        nbr = to_local(history[neighbours], np.repeat(origin, len(neighbours), 0), np.repeat(heading, len(neighbours)))
+        patch = predictor.raster.crops(origin[:, 0], origin[:, 1], heading)
+        graph = build_graph_batch(predictor.config, target.astype(np.float32), nbr.astype(np.float32),
+                                  np.array([len(neighbours)]), patch)
+        predictor.forward.runner(graph)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """
+    One way of running the tick.
+
+    Inference threads, torch's intra-op threads, and whether the prepared inference model runs
+    (``model.inference``) or the network's own modules (the reference).
+    """
+
+    inference_threads: int
+    torch_threads: int
+    reference: bool = False
+
+
+def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str, naive_ticks: int,
+                variants: list[Variant], seed: int = 0) -> list[dict]:
+    """Tick latency of each variant on the same scene, the variants taking turns tick by tick
+    (so a slow phase of a shared host hits all of them alike); the per-target implementation
+    runs ``naive_ticks`` times after them with the first variant's settings."""
+    rng = np.random.default_rng(seed)
+    th = model.config.th
+    states, labels, raster = tiled_vehicles(tracks, lanelet_map, vehicles, th + ticks, rng)
+    predictors = []
+    for variant in variants:
+        torch.set_num_threads(variant.torch_threads)
+        predictors.append(Predictor(model, raster, min_history_steps=th, device=device,
+                                    inference_threads=variant.inference_threads, reference=variant.reference))
+        predictors[-1].warm_up()
+    latencies = [[] for _ in variants]
+    parts = [[] for _ in variants]
+    try:
+        for k in range(th + ticks):
+            stamp = (k + 1) * STEP_NS
+            for i, (variant, predictor) in enumerate(zip(variants, predictors)):
+                torch.set_num_threads(variant.torch_threads)
+                t0 = time.perf_counter()
+                for v, label in enumerate(labels):  # the Odometry callback's work, minus message parsing
+                    predictor.observe(label, "car", stamp, *states[k, v])
+                observe_ms = (time.perf_counter() - t0) * 1e3
+                if k < th - 1:
+                    continue
+                result = predictor.tick(stamp)
+                t1 = time.perf_counter()
+                encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws, result.velocities)
+                message_ms = (time.perf_counter() - t1) * 1e3
+                latencies[i].append(result.timings_ms["total_ms"] + message_ms)
+                timings = result.timings_ms
+                parts[i].append({"observe_ms": observe_ms, "buffers_ms": timings.get("buffers_ms", 0.0),
+                                 "graph_ms": timings.get("graph_ms", 0.0), "map_ms": timings.get("map_ms", 0.0),
+                                 "forward_ms": timings.get("forward_ms", 0.0),
+                                 "message_ms": message_ms + timings.get("output_ms", 0.0)})
+                assert len(result.labels) == vehicles and not result.fallback.any()
+    finally:
+        for predictor in predictors:
+            predictor.close()
+        torch.set_num_threads(variants[0].torch_threads)
+    naive = []
+    for _ in range(naive_ticks):  # one target at a time: needs the buffers, not the inference threads
+        t0 = time.perf_counter()
+        naive_tick(predictors[0], stamp)
+        naive.append((time.perf_counter() - t0) * 1e3)
+    naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
+    rows = []
+    for lat, part in zip(latencies, parts):
+        lat = np.array(lat[1:] if len(lat) > 1 else lat)  # the first tick warms caches
+        p95 = float(np.percentile(lat, 95))
+        rows.append({"vehicles": vehicles, "ticks": len(lat), "p50_ms": round(float(np.percentile(lat, 50)), 2),
+                     "p95_ms": round(p95, 2), "p99_ms": round(float(np.percentile(lat, 99)), 2),
+                     "naive_p95_ms": round(naive_p95, 2) if naive else None,  # None, not NaN: valid JSON
+                     "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
+                     "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                     "breakdown_ms": {key: round(float(np.median([p[key] for p in part[1:] or part])), 2)
+                                      for key in part[0]}})
+    return rows
+
+
+def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
+    part = build_recording_samples(tracks, model.config.th, model.config.tf, stride_frames=10)
+    samples = SampleSet.from_arrays(part, ["bench"], [MapRaster.from_lanelet_map(lanelet_map)])
+    predict(model, samples.subset(np.arange(min(64, len(samples)))), device=device)  # warm up
+    t0 = time.perf_counter()
+    predict(model, samples, device=device)
+    return len(samples) / (time.perf_counter() - t0)
+
+
+def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None, naive_ticks: int = 3,
+              json_path: Path | None = None, compare_reference: bool = False, inference_threads: int = 0) -> dict:
+    allocator = tune_allocator()  # what the node does at start-up
+    default_torch_threads = torch.get_num_threads()
+    threads, threads_line = (configure_inference_threads(inference_threads) if device == "cpu"
+                             else (1, "inference: one forward pass per tick on cuda"))
+    node = Variant(threads, torch.get_num_threads())
+    variants = [node]
+    if compare_reference:  # what the inference work changed: a second pass, the variants taking turns
+        variants.append(Variant(threads, node.torch_threads, reference=True))  # nn.GRU / BatchNorm2d
+        if threads > 1:  # one forward pass of all targets at torch's default thread count
+            variants.append(Variant(1, default_torch_threads))
+    try:
+        model, _ = load_checkpoint(checkpoint, device)
+        tracks, lanelet_map = _scene()
+        rows = []
+        for n in vehicle_counts:
+            row, = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks, [node])
+            if len(variants) > 1:  # the node's way again, taking turns with the others
+                compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0, variants)
+                for name, other in zip(("interleaved", "reference", "one_forward"), compared):
+                    row[name] = {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
+                                 "forward_ms": other["breakdown_ms"]["forward_ms"]}
+            rows.append(row)
+        torch.set_num_threads(default_torch_threads)  # offline evaluation: one big batch at a time, every core
+        result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
+                  "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": node.torch_threads,
+                              "eval_torch_threads": default_torch_threads, "inference_threads": threads,
+                              "torch": torch.__version__, "device": device, "allocator": allocator,
+                              "gru_kernels": InferenceModel(model).describe(), "inference": threads_line,
+                              "compared": "interleaved tick by tick" if len(variants) > 1 else None}}
+    finally:  # the node keeps its setting; a library caller gets torch back as it was
+        torch.set_num_threads(default_torch_threads)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = ["| vehicles | p50 ms | p95 ms | p99 ms | unbatched p95 ms | speed-up | peak RSS MB | "
+             "observe | buffers | graph | map | forward | message |", "|" + "---|" * 13]
+    for r in result["ticks"]:
+        b = r["breakdown_ms"]
+        naive, speedup = ("-", "-") if r["speedup_p95"] is None else (r["naive_p95_ms"], f"{r['speedup_p95']}x")
+        lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | {naive} | "
+                     f"{speedup} | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
+                     f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} |")
+    if any("reference" in r for r in result["ticks"]):
+        lines += ["", "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | reference p50 ms | "
+                  "reference p95 ms | forward ms | one forward ms | reference forward ms |", "|" + "---|" * 10]
+        for r in (r for r in result["ticks"] if "reference" in r):
+            node, ref, one = r["interleaved"], r["reference"], r.get("one_forward", {})
+            lines.append(f"| {r['vehicles']} | {node['p50_ms']} | {node['p95_ms']} | {one.get('p50_ms', '-')} | "
+                         f"{one.get('p95_ms', '-')} | {ref['p50_ms']} | {ref['p95_ms']} | "
+                         f"{node['forward_ms']} | {one.get('forward_ms', '-')} | {ref['forward_ms']} |")
+    lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
+                 f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
+    machine = result["machine"]
+    lines.append(f"{machine['cpu']}, torch {machine['torch']} on {machine['device']}; "
+                 f"{machine.get('inference', '')}; {machine['allocator']}; {machine.get('gru_kernels', '')}")
+    return "\n".join(lines)

@@ -1,0 +1,269 @@
+"""``recog``: one command line with a subcommand per pipeline step (DESIGN.md section 6).
+
+Every failure the core can name (a RecogError) is printed as ``recog <cmd>: error: ...`` and
+exits with status 2; nothing is dropped silently.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from ..common.errors import RecogError
+
+
+def _cmd_bag(args) -> int:
+    from ..data.bag import bag_summary, write_scene_bag
+    from ..data.interaction import InteractionRoot, read_lanelet_map, read_track_csv
+    from ..data.raster import MapRaster
+
+    root = InteractionRoot(args.root)
+    if root.layout == "v1.x":
+        if args.file is None:
+            raise RecogError("--file N is required for a v1.x root (vehicle_tracks_NNN.csv)")
+        tracks = read_track_csv(root.track_file(args.scenario, args.file))
+    else:
+        if args.case is None:
+            raise RecogError("--case N (and --split) is required for a v1.2 root")
+        recordings = {rec.case_id: t for rec, t in root.load(args.scenario) if rec.split == args.split}
+        if args.case not in recordings:
+            raise RecogError(f"{args.scenario} {args.split}: no case {args.case}")
+        tracks = recordings[args.case]
+    raster = MapRaster.from_lanelet_map(read_lanelet_map(root.map_path(args.scenario)))
+    summary = write_scene_bag(tracks, raster, args.out, args.start, args.duration)
+    summary["bag"] = bag_summary(args.out)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _add_bag(sub):
+    p = sub.add_parser("bag", help="write a rosbag2 MCAP bag of one INTERACTION recording")
+    p.add_argument("--root", required=True, help="INTERACTION root (v1.x or v1.2 layout)")
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--file", type=int, help="v1.x: the NNN of vehicle_tracks_NNN.csv")
+    p.add_argument("--case", type=int, help="v1.2: the case_id")
+    p.add_argument("--split", default="train", choices=("train", "val"), help="v1.2: which CSV")
+    p.add_argument("--start", type=float, help="seconds after the recording's first frame")
+    p.add_argument("--duration", type=float, help="seconds to keep")
+    p.add_argument("--out", required=True, type=Path, help="bag folder to create")
+    p.set_defaults(func=_cmd_bag)
+
+
+def _cmd_synth(args) -> int:
+    from tqdm import tqdm
+
+    from ..data.synth import generate_scene
+    for seed in tqdm(args.seed, desc=f"synth {args.family}", unit="scene", disable=len(args.seed) < 2):
+        print(json.dumps(generate_scene(args.family, seed, args.minutes, args.out)))
+    return 0
+
+
+def _add_synth(sub):
+    p = sub.add_parser("synth", help="simulate INTERACTION-format scenes with SUMO")
+    p.add_argument("--family", required=True, choices=("roundabout", "intersection", "merge"))
+    p.add_argument("--seed", type=int, nargs="+", default=[0], help="one scene per seed")
+    p.add_argument("--minutes", type=float, default=2.0, help="recorded minutes (after 60 s warm-up)")
+    p.add_argument("--out", required=True, type=Path, help="INTERACTION root to write into")
+    p.set_defaults(func=_cmd_synth)
+
+
+def _cmd_plot(args) -> int:
+    from ..data.interaction import InteractionRoot, read_lanelet_map, read_track_csv
+    from ..data.raster import MapRaster
+    from .plotting import plot_scene
+
+    if args.scene:
+        root = InteractionRoot(args.root)
+        tracks = read_track_csv(root.track_file(args.scene, args.file))
+        raster = MapRaster.from_lanelet_map(read_lanelet_map(root.map_path(args.scene)))
+        print(plot_scene(tracks, raster, args.out, title=f"{args.scene} vehicle_tracks_{args.file:03d}"))
+        return 0
+    from .plotting import plot_predictions
+    print(plot_predictions(args.data, args.checkpoint, args.out, args.samples))
+    return 0
+
+
+def _add_plot(sub):
+    p = sub.add_parser("plot", help="PNG of a scene (--scene) or of predictions on samples (--data)")
+    p.add_argument("--root", type=Path, help="INTERACTION root (with --scene)")
+    p.add_argument("--scene", help="scenario name: draw its map with the tracks of --file")
+    p.add_argument("--file", type=int, default=0)
+    p.add_argument("--data", type=Path, help="sample cache of `recog dataset` (predictions mode)")
+    p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
+    p.add_argument("--samples", type=int, default=6, help="how many samples to draw")
+    p.add_argument("--out", required=True, type=Path, help="PNG to write")
+    p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_demo(args) -> int:
+    from .demo import run_demo
+    return run_demo(args.bag, args.out, args.rate, args.checkpoint)
+
+
+def _add_demo(sub):
+    p = sub.add_parser("demo", help="the README's main job on a bundled bag: summary and picture")
+    p.add_argument("--bag", type=Path, default=Path("bags/sumo_roundabout_s100"))
+    p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.add_argument("--rate", type=float, default=2.0, help="replay speed")
+    p.add_argument("--checkpoint", help="default: the packaged model")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_dataset(args) -> int:
+    from ..learning.samples import build_samples
+    samples = build_samples(args.root, args.scenarios, args.th, args.tf, args.stride, args.split)
+    samples.save(args.out)
+    print(json.dumps({"out": str(args.out), "samples": len(samples), "neighbours": int(samples.neighbour_offsets[-1]),
+                      "scenarios": samples.scenarios}))
+    return 0
+
+
+def _add_dataset(sub):
+    p = sub.add_parser("dataset", help="cache target-centred training samples of an INTERACTION root")
+    p.add_argument("--root", required=True, type=Path)
+    p.add_argument("--scenarios", nargs="+", help="default: every scenario of the root")
+    p.add_argument("--th", type=int, default=30, help="history frames (t included)")
+    p.add_argument("--tf", type=int, default=50, help="future frames")
+    p.add_argument("--stride", type=float, default=1.0, help="seconds between anchor frames (0.1 = enlarged set)")
+    p.add_argument("--split", default="all", choices=("train", "val", "all"))
+    p.add_argument("--out", required=True, type=Path)
+    p.set_defaults(func=_cmd_dataset)
+
+
+def _cmd_train(args) -> int:
+    from ..learning.samples import SampleSet
+    from ..learning.train import train
+    from ..model.network import ModelConfig
+    th = args.th or SampleSet.load(args.data).th
+    tf = SampleSet.load(args.data).tf
+    config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs, th=th, tf=tf)
+    result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed, args.device,
+                   max_samples=args.max_samples)
+    if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
+        print(json.dumps({"checkpoint": str(args.out), **result}))
+    return 0
+
+
+def _add_train(sub):
+    p = sub.add_parser("train", help="train a ReCoG variant (torchrun-aware)")
+    p.add_argument("--data", required=True, type=Path, help="sample cache of `recog dataset`")
+    p.add_argument("--val", type=Path, help="validation cache; default: hold out whole recordings")
+    p.add_argument("--variant", default="GH", choices=("R", "GR", "GH"))
+    p.add_argument("--rnn", default="gru", choices=("gru", "lstm"))
+    p.add_argument("--gnn", default="gat", choices=("gat", "gcn"))
+    p.add_argument("--inputs", default="d4", choices=("d2", "d4", "d5"))
+    p.add_argument("--th", type=int, help="history frames used (default: the cache's Th)")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--max-samples", type=int, help="train on a random subset of this size")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument("--out", required=True, type=Path, help="checkpoint file to write")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_eval(args) -> int:
+    from ..learning.evaluate import evaluate, write_tables
+    rows = evaluate(args.data, args.checkpoint or [None], args.device)
+    print(write_tables(rows, args.out, args.json), end="")
+    return 0
+
+
+def _add_eval(sub):
+    p = sub.add_parser("eval", help="DE@1..5 s, ADE, FDE per scenario; constant velocity always included")
+    p.add_argument("--data", required=True, type=Path)
+    p.add_argument("--checkpoint", nargs="+", type=Path, help="default: the packaged model")
+    p.add_argument("--out", type=Path, help="prefix of the .md and .csv tables")
+    p.add_argument("--json", type=Path)
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.set_defaults(func=_cmd_eval)
+
+
+def _cmd_replay(args) -> int:
+    from ..ros.replay import replay
+    count = replay(args.bag, args.rate, args.loop, args.start, args.wait)
+    print(json.dumps({"bag": str(args.bag), "published": count}))
+    return 0
+
+
+def _add_replay(sub):
+    p = sub.add_parser("replay", help="publish a bag's topics (recorded QoS, raw CDR, /clock)")
+    p.add_argument("bag", type=Path)
+    p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--start", type=float, default=0.0, help="skip this many seconds")
+    p.add_argument("--wait", type=float, default=1.0, help="seconds to wait for subscribers first")
+    p.set_defaults(func=_cmd_replay)
+
+
+def _cmd_params(args) -> int:
+    from ..predictor.parameters import yaml_text
+    if args.out is None:
+        print(yaml_text(), end="")
+    else:
+        args.out.write_text(yaml_text())
+        print(args.out)
+    return 0
+
+
+def _add_params(sub):
+    p = sub.add_parser("params", help="the node's parameters with defaults, as a --params-file YAML")
+    p.add_argument("--out", type=Path, help="file to write (config/predictor.param.yaml); default: print")
+    p.set_defaults(func=_cmd_params)
+
+
+def _cmd_bench(args) -> int:
+    from .bench import format_table, run_bench
+    counts = [int(v) for v in args.vehicles.split(",")]
+    result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks, args.json,
+                       args.compare_reference, args.inference_threads)
+    print(format_table(result))
+    return 0
+
+
+def _add_bench(sub):
+    p = sub.add_parser("bench", help="tick latency under load (batched vs per-target) and eval throughput")
+    p.add_argument("--vehicles", default="10,50,100,200", help="comma-separated vehicle counts")
+    p.add_argument("--ticks", type=int, default=50)
+    p.add_argument("--naive-ticks", type=int, default=3, help="ticks of the per-target implementation")
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
+    p.add_argument("--json", type=Path)
+    p.add_argument("--inference-threads", type=int, default=0,
+                   help="threads running the model, one shard of the targets each (the node's parameter); "
+                        "0 = one per core, at most 4")
+    p.add_argument("--compare-reference", action="store_true",
+                   help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no inference paths) "
+                        "and, with several inference threads, as one forward pass at torch's default threads")
+    p.set_defaults(func=_cmd_bench)
+
+
+_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay, _add_demo,
+            _add_bench, _add_params]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="recog", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for adder in _PARSERS:
+        adder(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except RecogError as error:
+        print(f"recog {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"recog {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
