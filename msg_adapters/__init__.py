@@ -1,4 +1,5 @@
-"""ROS message <-> recog_ros core types. Plain functions on message objects: no node, no graph.
+"""
+ROS message <-> recog_ros core types. Plain functions on message objects: no node, no graph.
 
 Each adapter validates what it reads and raises :class:`AdapterError` naming the message field
 and value at fault, so the node can log it and carry on with the other objects.

@@ -7,14 +7,13 @@ Out: the predictions drawn for RViz / Foxglove, one LINE_STRIP and one TEXT labe
 """
 from __future__ import annotations
 
-import zlib
 from typing import Callable
+import zlib
 
-import numpy as np
 from geometry_msgs.msg import Point
-from visualization_msgs.msg import Marker, MarkerArray
-
+import numpy as np
 from recog_ros.common.frames import MAP_FRAME, quaternion_to_yaw
+from visualization_msgs.msg import Marker, MarkerArray
 
 from .odometry import AdapterError, check_finite, ObjectState
 from .time import ns_to_stamp, stamp_to_ns
@@ -41,8 +40,8 @@ def marker_array_to_states(msg: MarkerArray, last_observation: LastObservation |
             if not marker.ns:
                 raise AdapterError(f"marker id {marker.id}: empty ns (the agent type)")
             if marker.header.frame_id != expected_frame:
-                raise AdapterError(f"object {label!r}: header.frame_id is {marker.header.frame_id!r}, "
-                                   f"expected {expected_frame!r}")
+                raise AdapterError(f"object {label!r}: header.frame_id is "
+                                   f"{marker.header.frame_id!r}, expected {expected_frame!r}")
             p, o = marker.pose.position, marker.pose.orientation
             check_finite(label, **{"pose.position.x": p.x, "pose.position.y": p.y,
                                    "pose.orientation.z": o.z, "pose.orientation.w": o.w})
@@ -74,7 +73,7 @@ def marker_id(label: str) -> int:
 
 def predictions_to_markers(stamp_ns: int, frame_id: str, labels, paths: np.ndarray,
                            fallback: np.ndarray) -> MarkerArray:
-    """DELETEALL, then per target a LINE_STRIP (``ns`` recog) and a TEXT label (``ns`` recog_label)."""
+    """DELETEALL, then per target a LINE_STRIP (ns ``recog``) and a TEXT (ns ``recog_label``)."""
     clear = Marker(action=Marker.DELETEALL)
     clear.header.frame_id = frame_id
     markers = [clear]

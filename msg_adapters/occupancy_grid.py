@@ -1,16 +1,16 @@
 """nav_msgs/OccupancyGrid <-> MapRaster (values 0..1 scaled to 0..100, origin bottom-left)."""
 from __future__ import annotations
 
-import numpy as np
 from nav_msgs.msg import OccupancyGrid
-
+import numpy as np
 from recog_ros.common.errors import InputFileError
 from recog_ros.data.raster import grid_values, MapRaster, raster_from_grid_values
 
 from .time import ns_to_stamp
 
 
-def raster_to_occupancy_grid(raster: MapRaster, stamp_ns: int, frame_id: str = "map") -> OccupancyGrid:
+def raster_to_occupancy_grid(raster: MapRaster, stamp_ns: int,
+                             frame_id: str = "map") -> OccupancyGrid:
     msg = OccupancyGrid()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id

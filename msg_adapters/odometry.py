@@ -1,13 +1,13 @@
 """nav_msgs/Odometry (one tracked object) <-> ObjectState."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 from nav_msgs.msg import Odometry
-
 from recog_ros.common.errors import RecogError
-from recog_ros.common.frames import body_to_world, MAP_FRAME, quaternion_to_yaw, world_to_body, yaw_to_quaternion
+from recog_ros.common.frames import (body_to_world, MAP_FRAME, quaternion_to_yaw, world_to_body,
+                                     yaw_to_quaternion)
 
 from .time import ns_to_stamp, stamp_to_ns
 

@@ -1,4 +1,5 @@
-"""Predictions -> trajectory_msgs/MultiDOFJointTrajectory, as a message or as ready CDR bytes.
+"""
+Predictions -> trajectory_msgs/MultiDOFJointTrajectory, as a message or as ready CDR bytes.
 
 Building 50 targets x 51 points as Python message objects costs tens of milliseconds, most of the
 tick budget. :func:`encode_predictions_cdr` writes the same message's CDR serialization straight
@@ -9,12 +10,11 @@ from __future__ import annotations
 
 import struct
 
-import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Transform, Twist
-from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
-
+import numpy as np
 from recog_ros.common.frames import STEP_NS
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from .time import ns_to_stamp
 
@@ -35,7 +35,7 @@ def point_arrays(paths: np.ndarray, yaws: np.ndarray, velocities: np.ndarray):
 
 def predictions_to_trajectory(stamp_ns: int, frame_id: str, labels, paths, yaws, velocities
                               ) -> MultiDOFJointTrajectory:
-    """The message object (for tests and tools; the node publishes the CDR bytes)."""
+    """Build the message object (for tests and tools; the node publishes the CDR bytes)."""
     msg = MultiDOFJointTrajectory()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.header.frame_id = frame_id

@@ -1,9 +1,9 @@
-"""Shared fixtures: small hand-specified INTERACTION-format scenes written by code, never copied."""
+"""Shared fixtures: small hand-specified INTERACTION-format scenes, written by code."""
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
+import sys
 
 import numpy as np
 import pytest
@@ -16,7 +16,7 @@ from scenes import write_toy_root  # noqa: E402
 
 @pytest.fixture
 def toy_root(tmp_path) -> Path:
-    """A v1.x root with one straight-road scenario 'toy_road' and one track file."""
+    """Write a v1.x root with one straight-road scenario 'toy_road' and one track file."""
     return write_toy_root(tmp_path / "root", layout="v1.x")
 
 

@@ -1,4 +1,5 @@
-"""Tiny INTERACTION-format scenes specified by hand, for the tests.
+"""
+Tiny INTERACTION-format scenes specified by hand, for the tests.
 
 A 200 m straight two-lane road along +x (curbstones at y = +-3.5, a dashed line_thin at y = 0,
 a stop line at x = 50) with cars driving at constant acceleration and one pedestrian.
@@ -8,7 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from recog_ros.data.interaction.lanelet_map import Lanelet, LaneletMap, MapWay, write_lanelet_map
 from recog_ros.data.interaction.tracks import CAR, PEDESTRIAN, tracks_from_arrays, write_track_csv
 
@@ -60,7 +60,8 @@ def toy_tracks(case_id: int = -1, frames: int = 80):
 def write_toy_root(root: Path, layout: str = "v1.x") -> Path:
     write_lanelet_map(toy_map(), root / "maps" / "toy_road.osm")
     if layout == "v1.x":
-        write_track_csv(toy_tracks(), root / "recorded_trackfiles" / "toy_road" / "vehicle_tracks_000.csv")
+        write_track_csv(toy_tracks(),
+                        root / "recorded_trackfiles" / "toy_road" / "vehicle_tracks_000.csv")
     else:
         from recog_ros.data.interaction.tracks import Tracks
         parts = [toy_tracks(case_id=c, frames=40) for c in (1, 2)]

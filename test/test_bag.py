@@ -5,12 +5,11 @@ import json
 
 import numpy as np
 import pytest
-
-from recog_ros.data.bag import TOPIC_CLOCK, TOPIC_MAP, TOPIC_OBJECTS, bag_summary, read_bag
-from recog_ros.tools.cli import main as recog
 from recog_ros.common.errors import BagError
+from recog_ros.data.bag import bag_summary, read_bag, TOPIC_CLOCK, TOPIC_MAP, TOPIC_OBJECTS
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
 from recog_ros.data.raster import MapRaster
+from recog_ros.tools.cli import main as recog
 
 
 @pytest.fixture

@@ -1,10 +1,9 @@
 """The compiled GRU loops (recog_ros/model/gru_kernels.py) against torch.nn.GRU."""
 import numpy as np
 import pytest
-import torch
-
 from recog_ros.model import gru_kernels
 from recog_ros.model.inference import fold_hidden_bias
+import torch
 
 pytestmark = pytest.mark.skipif(not gru_kernels.AVAILABLE, reason="numba is not installed")
 
@@ -21,7 +20,8 @@ def test_last_state_equals_nn_gru(rows, steps, hidden):
     _, reference = gru(x)
     bias, b_hn = fold_hidden_bias(gru.bias_ih_l0, gru.bias_hh_l0)
     projections = (x @ gru.weight_ih_l0.t() + bias).transpose(0, 1)
-    last = gru_kernels.gru_last_state(_numpy(projections), _numpy(gru.weight_hh_l0.t()), _numpy(b_hn))
+    last = gru_kernels.gru_last_state(_numpy(projections), _numpy(gru.weight_hh_l0.t()),
+                                      _numpy(b_hn))
     np.testing.assert_allclose(last, _numpy(reference[0]), rtol=1e-5, atol=2e-6)
 
 
@@ -34,25 +34,30 @@ def test_two_layer_constant_input_equals_nn_gru(rows, steps, hidden):
     bias0, b_hn0 = fold_hidden_bias(gru.bias_ih_l0, gru.bias_hh_l0)
     bias1, b_hn1 = fold_hidden_bias(gru.bias_ih_l1, gru.bias_hh_l1)
     states = gru_kernels.gru2_constant_input(
-        _numpy(x @ gru.weight_ih_l0.t() + bias0), _numpy(torch.cat([gru.weight_hh_l0, gru.weight_ih_l1]).t()),
+        _numpy(x @ gru.weight_ih_l0.t() + bias0),
+        _numpy(torch.cat([gru.weight_hh_l0, gru.weight_ih_l1]).t()),
         _numpy(bias1), _numpy(gru.weight_hh_l1.t()), _numpy(b_hn0), _numpy(b_hn1), steps)
     assert states.shape == (steps, rows, hidden)
     np.testing.assert_allclose(states.transpose(1, 0, 2), _numpy(reference), rtol=1e-5, atol=2e-6)
 
 
 def test_empty_batches_give_empty_states():
-    assert gru_kernels.gru_last_state(np.zeros((4, 0, 24), np.float32), np.zeros((8, 24), np.float32),
+    assert gru_kernels.gru_last_state(np.zeros((4, 0, 24), np.float32),
+                                      np.zeros((8, 24), np.float32),
                                       np.zeros(8, np.float32)).shape == (0, 8)
-    assert gru_kernels.gru2_constant_input(np.zeros((0, 24), np.float32), np.zeros((8, 48), np.float32),
+    assert gru_kernels.gru2_constant_input(np.zeros((0, 24), np.float32),
+                                           np.zeros((8, 48), np.float32),
                                            np.zeros(24, np.float32), np.zeros((8, 24), np.float32),
-                                           np.zeros(8, np.float32), np.zeros(8, np.float32), 5).shape == (5, 0, 8)
+                                           np.zeros(8, np.float32), np.zeros(8, np.float32),
+                                           5).shape == (5, 0, 8)
 
 
 def test_a_nan_input_reaches_the_output_instead_of_being_clamped():
-    """The fast-math flags keep NaN semantics: a NaN row stays visible, the other rows are unaffected."""
+    """The fast-math flags keep NaN semantics: a NaN row stays visible, other rows unaffected."""
     steps = np.zeros((3, 2, 24), np.float32)
     steps[1, 0, 5] = np.nan
-    last = gru_kernels.gru_last_state(steps, np.full((8, 24), 0.1, np.float32), np.zeros(8, np.float32))
+    last = gru_kernels.gru_last_state(steps, np.full((8, 24), 0.1, np.float32),
+                                      np.zeros(8, np.float32))
     assert np.isnan(last[0]).any() and np.isfinite(last[1]).all()
 
 

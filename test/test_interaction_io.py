@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from recog_ros.common.errors import MapFileError, TrackFileError
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map, read_track_csv
 from recog_ros.data.interaction.projection import latlon_to_xy, xy_to_latlon
@@ -25,7 +24,8 @@ def test_v1x_root_loads_and_matches_generated_values(toy_root):
     for name in ("x", "y", "vx", "vy", "psi", "length", "width"):
         np.testing.assert_allclose(getattr(tracks, name), getattr(expected, name), atol=1e-3)
     pedestrian = tracks.agent_type == 1
-    assert np.isnan(tracks.psi[pedestrian]).all() and tracks.label(np.flatnonzero(pedestrian)[0]) == "pedestrian/bicycle/P1"
+    assert np.isnan(tracks.psi[pedestrian]).all()
+    assert tracks.label(np.flatnonzero(pedestrian)[0]) == "pedestrian/bicycle/P1"
 
 
 def test_v12_root_splits_cases(toy_root_v12):
@@ -77,7 +77,8 @@ def test_projection_matches_utm31_reference():
     # UTM zone 31: the central meridian (3 deg E) lies at easting 500000 by definition, and
     # (0, 0) at easting 166021.4431 m; so x = 333978.557 m at (lat 0, lon 3).
     x, y = latlon_to_xy(0.0, 3.0)
-    assert float(x) == pytest.approx(500000.0 - 166021.4431, abs=1e-3) and float(y) == pytest.approx(0.0, abs=1e-6)
+    assert float(x) == pytest.approx(500000.0 - 166021.4431, abs=1e-3)
+    assert float(y) == pytest.approx(0.0, abs=1e-6)
     x, y = latlon_to_xy(0.0, 0.0)
     assert abs(float(x)) < 1e-6 and abs(float(y)) < 1e-6
     # one millidegree of latitude near the equator is about 110.6 m (times the UTM scale factor)
@@ -95,7 +96,8 @@ def test_map_round_trip_keeps_geometry_and_types(toy_root):
         (w.id, w.type, w.subtype) for w in original.ways]
     for read, written in zip(lanelet_map.ways, original.ways):
         np.testing.assert_allclose(read.points, written.points, atol=0.01)
-    assert [(l.id, l.left, l.right) for l in lanelet_map.lanelets] == [(2001, 1002, 1003), (2002, 1001, 1002)]
+    pairs = [(lanelet.id, lanelet.left, lanelet.right) for lanelet in lanelet_map.lanelets]
+    assert pairs == [(2001, 1002, 1003), (2002, 1001, 1002)]
 
 
 def test_map_accepts_local_xy_tags(tmp_path):
@@ -110,7 +112,8 @@ def test_map_accepts_local_xy_tags(tmp_path):
 
 @pytest.mark.parametrize("text, fragment", [
     ("<osm><node id='1' lat='x' lon='0'/></osm>", "numeric lat/lon"),
-    ("<osm><node id='1' lat='0' lon='0'/><way id='3'><nd ref='9'/><nd ref='1'/></way></osm>", "unknown node"),
+    ("<osm><node id='1' lat='0' lon='0'/><way id='3'><nd ref='9'/><nd ref='1'/></way></osm>",
+     "unknown node"),
     ("<osm><node id='1' lat='0' lon='0'>", "not well-formed"),
     ("<map/>", "expected <osm>"),
 ])

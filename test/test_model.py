@@ -5,17 +5,17 @@ import itertools
 
 import numpy as np
 import pytest
-import torch
-
-from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.common.errors import CheckpointError
-from recog_ros.learning.evaluate import constant_velocity, displacement_metrics, evaluate, write_tables
 from recog_ros.data.interaction.tracks import Tracks
+from recog_ros.learning.evaluate import (constant_velocity, displacement_metrics, evaluate,
+                                         write_tables)
+from recog_ros.learning.samples import build_recording_samples, build_samples
+from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.graph import build_graph_batch
 from recog_ros.model.inference import InferenceModel
 from recog_ros.model.network import ade_loss, ModelConfig, ReCoG
-from recog_ros.learning.samples import build_recording_samples, build_samples
 from scenes import toy_tracks
+import torch
 
 
 def random_batch(config, rng, counts=(0, 2, 3)):
@@ -28,7 +28,8 @@ def random_batch(config, rng, counts=(0, 2, 3)):
 
 @pytest.mark.parametrize("variant, rnn, gnn, inputs", list(itertools.product(
     ("R", "GR", "GH"), ("gru", "lstm"), ("gat", "gcn"), ("d2", "d4", "d5"))))
-def test_every_combination_predicts_the_right_shape_and_round_trips(tmp_path, rng, variant, rnn, gnn, inputs):
+def test_every_combination_predicts_the_right_shape_and_round_trips(tmp_path, rng, variant, rnn,
+                                                                    gnn, inputs):
     config = ModelConfig(variant=variant, rnn=rnn, gnn=gnn, inputs=inputs, th=4, tf=6)
     model = ReCoG(config).eval()
     graph = random_batch(config, rng)
@@ -164,8 +165,12 @@ def test_metrics_and_table_layout(toy_root, tmp_path):
 
 
 def test_inference_paths_equal_the_training_modules(rng):
-    """The prepared inference model (compiled encoder and decoder loops, BatchNorm folded into the
-    next layer) gives the numbers of nn.GRU and nn.BatchNorm2d, with non-trivial running statistics."""
+    """
+    The prepared inference model gives the numbers of nn.GRU and nn.BatchNorm2d.
+
+    Its compiled encoder and decoder loops and its BatchNorm folded into the next layer are
+    checked with non-trivial running statistics.
+    """
     from recog_ros.model import gru_kernels
     config = ModelConfig(variant="GH", th=5, tf=12)
     model = ReCoG(config).eval()
@@ -206,12 +211,14 @@ def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_pa
     samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.2, progress=False)
     samples.save(tmp_path / "cache")
     torchrun = Path(sys.executable).parent / "torchrun"
-    result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.tools.cli", "train",
-                             "--data", str(tmp_path / "cache"), "--val", str(tmp_path / "cache"), "--epochs", "2",
+    result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.tools.cli",
+                             "train", "--data", str(tmp_path / "cache"),
+                             "--val", str(tmp_path / "cache"), "--epochs", "2",
                              "--batch-size", "8", "--out", str(tmp_path / "ddp.pt")],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
-    (line,) = [l for l in result.stdout.splitlines() if l.startswith('{"checkpoint"')]  # rank 0 only
+    # rank 0 only
+    (line,) = [text for text in result.stdout.splitlines() if text.startswith('{"checkpoint"')]
     summary = json.loads(line)
     _, payload = load_checkpoint(tmp_path / "ddp.pt")
     assert payload["data_summary"]["world_size"] == 2 and summary["best_val_ade"] < 10

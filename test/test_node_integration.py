@@ -1,5 +1,8 @@
-"""The real node on real DDS (localhost, a private ROS_DOMAIN_ID): replay a bundled bag into it and
-check what a planner would receive against the bag and against the offline evaluation."""
+"""
+The real node on real DDS (localhost, a private ROS_DOMAIN_ID), fed a bundled bag.
+
+What a planner would receive is checked against the bag and against the offline evaluation.
+"""
 from __future__ import annotations
 
 import os
@@ -7,13 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from recog_ros.data.bag import read_bag
-from recog_ros.model.checkpoint import PACKAGED, load_checkpoint
-from recog_ros.tools.demo import run_node_on_bag, summarise
 from recog_ros.common.frames import local_to_map
-from recog_ros.learning.samples import SampleSet, build_recording_samples
+from recog_ros.data.bag import read_bag
+from recog_ros.learning.samples import build_recording_samples, SampleSet
 from recog_ros.learning.train import predict
+from recog_ros.model.checkpoint import load_checkpoint, PACKAGED
+from recog_ros.tools.demo import run_node_on_bag, summarise
 
 BAG = Path(__file__).parents[1] / "bags" / "sumo_roundabout_s100"
 pytestmark = pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")
@@ -28,7 +30,8 @@ def replayed():
 def test_predictions_arrive_with_input_stamps_and_ids(replayed):
     tracks, _ = read_bag(BAG)
     predictions = replayed["predictions"]
-    assert len(predictions) > 0.6 * 90 * 10, replayed["log"][-2000:]  # about one per 0.1 s of sim time
+    # about one per 0.1 s of sim time
+    assert len(predictions) > 0.6 * 90 * 10, replayed["log"][-2000:]
     stamps = np.array([s for s, _, _ in predictions])
     assert np.all(np.diff(stamps) >= 0)
     input_stamps = set((tracks.timestamp_ms * 1_000_000).tolist())
@@ -45,7 +48,8 @@ def test_predictions_arrive_with_input_stamps_and_ids(replayed):
                                  (tracks.timestamp_ms == stamp // 1_000_000))
             errors.append(np.abs(paths[i, 0] - (tracks.x[row[0]], tracks.y[row[0]])).max())
     errors = np.array(errors)
-    assert errors.size > 100 and np.mean(errors < 1e-6) >= 0.99 and errors.max() < 0.5, np.sort(errors)[-5:]
+    worst = np.sort(errors)[-5:]
+    assert errors.size > 100 and np.mean(errors < 1e-6) >= 0.99 and errors.max() < 0.5, worst
     assert summarise(replayed)["targets_per_tick_mean"] > 1
 
 
@@ -54,7 +58,8 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     model, _ = load_checkpoint(None)
     th, tf = model.config.th, model.config.tf
     offline = build_recording_samples(tracks, th, tf, stride_frames=1)
-    key = {(int(t), int(f)): i for i, (t, f) in enumerate(zip(offline["track_id"], offline["frame_id"]))}
+    pairs = zip(offline["track_id"], offline["frame_id"])
+    key = {(int(t), int(f)): i for i, (t, f) in enumerate(pairs)}
     online, matched = [], []
     for stamp, names, paths in replayed["predictions"]:
         frame = stamp // 100_000_000
@@ -76,5 +81,6 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     assert online_ade == pytest.approx(offline_ade, rel=0.01)
     velocity = offline["target_hist"][matched][:, -1, 2:4]
     cv_local = velocity[:, None, :] * (np.arange(1, tf + 1) * 0.1)[None, :, None]
-    cv_ade = np.linalg.norm(local_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map, axis=-1).mean()
+    cv_ade = np.linalg.norm(local_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map,
+                            axis=-1).mean()
     assert online_ade < cv_ade

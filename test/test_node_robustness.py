@@ -1,18 +1,21 @@
-"""Bad input through the running node's own callbacks: each one is logged and dropped, and every
-valid object is still predicted. The node is a real rclpy Node; its publishers are tapped."""
+"""
+Bad input through the running node's own callbacks.
+
+Each bad input is logged and dropped, and every valid object is still predicted. The node is a
+real rclpy Node; its publishers are tapped.
+"""
 from __future__ import annotations
 
 import math
 
+from msg_adapters import ObjectState, state_to_odometry
+from nav_msgs.msg import OccupancyGrid
 import pytest
 import rclpy
-from nav_msgs.msg import OccupancyGrid
 from rclpy.serialization import deserialize_message
-from trajectory_msgs.msg import MultiDOFJointTrajectory
-
-from msg_adapters import ObjectState, state_to_odometry
 from recog_ros.model.checkpoint import save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 S, STEP = 1_000_000_000, 100_000_000
 
@@ -26,16 +29,20 @@ def node(tmp_path, monkeypatch):
                      "-p", "history_timeout_s:=2.0"])
     node = PredictorNode()
     node.published = {"predictions": [], "diagnostics": []}
-    monkeypatch.setattr(node.pub_predictions, "publish",
-                        lambda raw: node.published["predictions"].append(deserialize_message(raw, MultiDOFJointTrajectory)))
-    monkeypatch.setattr(node.pub_diagnostics, "publish", lambda msg: node.published["diagnostics"].append(msg))
+
+    def publish(raw):
+        node.published["predictions"].append(deserialize_message(raw, MultiDOFJointTrajectory))
+    monkeypatch.setattr(node.pub_predictions, "publish", publish)
+    monkeypatch.setattr(node.pub_diagnostics, "publish",
+                        lambda msg: node.published["diagnostics"].append(msg))
     yield node
     node.destroy_node()
     rclpy.try_shutdown()
 
 
 def good(label, k, speed=10.0, lane=0.0):
-    return state_to_odometry(ObjectState(label, label.rpartition("/")[0], k * STEP, speed * k * 0.1, lane, speed, 0.0, 0.0))
+    return state_to_odometry(ObjectState(label, label.rpartition("/")[0], k * STEP,
+                                         speed * k * 0.1, lane, speed, 0.0, 0.0))
 
 
 def diagnostics(node) -> dict:
@@ -66,7 +73,8 @@ def test_bad_messages_are_dropped_and_valid_objects_still_predicted(node):
     assert predicted.header.stamp.sec * S + predicted.header.stamp.nanosec == 11 * STEP
     assert set(predicted.joint_names) == {"car/0", "car/1", "car/2", "car/77"}
     info = diagnostics(node)
-    assert int(info["rejected_inputs"]) >= 5 * 12 + 9 and info["fallbacks"] == "1"  # car/77: constant velocity
+    # car/77: constant velocity
+    assert int(info["rejected_inputs"]) >= 5 * 12 + 9 and info["fallbacks"] == "1"
 
 
 def test_stamp_jump_back_clears_history_and_node_keeps_serving(node):
@@ -78,7 +86,8 @@ def test_stamp_jump_back_clears_history_and_node_keeps_serving(node):
         node._on_odometry(good("car/2", k))
     node._on_tick()
     last = node.published["predictions"][-1]
-    assert last.joint_names == ["car/2"] and last.header.stamp.sec * S + last.header.stamp.nanosec == 7 * STEP
+    assert last.joint_names == ["car/2"]
+    assert last.header.stamp.sec * S + last.header.stamp.nanosec == 7 * STEP
 
 
 def test_a_thousand_objects_in_one_tick(node):
@@ -124,8 +133,11 @@ def test_bad_start_up_parameters_are_refused(override):
 
 
 def test_slow_ticks_are_skipped_not_queued_and_reported_as_overruns(node, monkeypatch):
-    """A tick of 2.5 periods: the timer does not run the missed ticks back to back afterwards,
-    every tick that runs still publishes predictions, and each one counts as an overrun."""
+    """
+    A tick of 2.5 periods: the missed ticks are not run back to back afterwards.
+
+    Every tick that runs still publishes predictions, and each one counts as an overrun.
+    """
     import time
     for k in range(12):
         node._on_odometry(good("car/0", k))
@@ -144,7 +156,8 @@ def test_slow_ticks_are_skipped_not_queued_and_reported_as_overruns(node, monkey
         executor.spin_once(timeout_sec=0.05)
     executor.remove_node(node)
     period_s = node._period_ms / 1e3
-    assert 3 <= len(starts) <= 1.6 / (2.5 * period_s) + 1           # about 6, not the 16 of a 10 Hz queue
+    # about 6, not the 16 of a 10 Hz queue
+    assert 3 <= len(starts) <= 1.6 / (2.5 * period_s) + 1
     assert min(b - a for a, b in zip(starts, starts[1:])) >= 2.4 * period_s  # no catch-up bursts
     assert len(node.published["predictions"]) == len(starts)
     assert all(len(msg.joint_names) == 1 for msg in node.published["predictions"])

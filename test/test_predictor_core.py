@@ -3,15 +3,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from msg_adapters import AdapterError, ObjectState, odometry_to_state, state_to_odometry
 from msg_adapters.markers import marker_array_to_states
-from recog_ros.model.network import ModelConfig, ReCoG
+import numpy as np
+import pytest
 from recog_ros.common.frames import STEP_NS
+from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.predictor.core import Predictor
 from recog_ros.predictor.history import HistoryBuffers, last_at_or_before
 
@@ -19,11 +18,14 @@ S = 1_000_000_000
 
 
 def test_odometry_round_trip_and_validation():
-    state = ObjectState("pedestrian/bicycle/P3", "pedestrian/bicycle", 12 * S + 5, 1.5, -2.0, 3.0, 4.0, 0.7)
+    state = ObjectState("pedestrian/bicycle/P3", "pedestrian/bicycle", 12 * S + 5, 1.5, -2.0, 3.0,
+                        4.0, 0.7)
     back = odometry_to_state(state_to_odometry(state))
-    assert back.label == state.label and back.agent_type == "pedestrian/bicycle" and back.stamp_ns == state.stamp_ns
+    assert back.label == state.label and back.agent_type == "pedestrian/bicycle"
+    assert back.stamp_ns == state.stamp_ns
     assert (back.x, back.y) == (1.5, -2.0)
-    assert back.vx == pytest.approx(3.0) and back.vy == pytest.approx(4.0) and back.yaw == pytest.approx(0.7)
+    assert back.vx == pytest.approx(3.0) and back.vy == pytest.approx(4.0)
+    assert back.yaw == pytest.approx(0.7)
     msg = state_to_odometry(state)
     msg.child_frame_id = ""
     with pytest.raises(AdapterError, match="child_frame_id ''"):
@@ -43,7 +45,8 @@ def test_odometry_round_trip_and_validation():
 
 
 @settings(max_examples=60, deadline=None)
-@given(x=st.floats(-1e5, 1e5), y=st.floats(-1e5, 1e5), vx=st.floats(-60, 60), vy=st.floats(-60, 60),
+@given(x=st.floats(-1e5, 1e5), y=st.floats(-1e5, 1e5), vx=st.floats(-60, 60),
+       vy=st.floats(-60, 60),
        yaw=st.floats(-math.pi + 1e-6, math.pi - 1e-6), stamp=st.integers(0, 2**62))
 def test_odometry_adapter_property(x, y, vx, vy, yaw, stamp):
     state = ObjectState("car/1", "car", stamp, x, y, vx, vy, yaw)
@@ -65,7 +68,8 @@ def test_markers_estimate_velocity_from_history_and_isolate_bad_markers():
         m.pose.position.x = x
         m.pose.orientation.w = 1.0
         return m
-    msg = MarkerArray(markers=[cube("car", 4, 12.0), cube("car", 5, math.nan), cube("car", 6, 1.0, "odom")])
+    msg = MarkerArray(markers=[cube("car", 4, 12.0), cube("car", 5, math.nan),
+                               cube("car", 6, 1.0, "odom")])
     states, errors = marker_array_to_states(msg, buffers.last_observation)
     assert [s.label for s in states] == ["car/4"] and states[0].vx == pytest.approx(4.0)
     assert len(errors) == 2 and "car/5" in str(errors[0]) and "odom" in str(errors[1])
@@ -77,20 +81,24 @@ def test_buffers_resample_duplicates_out_of_order_and_reset():
         assert b.add("car/1", "car", k * STEP_NS, (k * 1.0, 0, 10.0, 0, 0)) == "ok"
     assert b.add("car/1", "car", 4 * STEP_NS, (4.5, 0, 10.0, 0, 0)) == "duplicate"
     assert b.add("car/1", "car", 2 * STEP_NS, (9.0, 0, 0, 0, 0)) == "out_of_order"
-    states, valid = b.resample(b.active(), np.array([-STEP_NS, 0, STEP_NS // 2, 3 * STEP_NS, 4 * STEP_NS]))
+    states, valid = b.resample(b.active(),
+                               np.array([-STEP_NS, 0, STEP_NS // 2, 3 * STEP_NS, 4 * STEP_NS]))
     assert valid.tolist() == [[False, True, True, True, True]]
-    np.testing.assert_allclose(states[0, 1:, 0], [0.0, 0.5, 3.0, 4.5])  # interpolated, duplicate replaced
+    np.testing.assert_allclose(states[0, 1:, 0],
+                               [0.0, 0.5, 3.0, 4.5])  # interpolated, duplicate replaced
     for k in range(5, 20):  # ring wraps: only the newest 8 remain
         b.add("car/1", "car", k * STEP_NS, (k * 1.0, 0, 10.0, 0, 0))
     _, valid = b.resample(b.active(), np.arange(10, 20) * STEP_NS)
     assert valid.tolist() == [[False, False] + [True] * 8]
-    assert b.add("car/2", "car", 5 * STEP_NS, (0, 0, 0, 0, 0)) == "reset"  # 1.4 s back: source restarted
+    assert b.add("car/2", "car", 5 * STEP_NS,
+                 (0, 0, 0, 0, 0)) == "reset"  # 1.4 s back: source restarted
     assert list(b.slot_of) == ["car/2"]
     assert b.prune(5 * STEP_NS + 2 * S) == ["car/2"] and len(b) == 0
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(["car/1", "car/2", "car/3"]), st.integers(0, 60)), min_size=1, max_size=80))
+@given(st.lists(st.tuples(st.sampled_from(["car/1", "car/2", "car/3"]), st.integers(0, 60)),
+                min_size=1, max_size=80))
 def test_buffers_property_stamps_stay_sorted(events):
     b = HistoryBuffers(capacity=16, timeout_s=100.0)
     for label, step in events:
@@ -100,7 +108,8 @@ def test_buffers_property_stamps_stay_sorted(events):
     for row in range(len(slots)):
         kept = stamps[row][valid[row]]
         assert np.all(np.diff(kept) > 0)  # strictly increasing: no duplicate or out-of-order entry
-        np.testing.assert_allclose(states[row][valid[row], 0] * STEP_NS, kept)  # state matches its stamp
+        np.testing.assert_allclose(states[row][valid[row], 0] * STEP_NS,
+                                   kept)  # state matches its stamp
 
 
 @settings(max_examples=60, deadline=None)
@@ -108,8 +117,11 @@ def test_buffers_property_stamps_stay_sorted(events):
        base=st.sampled_from([0, 1_700_000_000 * S]), start=st.integers(-10**12, 10**12),
        steps=st.integers(1, 40), spacing=st.sampled_from([STEP_NS, 10**12]))
 def test_last_at_or_before_matches_comparing_every_stamp(rows, base, start, steps, spacing):
-    """The banded searchsorted gives what counting stamps <= t gives (the definition), for
-    epoch-sized stamps, unfilled slots and grids too long for the bands (the fallback)."""
+    """
+    The banded searchsorted gives what counting stamps <= t gives (the definition).
+
+    Also for epoch-sized stamps, unfilled slots and grids too long for the bands (the fallback).
+    """
     capacity = 12
     stamps = np.full((len(rows), capacity), -(np.iinfo(np.int64).max // 4), np.int64)
     for r, row in enumerate(rows):  # right-aligned, sorted, like HistoryBuffers.ordered
@@ -125,13 +137,18 @@ def test_last_at_or_before_matches_comparing_every_stamp(rows, base, start, step
 def feed_straight_road(predictor, vehicles=4, steps=40, start=0):
     for k in range(start, start + steps):
         for v in range(vehicles):
-            predictor.observe(f"car/{v}", "car", k * STEP_NS, 10.0 * k * 0.1 + 8.0 * v, 3.5 * (v % 2), 10.0, 0.0, 0.0)
-        predictor.observe("pedestrian/bicycle/P1", "pedestrian/bicycle", k * STEP_NS, 5.0, 5.0, 0.0, 1.0, 1.57)
+            predictor.observe(f"car/{v}", "car", k * STEP_NS, 10.0 * k * 0.1 + 8.0 * v,
+                              3.5 * (v % 2), 10.0, 0.0, 0.0)
+        predictor.observe("pedestrian/bicycle/P1", "pedestrian/bicycle", k * STEP_NS, 5.0, 5.0,
+                          0.0, 1.0, 1.57)
 
 
 def test_sharded_forward_gives_the_single_forward_paths():
-    """inference_threads > 1 splits the targets into shards (each with its own neighbours), one
-    forward pass per thread; the result is the one-pass result, row for row."""
+    """
+    Shards of the targets, one forward pass per thread, give the one-pass result row for row.
+
+    inference_threads > 1 splits the targets into shards, each with its own neighbours.
+    """
     model = ReCoG(ModelConfig(th=10, tf=12))
     single = Predictor(model, None, min_history_steps=10)
     sharded = Predictor(model, None, min_history_steps=10, inference_threads=3)
@@ -179,7 +196,8 @@ def test_realized_accuracy_is_measured_once_the_future_arrives():
     feed_straight_road(predictor, steps=10, start=10)
     predictor.tick()
     ade, fde, n = predictor.score.constant_velocity.summary()
-    assert n == 4 and ade == pytest.approx(0.0, abs=1e-9)  # constant velocity is exact on this road
+    assert n == 4 and ade == pytest.approx(0.0,
+                                           abs=1e-9)  # constant velocity is exact on this road
     assert predictor.score.model.summary()[2] == 4
 
 
@@ -190,7 +208,8 @@ def test_cdr_encoded_predictions_deserialize_to_the_message(targets, rng):
 
     from msg_adapters.trajectory import encode_predictions_cdr, predictions_to_trajectory
     labels = ["car/1", "pedestrian/bicycle/P2", "car/300"][:targets]
-    arrays = (rng.normal(size=(targets, 6, 2)), rng.normal(size=(targets, 6)), rng.normal(size=(targets, 6, 2)))
+    arrays = (rng.normal(size=(targets, 6, 2)), rng.normal(size=(targets, 6)),
+              rng.normal(size=(targets, 6, 2)))
     expected = predictions_to_trajectory(12_345_600_000, "map", labels, *arrays)
     decoded = deserialize_message(encode_predictions_cdr(12_345_600_000, "map", labels, *arrays),
                                   MultiDOFJointTrajectory)
@@ -205,7 +224,8 @@ def test_allocator_tuning_applies_on_glibc():
     from recog_ros.ros.process import MMAP_THRESHOLD, tune_allocator
     line = tune_allocator()
     if platform.libc_ver()[0] == "glibc":
-        assert line.startswith("allocator: glibc mmap threshold") and f"{MMAP_THRESHOLD >> 20} MiB" in line
+        assert line.startswith("allocator: glibc mmap threshold")
+        assert f"{MMAP_THRESHOLD >> 20} MiB" in line
     else:
         assert "left as is" in line
 
@@ -216,11 +236,13 @@ def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
     from recog_ros.predictor.runtime import AUTO_INFERENCE_THREADS_MAX, configure_inference_threads
     before = torch.get_num_threads()
     try:
-        assert configure_inference_threads(1) == (1, f"inference: 1 thread(s), one shard of the targets each, "
-                                                     f"torch at {before} intra-op thread(s)")
+        assert configure_inference_threads(1) == (
+            1, f"inference: 1 thread(s), one shard of the targets each, torch at {before} "
+               "intra-op thread(s)")
         assert torch.get_num_threads() == before  # one forward pass keeps torch's own threads
         monkeypatch.setattr(runtime, "default_inference_threads", lambda: 2)
-        assert configure_inference_threads(0)[0] == 2 and torch.get_num_threads() == 1  # the reference VM
+        # the reference VM
+        assert configure_inference_threads(0)[0] == 2 and torch.get_num_threads() == 1
         monkeypatch.setattr(runtime, "default_inference_threads", lambda: 16)
         assert configure_inference_threads(0)[0] == AUTO_INFERENCE_THREADS_MAX
         assert torch.get_num_threads() == 16 // AUTO_INFERENCE_THREADS_MAX

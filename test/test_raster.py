@@ -3,16 +3,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from recog_ros.data.interaction.lanelet_map import LaneletMap, MapWay
-from recog_ros.data.raster import PATCH_PX, RESOLUTION_M, MapRaster
+from recog_ros.data.raster import MapRaster, PATCH_PX, RESOLUTION_M
 from scenes import toy_map
 
 
 def one_line_map(way_type="line_thin") -> LaneletMap:
-    """A single vertical line x = 10 from y = -60 to 60, plus far-away corners fixing the extent."""
-    return LaneletMap("line", [MapWay(1, way_type, "solid", np.array([[10.0, -60.0], [10.0, 60.0]])),
-                               MapWay(2, "virtual", "", np.array([[-60.0, -60.0], [60.0, 60.0]]))])
+    """Make one vertical line x = 10 from y = -60 to 60, plus far corners fixing the extent."""
+    line = MapWay(1, way_type, "solid", np.array([[10.0, -60.0], [10.0, 60.0]]))
+    corners = MapWay(2, "virtual", "", np.array([[-60.0, -60.0], [60.0, 60.0]]))
+    return LaneletMap("line", [line, corners])
 
 
 def test_global_raster_values_follow_the_style_table():
@@ -27,7 +27,8 @@ def test_global_raster_values_follow_the_style_table():
     assert raster.image[int(np.rint(r)), int(np.rint(c))] == 0.0
 
 
-@pytest.mark.parametrize("way_type, thickness", [("line_thin", 1), ("line_thick", 2), ("stop_line", 3)])
+@pytest.mark.parametrize("way_type, thickness",
+                         [("line_thin", 1), ("line_thick", 2), ("stop_line", 3)])
 def test_line_thickness(way_type, thickness):
     raster = MapRaster.from_lanelet_map(one_line_map(way_type))
     row = raster.image[raster.image.shape[0] // 2]
@@ -60,5 +61,6 @@ def test_batched_crops_equal_single_crops_and_outside_is_background():
     x, y, h = np.array([0.0, 30.0, 5000.0]), np.array([1.0, -2.0, 0.0]), np.array([0.3, -2.0, 1.0])
     batch = raster.crops(x, y, h)
     for i in range(3):
-        np.testing.assert_array_equal(batch[i], raster.crops(x[i:i + 1], y[i:i + 1], h[i:i + 1])[0])
+        np.testing.assert_array_equal(batch[i],
+                                      raster.crops(x[i:i + 1], y[i:i + 1], h[i:i + 1])[0])
     assert batch[2].max() == 0.0 and batch[0].max() == 1.0

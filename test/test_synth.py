@@ -1,9 +1,8 @@
-"""SUMO scenes: determinism, physical plausibility, lanes, interaction, and the readers/bag path."""
+"""SUMO scenes: determinism, physical plausibility, lanes, interaction, the readers and bags."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from recog_ros.data.bag import read_bag, write_scene_bag
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
 from recog_ros.data.raster import MapRaster
@@ -67,7 +66,7 @@ def test_map_encoding_is_interaction_like(synth_root):
     assert {"curbstone", "line_thin", "virtual", "stop_line"} <= types
     assert len(lanelet_map.lanelets) > 8 and lanelet_map.regulatory_elements
     ways = {w.id for w in lanelet_map.ways}
-    assert all(l.left in ways and l.right in ways for l in lanelet_map.lanelets)
+    assert all(lanelet.left in ways and lanelet.right in ways for lanelet in lanelet_map.lanelets)
     # node lat/lon round trip: the reader recovers the SUMO coordinates within 0.05 m
     import sumolib
     net = sumolib.net.readNet(str(synth_root / "sumo" / scenario / "scene.net.xml"))

@@ -1,4 +1,5 @@
-"""Error types that name the file, place and value at fault.
+"""
+Error types that name the file, place and value at fault.
 
 Every user-facing failure in the core raises a subclass of :class:`RecogError`; the CLI prints
 its message and exits non-zero, the node logs it and carries on with the other vehicles.

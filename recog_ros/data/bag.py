@@ -1,4 +1,5 @@
-"""rosbag2 MCAP bags of INTERACTION scenes (DESIGN.md section 5), written and read with rosbags.
+"""
+rosbag2 MCAP bags of INTERACTION scenes (DESIGN.md section 5), written and read with rosbags.
 
 Pure Python (no rclpy): a bag holds ``/clock`` and ``/tracking/objects`` (Odometry per agent per
 frame, stamped with the dataset's own clock) and ``/map`` once, with the offered QoS that
@@ -11,10 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .interaction.tracks import AGENT_TYPES, parse_track_label, Tracks, tracks_from_arrays
+from .raster import grid_values, MapRaster, raster_from_grid_values
 from ..common.errors import BagError
-from ..common.frames import MAP_FRAME, body_to_world, quaternion_to_yaw, world_to_body, yaw_to_quaternion
-from .interaction.tracks import AGENT_TYPES, Tracks, parse_track_label, tracks_from_arrays
-from .raster import MapRaster, grid_values, raster_from_grid_values
+from ..common.frames import (body_to_world, MAP_FRAME, quaternion_to_yaw, world_to_body,
+                             yaw_to_quaternion)
 
 TOPIC_OBJECTS = "/tracking/objects"
 TOPIC_MAP = "/map"
@@ -42,7 +44,8 @@ def _qos(reliable: bool, transient_local: bool, depth: int):
 
 def write_scene_bag(tracks: Tracks, raster: MapRaster, out_dir: str | Path,
                     start_s: float | None = None, duration_s: float | None = None) -> dict:
-    """Write one recording (optionally a time window of it) as a rosbag2 MCAP bag.
+    """
+    Write one recording (optionally a time window of it) as a rosbag2 MCAP bag.
 
     Returns a small summary (messages per topic, time span). Stamps are ``timestamp_ms / 1000``.
     """
@@ -100,7 +103,8 @@ def write_scene_bag(tracks: Tracks, raster: MapRaster, out_dir: str | Path,
                     position=geometry["Point"](x=raster.x_min, y=raster.y_min, z=0.0),
                     orientation=geometry["Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
             data=grid_values(raster))
-        writer.write(clock_conn, first_ns, ts.serialize_cdr(T[CLOCK](clock=stamp(first_ns)), CLOCK))
+        writer.write(clock_conn, first_ns,
+                     ts.serialize_cdr(T[CLOCK](clock=stamp(first_ns)), CLOCK))
         writer.write(map_conn, first_ns, ts.serialize_cdr(grid, OCCUPANCY_GRID))
         counts[TOPIC_MAP] += 1
         bounds = list(frame_start) + [len(scene)]
@@ -115,18 +119,21 @@ def write_scene_bag(tracks: Tracks, raster: MapRaster, out_dir: str | Path,
                     child_frame_id=scene.label(i),
                     pose=geometry["PoseWithCovariance"](
                         pose=geometry["Pose"](
-                            position=geometry["Point"](x=float(scene.x[i]), y=float(scene.y[i]), z=0.0),
+                            position=geometry["Point"](x=float(scene.x[i]), y=float(scene.y[i]),
+                                                       z=0.0),
                             orientation=geometry["Quaternion"](x=float(qx[i]), y=float(qy[i]),
                                                                z=float(qz[i]), w=float(qw[i]))),
                         covariance=zero_cov),
                     twist=geometry["TwistWithCovariance"](
                         twist=geometry["Twist"](
-                            linear=geometry["Vector3"](x=float(forward[i]), y=float(left[i]), z=0.0),
+                            linear=geometry["Vector3"](x=float(forward[i]), y=float(left[i]),
+                                                       z=0.0),
                             angular=geometry["Vector3"](x=0.0, y=0.0, z=0.0)),
                         covariance=zero_cov))
                 writer.write(obj_conn, ns, ts.serialize_cdr(msg, ODOMETRY))
                 counts[TOPIC_OBJECTS] += 1
-    return {"path": str(out_dir), "messages": counts, "agents": int(np.unique(scene.track_id).size),
+    return {"path": str(out_dir), "messages": counts,
+            "agents": int(np.unique(scene.track_id).size),
             "start_s": float(frames[0]) / 1000.0, "end_s": float(frames[-1]) / 1000.0}
 
 
@@ -146,7 +153,7 @@ def _open_reader(path: Path):
 
 
 def bag_connections(path: str | Path) -> list:
-    """The bag's connections (topic, msgtype, offered QoS in ``ext``), read without the messages."""
+    """Return the bag's connections (topic, msgtype, offered QoS in ``ext``), not the messages."""
     reader = _open_reader(Path(path))
     try:
         return list(reader.connections)
@@ -155,7 +162,8 @@ def bag_connections(path: str | Path) -> list:
 
 
 def iter_bag_messages(path: str | Path, topics: tuple[str, ...] | None = None):
-    """(topic, msgtype, log time ns, raw CDR bytes, connection) in log-time order.
+    """
+    (topic, msgtype, log time ns, raw CDR bytes, connection) in log-time order.
 
     A damaged file raises BagError naming the bag and the message count reached.
     """
@@ -169,22 +177,25 @@ def iter_bag_messages(path: str | Path, topics: tuple[str, ...] | None = None):
     except BagError:
         raise
     except Exception as error:
-        raise BagError(path, f"bag is corrupt or truncated after {count} messages: {error}") from None
+        raise BagError(path,
+                       f"bag is corrupt or truncated after {count} messages: {error}") from None
     finally:
         reader.close()
 
 
 def read_bag(path: str | Path) -> tuple[Tracks, MapRaster | None]:
-    """The tracks and the map raster a scene bag holds (inverse of :func:`write_scene_bag`)."""
+    """Read the tracks and the map raster of a scene bag (inverse of :func:`write_scene_bag`)."""
     ts = _typestore()
     columns = {k: [] for k in ("track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y",
                                "vx", "vy", "psi")}
     raster = None
-    for index, (topic, msgtype, _, raw, _) in enumerate(iter_bag_messages(path, (TOPIC_OBJECTS, TOPIC_MAP))):
+    messages = iter_bag_messages(path, (TOPIC_OBJECTS, TOPIC_MAP))
+    for index, (topic, msgtype, _, raw, _) in enumerate(messages):
         msg = ts.deserialize_cdr(raw, msgtype)
         if msgtype == OCCUPANCY_GRID:
             info = msg.info
-            raster = raster_from_grid_values(msg.data, info.width, info.height, float(info.resolution),
+            raster = raster_from_grid_values(msg.data, info.width, info.height,
+                                             float(info.resolution),
                                              info.origin.position.x, info.origin.position.y,
                                              where=f"{path} {topic}")
             continue
@@ -193,7 +204,8 @@ def read_bag(path: str | Path) -> tuple[Tracks, MapRaster | None]:
         agent, _, label = msg.child_frame_id.rpartition("/")
         if agent not in AGENT_TYPES:
             raise BagError(path, f"message {index} on {topic}: child_frame_id must be "
-                           "<agent_type>/<track_id>", column="child_frame_id", value=msg.child_frame_id)
+                           "<agent_type>/<track_id>", column="child_frame_id",
+                           value=msg.child_frame_id)
         ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         o = msg.pose.pose.orientation
         yaw = float(quaternion_to_yaw(o.x, o.y, o.z, o.w))
@@ -215,12 +227,12 @@ def read_bag(path: str | Path) -> tuple[Tracks, MapRaster | None]:
 
 
 def bag_summary(path: str | Path) -> dict:
-    """Topics, types, counts, offered QoS and time span of a bag (for ``recog bag`` and the demo)."""
+    """Topics, types, counts, offered QoS and time span of a bag (``recog bag``, the demo)."""
     reader = _open_reader(Path(path))
     try:
         topics = {}
         for connection in reader.connections:
-            qos = connection.ext.offered_qos_profiles if hasattr(connection.ext, "offered_qos_profiles") else []
+            qos = getattr(connection.ext, "offered_qos_profiles", None) or []
             topics[connection.topic] = {
                 "type": connection.msgtype, "count": connection.msgcount,
                 "durability": [q.durability.name for q in qos],

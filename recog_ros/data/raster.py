@@ -1,4 +1,5 @@
-"""Top-view map rasters: one global raster per map and batched target-centred local crops.
+"""
+Top-view map rasters: one global raster per map and batched target-centred local crops.
 
 Values follow the authors' renderer (DESIGN.md section 2): background 0; road_border,
 curbstone, guard_rail 1.0; line_thin / pedestrian_marking 0.5 (1 px); line_thick 0.5 (2 px);
@@ -14,9 +15,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .interaction.lanelet_map import LaneletMap
 from ..common.errors import InputFileError
 from ..common.frames import PATCH_PX, RESOLUTION_M
-from .interaction.lanelet_map import LaneletMap
 
 # way type -> (value, thickness in px); drawn in this order, so borders win where lines cross.
 LINE_STYLE = {
@@ -56,8 +57,11 @@ class MapRaster:
                 (self.y_max - np.asarray(y)) / self.resolution - 0.5)
 
     def draw(self, lanelet_map: LaneletMap) -> None:
-        """Draw each way as `thickness` parallel 1-px polylines, one pixel apart across the way
-        (cv2's own thick lines only come in odd widths)."""
+        """
+        Draw each way as `thickness` parallel 1-px polylines, one pixel apart across the way.
+
+        cv2's own thick lines only come in odd widths.
+        """
         for way_type, (value, thickness) in LINE_STYLE.items():
             for way in lanelet_map.ways:
                 if way.type != way_type:
@@ -73,12 +77,13 @@ class MapRaster:
                     for k in range(thickness):
                         offset = normal * (k - (thickness - 1) / 2)
                         segment = np.round((np.stack([start, end]) + offset) * (1 << _SHIFT))
-                        cv2.polylines(self.image, [segment.astype(np.int32)], False, float(value), 1,
-                                      lineType=cv2.LINE_8, shift=_SHIFT)
+                        cv2.polylines(self.image, [segment.astype(np.int32)], False, float(value),
+                                      1, lineType=cv2.LINE_8, shift=_SHIFT)
 
     def crops(self, x, y, heading, size: int = PATCH_PX, resolution: float = RESOLUTION_M
               ) -> np.ndarray:
-        """Local patches of N targets: (N, size, size) float32, nearest-pixel sampling.
+        """
+        Local patches of N targets: (N, size, size) float32, nearest-pixel sampling.
 
         Each patch is one cv2.warpAffine with the affine map from patch pixel to raster pixel;
         outside the raster the patch is 0 (background).
@@ -109,7 +114,7 @@ class MapRaster:
 
 
 def grid_values(raster: MapRaster) -> np.ndarray:
-    """OccupancyGrid data of a raster: 0..100, row-major from the bottom-left (grid origin)."""
+    """Return the OccupancyGrid data of a raster: 0..100, row-major from the bottom-left."""
     return np.rint(raster.image[::-1] * 100.0).astype(np.int8).ravel()
 
 
@@ -129,4 +134,5 @@ def raster_from_grid_values(data, width: int, height: int, resolution: float, or
         raise InputFileError(where, "grid values must lie in -1..100", column="data",
                              value=int(values.max()))
     image = (values[::-1] / 100.0).astype(np.float32)
-    return MapRaster(image, float(origin_x), float(origin_y) + height * resolution, float(resolution))
+    return MapRaster(image, float(origin_x), float(origin_y) + height * resolution,
+                     float(resolution))

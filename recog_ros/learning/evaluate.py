@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..common.frames import STEP_S, step_offsets
 from .samples import SampleSet
+from ..common.frames import step_offsets, STEP_S
 
 STEPS_PER_S = int(round(1 / STEP_S))
 
@@ -56,9 +56,10 @@ def evaluate(data: Path, checkpoints: list[Path | None], device: str = "cpu") ->
         model, _ = load_checkpoint(path, device)
         if model.config.tf != samples.tf or model.config.th > samples.th:
             from ..common.errors import CheckpointError
-            raise CheckpointError(path or "packaged model", f"checkpoint predicts Tf={model.config.tf} from "
-                                  f"Th={model.config.th}; the samples in {data} have Th={samples.th}, "
-                                  f"Tf={samples.tf}")
+            raise CheckpointError(path or "packaged model",
+                                  f"checkpoint predicts Tf={model.config.tf} from "
+                                  f"Th={model.config.th}; the samples in {data} have "
+                                  f"Th={samples.th}, Tf={samples.tf}")
         name = method_name(model.config, taken)
         taken.add(name)
         methods.append((name, predict(model, samples, device=device)))
@@ -69,7 +70,8 @@ def evaluate(data: Path, checkpoints: list[Path | None], device: str = "cpu") ->
             if pick.any():
                 rows.append({"method": name, "scenario": scenario,
                              **displacement_metrics(prediction[pick], samples.future[pick])})
-        rows.append({"method": name, "scenario": "ALL", **displacement_metrics(prediction, samples.future)})
+        rows.append({"method": name, "scenario": "ALL",
+                     **displacement_metrics(prediction, samples.future)})
     return rows
 
 
@@ -86,14 +88,17 @@ def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | No
             r = cell.get((method, scenario))
             if r is None:
                 continue
-            lines.append(f"| {scenario} | {method} | {r['n']} | " +
-                         " | ".join(f"{r[h]:.3f}" for h in horizons) + f" | {r['ADE']:.3f} / {r['FDE']:.3f} |")
+            cells = " | ".join(f"{r[h]:.3f}" for h in horizons)
+            lines.append(f"| {scenario} | {method} | {r['n']} | {cells} | "
+                         f"{r['ADE']:.3f} / {r['FDE']:.3f} |")
     markdown = "\n".join(lines) + "\n"
     if out_prefix is not None:
         out_prefix.parent.mkdir(parents=True, exist_ok=True)
         out_prefix.with_suffix(".md").write_text(markdown)
         with out_prefix.with_suffix(".csv").open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=["method", "scenario", "n", "ADE", "FDE", *horizons])
+            writer = csv.DictWriter(handle,
+                                    fieldnames=["method", "scenario", "n", "ADE", "FDE",
+                                                *horizons])
             writer.writeheader()
             writer.writerows(rows)
     if json_path is not None:

@@ -1,25 +1,27 @@
-"""Training/evaluation samples: target-centred, heading-rotated windows of a recording.
+"""
+Training/evaluation samples: target-centred, heading-rotated windows of a recording.
 
 A sample is one target vehicle at one anchor frame t: its Th past states (t included), the Th past
 states of every agent within 20 m at t (padded and masked where shorter), its Tf future
-positions, and its pose (x, y, heading) so that the local map crop (PATCH_PX square) is cut on the fly
-from the scenario's global raster. The cache is a folder of numpy arrays (``samples.npz``) plus
+positions, and its pose (x, y, heading) so that the local map crop (PATCH_PX square) is cut on the
+fly from the scenario's global raster. The cache is a folder of numpy arrays (``samples.npz``) plus
 one raster per scenario (``rasters.npz``) and ``meta.json``.
 """
 from __future__ import annotations
 
-import json
-import zlib
 from dataclasses import dataclass
+import json
 from pathlib import Path
+import zlib
 
 import numpy as np
 
 from ..common.errors import InputFileError, RecogError
-from ..common.frames import (NEIGHBOUR_RADIUS_M, PATCH_PX, STATE_DIM, STEP_S, neighbours, target_heading,
-                             to_local)
+from ..common.frames import (NEIGHBOUR_RADIUS_M, neighbours, PATCH_PX, STATE_DIM, STEP_S,
+                             target_heading, to_local)
 from ..data.interaction.tracks import CAR, Tracks
 from ..data.raster import MapRaster
+
 
 @dataclass
 class SampleSet:
@@ -55,10 +57,12 @@ class SampleSet:
         np.savez(folder / "samples.npz", target_hist=self.target_hist, future=self.future,
                  neighbour_hist=self.neighbour_hist, neighbour_mask=self.neighbour_mask,
                  neighbour_offsets=self.neighbour_offsets, pose=self.pose,
-                 scenario_index=self.scenario_index, track_id=self.track_id, frame_id=self.frame_id)
+                 scenario_index=self.scenario_index, track_id=self.track_id,
+                 frame_id=self.frame_id)
         np.savez_compressed(folder / "rasters.npz", **{
             f"image_{i}": r.image for i, r in enumerate(self.rasters)},
-            placement=np.array([[r.x_min, r.y_max, r.resolution] for r in self.rasters]).reshape(-1, 3))
+            placement=np.array([[r.x_min, r.y_max, r.resolution]
+                                for r in self.rasters]).reshape(-1, 3))
         (folder / "meta.json").write_text(json.dumps({**self.meta, "scenarios": self.scenarios,
                                                       "samples": len(self)}, indent=2) + "\n")
 
@@ -67,13 +71,15 @@ class SampleSet:
         folder = Path(folder)
         for name in ("samples.npz", "rasters.npz", "meta.json"):
             if not (folder / name).is_file():
-                raise InputFileError(folder / name, "sample cache incomplete: run `recog dataset` first")
+                raise InputFileError(folder / name,
+                                     "sample cache incomplete: run `recog dataset` first")
         try:
             meta = json.loads((folder / "meta.json").read_text())
             arrays = dict(np.load(folder / "samples.npz"))
             raster_file = np.load(folder / "rasters.npz")
             placement = raster_file["placement"]
-            rasters = [MapRaster(raster_file[f"image_{i}"], *placement[i]) for i in range(len(placement))]
+            rasters = [MapRaster(raster_file[f"image_{i}"], *placement[i])
+                       for i in range(len(placement))]
         except (OSError, ValueError, KeyError, json.JSONDecodeError) as error:
             raise InputFileError(folder, f"sample cache unreadable: {error}") from None
         scenarios = meta.pop("scenarios")
@@ -81,16 +87,21 @@ class SampleSet:
         return cls(**arrays, scenarios=scenarios, rasters=rasters, meta=meta)
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], scenarios: list[str], rasters: list[MapRaster],
-                    meta: dict | None = None) -> "SampleSet":
-        """Samples from the arrays :func:`build_recording_samples` returns (``scenario_index``
-        defaults to 0: one scenario)."""
+    def from_arrays(cls, arrays: dict[str, np.ndarray], scenarios: list[str],
+                    rasters: list[MapRaster], meta: dict | None = None) -> "SampleSet":
+        """
+        Make samples from the arrays :func:`build_recording_samples` returns.
+
+        ``scenario_index`` defaults to 0: one scenario.
+        """
         counts = arrays["neighbour_count"]
         n = arrays["target_hist"].shape[0]
         return cls(arrays["target_hist"].astype(np.float32), arrays["future"].astype(np.float32),
-                   arrays["neighbour_hist"].astype(np.float32), arrays["neighbour_mask"].astype(bool),
+                   arrays["neighbour_hist"].astype(np.float32),
+                   arrays["neighbour_mask"].astype(bool),
                    np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), arrays["pose"],
-                   arrays.get("scenario_index", np.zeros(n, np.int32)), arrays["track_id"].astype(np.int64),
+                   arrays.get("scenario_index", np.zeros(n, np.int32)),
+                   arrays["track_id"].astype(np.int64),
                    arrays["frame_id"].astype(np.int64), scenarios, rasters, dict(meta or {}))
 
     def neighbours_of(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -113,13 +124,14 @@ class SampleSet:
     def subset(self, index: np.ndarray) -> "SampleSet":
         hist, mask, counts = self.neighbours_of(index)
         return SampleSet(self.target_hist[index], self.future[index], hist, mask,
-                         np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), self.pose[index],
+                         np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                         self.pose[index],
                          self.scenario_index[index], self.track_id[index], self.frame_id[index],
                          self.scenarios, self.rasters, dict(self.meta))
 
 
 def dense_states(tracks: Tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(tracks x frames x 5) states with NaN where absent, plus track ids, agent types, first frame."""
+    """(tracks x frames x 5) states, NaN where absent, plus track ids, agent types, first frame."""
     ids, track_index = np.unique(tracks.track_id, return_inverse=True)
     first = int(tracks.frame_id.min())
     frames = int(tracks.frame_id.max()) - first + 1
@@ -209,15 +221,17 @@ def build_samples(root, scenarios: list[str] | None, th: int, tf: int, stride_s:
             continue
         s_index = len(used)
         used.append(scenario)
-        rasters.append(MapRaster.from_lanelet_map(read_lanelet_map(interaction.map_path(scenario))))
+        lanelet_map = read_lanelet_map(interaction.map_path(scenario))
+        rasters.append(MapRaster.from_lanelet_map(lanelet_map))
         for recording, tracks in chosen:
             part = build_recording_samples(tracks, th, tf, stride_frames)
             if part["target_hist"].shape[0]:
                 part["scenario_index"] = np.full(part["target_hist"].shape[0], s_index, np.int32)
                 parts.append(part)
     if not parts:
-        raise RecogError(f"{root}: no sample with {th} history and {tf} future frames in split '{split}'")
+        raise RecogError(f"{root}: no sample with {th} history and {tf} future frames in split "
+                         f"'{split}'")
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return SampleSet.from_arrays(merged, used, rasters,
-                                 {"root": str(root), "th": th, "tf": tf, "stride_s": stride_s, "split": split,
-                                  "layout": interaction.layout})
+                                 {"root": str(root), "th": th, "tf": tf, "stride_s": stride_s,
+                                  "split": split, "layout": interaction.layout})

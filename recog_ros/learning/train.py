@@ -1,4 +1,5 @@
-"""``recog train``: the paper's schedule (Adam 1e-3 halved after epochs 1, 2, 4, 6; ADE loss).
+"""
+``recog train``: the paper's schedule (Adam 1e-3 halved after epochs 1, 2, 4, 6; ADE loss).
 
 One process on CPU by default; under ``torchrun`` it runs DistributedDataParallel (gloo on CPU,
 nccl on CUDA), each rank on its share of the samples, rank 0 writing the best-on-val checkpoint.
@@ -7,18 +8,18 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from pathlib import Path
+import time
 
 import numpy as np
 import torch
 
+from .samples import is_validation_recording, SampleSet
 from ..common.errors import RecogError
 from ..model.checkpoint import save_checkpoint
 from ..model.graph import build_graph_batch
 from ..model.inference import InferenceModel
-from ..model.network import ModelConfig, ReCoG, ade_loss
-from .samples import SampleSet, is_validation_recording
+from ..model.network import ade_loss, ModelConfig, ReCoG
 
 MILESTONES = (1, 2, 4, 6)
 
@@ -91,16 +92,19 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
     wrapped = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
-        wrapped = DistributedDataParallel(model, device_ids=None if device == "cpu" else [torch.cuda.current_device()])
+        devices = None if device == "cpu" else [torch.cuda.current_device()]
+        wrapped = DistributedDataParallel(model, device_ids=devices)
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(MILESTONES), gamma=0.5)
+    schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(MILESTONES),
+                                                    gamma=0.5)
     history, best, started = [], float("inf"), time.time()
     for epoch in range(1, epochs + 1):
         model.train()
         order = rng.permutation(train_index)[rank::world]
         # every rank runs the same number of steps (DDP needs matching collectives)
         steps = len(train_index) // world // batch_size or 1
-        running, bar = 0.0, tqdm(range(steps), desc=f"epoch {epoch}/{epochs}", disable=not progress or rank)
+        running, bar = 0.0, tqdm(range(steps), desc=f"epoch {epoch}/{epochs}",
+                                 disable=not progress or rank)
         for step in bar:
             index = order[step * batch_size:(step + 1) * batch_size]
             if index.size == 0:
@@ -123,8 +127,10 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
                 best = val_ade
                 summary = {"train_data": str(data), "val_data": str(val or data),
                            "train_samples": int(len(train_index)), "val_samples": len(val_samples),
-                           "scenarios": samples.scenarios, "stride_s": samples.meta.get("stride_s"),
-                           "epochs": epochs, "batch_size": batch_size, "seed": seed, "world_size": world}
+                           "scenarios": samples.scenarios,
+                           "stride_s": samples.meta.get("stride_s"),
+                           "epochs": epochs, "batch_size": batch_size, "seed": seed,
+                           "world_size": world}
                 save_checkpoint(out, model, summary, {"best_val_ade": best, "history": history})
     if world > 1:
         import torch.distributed as dist

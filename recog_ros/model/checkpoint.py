@@ -1,4 +1,5 @@
-"""Checkpoints: one file with weights, the full model config and the training data summary.
+"""
+Checkpoints: one file with weights, the full model config and the training data summary.
 
 Loading rebuilds the architecture from the stored config, so Th, Tf and the input variant
 always come from the checkpoint. Every failure is a CheckpointError naming the file.
@@ -9,8 +10,8 @@ from pathlib import Path
 
 import torch
 
-from ..common.errors import CheckpointError
 from .network import ModelConfig, ReCoG
+from ..common.errors import CheckpointError
 
 FORMAT = "recog_ros-checkpoint"
 VERSION = 1
@@ -18,7 +19,8 @@ PACKAGED_DIR = Path(__file__).parent / "packaged"
 PACKAGED = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
 
 
-def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict, metrics: dict | None = None) -> None:
+def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
+                    metrics: dict | None = None) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
@@ -34,11 +36,13 @@ def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tupl
     try:
         payload = torch.load(path, map_location=device, weights_only=True)
     except Exception as error:  # truncated zip, pickle garbage, wrong file type
-        raise CheckpointError(path, f"not a readable checkpoint (truncated or corrupt?): {error}") from None
+        reason = f"not a readable checkpoint (truncated or corrupt?): {error}"
+        raise CheckpointError(path, reason) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(path, f"not a recog_ros checkpoint (missing format tag '{FORMAT}')")
     if payload.get("version") != VERSION:
-        raise CheckpointError(path, f"checkpoint version {payload.get('version')} is not supported "
+        raise CheckpointError(path,
+                              f"checkpoint version {payload.get('version')} is not supported "
                               f"(this recog_ros reads version {VERSION})")
     try:
         config = ModelConfig(**payload["config"])
@@ -49,7 +53,9 @@ def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tupl
         model.load_state_dict(payload["state_dict"], strict=True)
     except (RuntimeError, KeyError) as error:
         first = str(error).splitlines()[0] if str(error) else repr(error)
-        raise CheckpointError(path, f"weights do not match the config {config.variant}/{config.rnn}/"
-                              f"{config.gnn}/{config.inputs}: {first}", column="state_dict") from None
+        raise CheckpointError(path,
+                              f"weights do not match the config {config.variant}/{config.rnn}/"
+                              f"{config.gnn}/{config.inputs}: {first}",
+                              column="state_dict") from None
     model.to(device).eval()
     return model, payload

@@ -25,7 +25,8 @@ def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hi
     """
     dims = INPUT_DIMS[config.inputs]
     b = target_hist.shape[0]
-    counts = np.asarray(neighbour_counts, np.int64) if config.variant != "R" else np.zeros(b, np.int64)
+    counts = (np.asarray(neighbour_counts, np.int64) if config.variant != "R"
+              else np.zeros(b, np.int64))
     has_map = config.variant == "GH"
     vehicles_per_graph = 1 + counts
     nodes_per_graph = vehicles_per_graph + int(has_map)
@@ -35,7 +36,8 @@ def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hi
     histories = np.zeros((int(vehicles_per_graph.sum()), config.th, dims), np.float32)
     histories[vehicle_start] = target_hist[:, -config.th:, :dims]
     if counts.sum():
-        nbr_rows = np.repeat(vehicle_start + 1 - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        first_row = vehicle_start + 1 - np.cumsum(counts) + counts
+        nbr_rows = np.repeat(first_row, counts) + np.arange(counts.sum())
         histories[nbr_rows] = neighbour_hist[:, -config.th:, :dims]
     batch = Batch()
     batch.histories = torch.from_numpy(histories).to(device)

@@ -1,4 +1,5 @@
-"""Compiled kernels for CPU inference (Numba): the GRU step loops of the encoder and decoder.
+"""
+Compiled kernels for CPU inference (Numba): the GRU step loops of the encoder and decoder.
 
 A GRU step at the node's batch sizes (50-200 rows, hidden 64 / 128) is one small matrix
 product plus a few thousand gate evaluations. Run as PyTorch operations, each step is a dozen
@@ -8,8 +9,8 @@ exports one, NumPy's BLAS otherwise) and one fused, vectorised pass over the gat
 in between. Gate order (r, z, n) and the update h' = (1 - z) n + z h are those of ``nn.GRU``;
 ``test/test_gru_kernels.py`` compares both.
 
-Biases are folded before the loop (``inference.fold_hidden_bias``): the caller adds b_hh[r, z] to the
-input projection, so a step only needs b_hh[n] separately (it sits inside r * (W_hn h + b_hn)).
+Biases are folded before the loop (``inference.fold_hidden_bias``): the caller adds b_hh[r, z] to
+the input projection, so a step only needs b_hh[n] separately (it sits inside r * (W_hn h + b_hn)).
 
 tanh is Eigen's float32 rational approximation (within a few ulp of libm's, clamped where tanh
 rounds to +-1) so that the gate loop vectorises; sigmoid(x) = (1 + tanh(x / 2)) / 2.
@@ -32,7 +33,7 @@ _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 def _torch_sgemm():
-    """The Fortran ``sgemm_`` that torch's CPU library exports from its MKL, or None."""
+    """Return the Fortran ``sgemm_`` that torch's CPU library exports from its MKL, or None."""
     import torch
     path = os.path.join(os.path.dirname(torch.__file__), "lib", "libtorch_cpu.so")
     try:
@@ -51,21 +52,24 @@ if AVAILABLE:
 
     @_jit
     def _matmul_numpy(a, b, c):
-        """c = a @ b through NumPy's BLAS (what a torch build without an exported sgemm uses)."""
+        """Compute c = a @ b through NumPy's BLAS (for a torch build without an exported sgemm)."""
         np.dot(a, b, c)
 
     if _SGEMM is not None:
         @_jit
         def _matmul_mkl(a, b, c):
-            """c = a @ b for C-contiguous float32 matrices: in column-major terms c^T = b^T a^T."""
+            """Compute c = a @ b for C-contiguous float32 matrices: column-major, c^T = b^T a^T."""
             m, k = a.shape
             n = b.shape[1]
-            dims = np.array([n, m, k, n, k, n], np.int32)  # m, n, k, lda, ldb, ldc as sgemm sees them
+            # m, n, k, lda, ldb, ldc as sgemm sees them
+            dims = np.array([n, m, k, n, k, n], np.int32)
             scale = np.array([1.0, 0.0], np.float32)       # alpha, beta
             no_transpose = np.array([78, 78], np.uint8)     # "NN"
-            _SGEMM(no_transpose.ctypes.data, no_transpose.ctypes.data, dims[0:].ctypes.data, dims[1:].ctypes.data,
-                   dims[2:].ctypes.data, scale.ctypes.data, b.ctypes.data, dims[3:].ctypes.data, a.ctypes.data,
-                   dims[4:].ctypes.data, scale[1:].ctypes.data, c.ctypes.data, dims[5:].ctypes.data)
+            _SGEMM(no_transpose.ctypes.data, no_transpose.ctypes.data,
+                   dims[0:].ctypes.data, dims[1:].ctypes.data, dims[2:].ctypes.data,
+                   scale.ctypes.data, b.ctypes.data, dims[3:].ctypes.data,
+                   a.ctypes.data, dims[4:].ctypes.data,
+                   scale[1:].ctypes.data, c.ctypes.data, dims[5:].ctypes.data)
         _matmul = _matmul_mkl
     else:
         _matmul = _matmul_numpy
@@ -87,7 +91,10 @@ if AVAILABLE:
 
     @_jit
     def _gates(gi, gi_col, gi_bias, gh, b_hn, h, out):
-        """out = GRU update of h from gi[:, gi_col:gi_col + 3H] + gi_bias and gh (no bias) + b_hn.
+        """
+        Write the GRU update of h into out.
+
+        The input side is gi[:, gi_col:gi_col + 3H] + gi_bias, the hidden side gh (no bias) + b_hn.
 
         Row views with non-negative indices keep every access a contiguous vector load (a column
         offset added to the index made Numba emit wraparound-checked gathers). r and z are
@@ -106,7 +113,8 @@ if AVAILABLE:
             for j in range(2 * hidden):
                 rz[j] = half + half * _tanh(half * (g[j] + gi_bias[j] + q[j]))
             for j in range(hidden):
-                n = _tanh(g[2 * hidden + j] + gi_bias[2 * hidden + j] + rz[j] * (q[2 * hidden + j] + b_hn[j]))
+                k = 2 * hidden + j
+                n = _tanh(g[k] + gi_bias[k] + rz[j] * (q[k] + b_hn[j]))
                 out_row[j] = n + rz[hidden + j] * (h_row[j] - n)
 
     @_jit
@@ -131,12 +139,14 @@ if AVAILABLE:
         states = np.empty((steps, rows, hidden), np.float32)
         h0 = np.zeros((rows, hidden), np.float32)
         spare = np.empty((rows, hidden), np.float32)
-        shared = np.zeros((rows, 6 * hidden), np.float32)   # [W_hh0 h0 | W_ih1 h0] of layer 1's state
+        # [W_hh0 h0 | W_ih1 h0] of layer 1's state
+        shared = np.zeros((rows, 6 * hidden), np.float32)
         gh1 = np.zeros((rows, 3 * hidden), np.float32)
         h1 = np.zeros((rows, hidden), np.float32)
         no_bias = np.zeros(3 * hidden, np.float32)
         for t in range(steps):
-            _gates(gi0, 0, no_bias, shared, b_hn0, h0, spare)  # `shared` holds W_hh0 h0 in its first 3H columns
+            # `shared` holds W_hh0 h0 in its first 3H columns
+            _gates(gi0, 0, no_bias, shared, b_hn0, h0, spare)
             h0, spare = spare, h0
             _matmul(h0, w_shared, shared)
             if t > 0:
@@ -156,7 +166,8 @@ def describe() -> str:
 
 
 def gru_last_state(steps: np.ndarray, w_hh: np.ndarray, b_hn: np.ndarray) -> np.ndarray:
-    """Last state of a 1-layer GRU from the zero state.
+    """
+    Last state of a 1-layer GRU from the zero state.
 
     steps (Th, V, 3H): input projections W_ih x + b_ih, plus b_hh in the r and z columns;
     w_hh (H, 3H) = weight_hh.T; b_hn (H,) = the n part of b_hh. Returns (V, H).
@@ -166,9 +177,11 @@ def gru_last_state(steps: np.ndarray, w_hh: np.ndarray, b_hn: np.ndarray) -> np.
     return _gru_last_state(as_kernel_array(steps), as_kernel_array(w_hh), as_kernel_array(b_hn))
 
 
-def gru2_constant_input(gi0: np.ndarray, w_shared: np.ndarray, b_ih1: np.ndarray, w_hh1: np.ndarray,
-                        b_hn0: np.ndarray, b_hn1: np.ndarray, steps: int) -> np.ndarray:
-    """Layer-2 states (steps, B, H) of a 2-layer GRU whose input is the same at every step.
+def gru2_constant_input(gi0: np.ndarray, w_shared: np.ndarray, b_ih1: np.ndarray,
+                        w_hh1: np.ndarray, b_hn0: np.ndarray, b_hn1: np.ndarray,
+                        steps: int) -> np.ndarray:
+    """
+    Layer-2 states (steps, B, H) of a 2-layer GRU whose input is the same at every step.
 
     gi0 (B, 3H): layer 1's input projection with b_ih0 and b_hh0[r, z] added;
     w_shared (H, 6H) = [weight_hh_l0; weight_ih_l1].T (both act on layer 1's new state);

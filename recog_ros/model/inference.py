@@ -57,7 +57,8 @@ def fold_batch_norm(encoder: MapEncoder):
         a = bn.weight / torch.sqrt(bn.running_var + bn.eps)
         c = bn.bias - bn.running_mean * a
     fc = encoder.fc[1]
-    area = fc.in_features // conv[6].out_channels  # the last map's pixels; Flatten is channel-major
+    # the last map's pixels; Flatten is channel-major
+    area = fc.in_features // conv[6].out_channels
     a, c = a.repeat_interleave(area), c.repeat_interleave(area)
     return convs, (fc.weight * a, fc.bias + fc.weight @ c)
 
@@ -85,8 +86,9 @@ class InferenceModel:
 
     def describe(self) -> str:
         """One line for logs: which paths this model takes."""
-        parts = [gru_kernels.describe() if self.gru_kernels else "GRU loops: torch's nn modules",
-                 "map encoder: BatchNorm folded" if self.folded_map else "map encoder: torch's nn modules"]
+        gru = gru_kernels.describe() if self.gru_kernels else "GRU loops: torch's nn modules"
+        cnn = "BatchNorm folded" if self.folded_map else "torch's nn modules"
+        parts = [gru, f"map encoder: {cnn}"]
         return "; ".join(parts)
 
     def __call__(self, graph: Batch) -> torch.Tensor:
@@ -155,14 +157,18 @@ class InferenceModel:
         """
         w = self._decoder
         gi0 = torch.addmm(w["bias0"], x, w["w_ih0"])
-        states = gru_kernels.gru2_constant_input(gi0.numpy(), w["w_shared"], w["bias1"], w["w_hh1"],
-                                                 w["b_hn0"], w["b_hn1"], self.config.tf)
+        states = gru_kernels.gru2_constant_input(gi0.numpy(), w["w_shared"], w["bias1"],
+                                                 w["w_hh1"], w["b_hn0"], w["b_hn1"],
+                                                 self.config.tf)
         return self.model.positions(torch.from_numpy(states).transpose(0, 1))
 
 
 class ReferenceModel:
-    """The network's own modules under ``inference_mode``: what :class:`InferenceModel` is checked
-    and timed against (``recog bench --compare-reference``)."""
+    """
+    The network's own modules under ``inference_mode``.
+
+    What :class:`InferenceModel` is checked and timed against (``--compare-reference``).
+    """
 
     def __init__(self, model: ReCoG):
         self.model = model.eval()

@@ -2,8 +2,8 @@
 ReCoG (Mo, Xing, Lv): RNN + CNN encoders, a two-layer GNN over a heterogeneous graph, RNN decoder.
 
 Variants (the paper's ablation): ``R`` (target RNN only), ``GR`` (vehicle-only graph), ``GH``
-(vehicles + one map node = ReCoG). Encoders are swappable: RNN ``gru``/``lstm``, GNN ``gat``/``gcn``,
-inputs ``d2`` (x, y), ``d4`` (+ vx, vy), ``d5`` (+ psi).
+(vehicles + one map node = ReCoG). Encoders are swappable: RNN ``gru``/``lstm``, GNN
+``gat``/``gcn``, inputs ``d2`` (x, y), ``d4`` (+ vx, vy), ``d5`` (+ psi).
 
 The network is written as its four stages (history encoder, map encoder, interaction, decoder) so
 that ``model.inference`` can run the same stages on other kernels without a second copy of the
@@ -47,7 +47,8 @@ class ModelConfig:
             if value not in allowed:
                 raise ValueError(f"model config: {name} must be one of {allowed}, got {value!r}")
         if self.th < 1 or self.tf < 1:
-            raise ValueError(f"model config: th and tf must be positive, got th={self.th} tf={self.tf}")
+            raise ValueError(f"model config: th and tf must be positive, got th={self.th} "
+                             f"tf={self.tf}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -92,8 +93,10 @@ class ReCoG(nn.Module):
             from torch_geometric.nn import GATConv, GCNConv
             node_in = c.feature + 2  # + one-hot type: vehicle [0, 1], map [1, 0]
             if c.gnn == "gat":
-                self.gnn1 = GATConv(node_in, c.feature, heads=c.gat_heads, concat=False, add_self_loops=False)
-                self.gnn2 = GATConv(c.feature, c.feature, heads=c.gat_heads, concat=False, add_self_loops=False)
+                self.gnn1 = GATConv(node_in, c.feature, heads=c.gat_heads, concat=False,
+                                    add_self_loops=False)
+                self.gnn2 = GATConv(c.feature, c.feature, heads=c.gat_heads, concat=False,
+                                    add_self_loops=False)
             else:
                 self.gnn1 = GCNConv(node_in, c.feature, add_self_loops=False)
                 self.gnn2 = GCNConv(c.feature, c.feature, add_self_loops=False)
@@ -121,7 +124,7 @@ class ReCoG(nn.Module):
 
     def interact(self, graph: Batch, vehicle_features: torch.Tensor,
                  map_features: torch.Tensor | None) -> torch.Tensor:
-        """The graph part: (B, decoder input) per target, [g || r1] (R: r1 alone)."""
+        """Run the graph part: (B, decoder input) per target, [g || r1] (R: r1 alone)."""
         target_features = vehicle_features[graph.target_vehicle]
         if self.config.variant == "R":
             return target_features
@@ -146,7 +149,8 @@ class ReCoG(nn.Module):
     def forward(self, graph: Batch) -> torch.Tensor:
         """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
         map_features = self.map_encoder(graph.patches) if self.config.variant == "GH" else None
-        return self.decode(self.interact(graph, self.encode_histories(graph.histories), map_features))
+        return self.decode(self.interact(graph, self.encode_histories(graph.histories),
+                                         map_features))
 
 
 def ade_loss(prediction: torch.Tensor, future: torch.Tensor) -> torch.Tensor:

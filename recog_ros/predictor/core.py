@@ -10,21 +10,21 @@ by the object's ``child_frame_id`` and timed by message stamps, never the wall c
 """
 from __future__ import annotations
 
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+import time
 
 import numpy as np
 
-from ..common.frames import PATCH_PX, STEP_NS, local_to_map, neighbours, target_heading, to_local
-from ..data.raster import MapRaster
-from ..model.inference import InferenceModel, ReferenceModel
-from ..model.network import ReCoG
 from .forward import MIN_TARGETS_PER_SHARD, ShardedForward
 from .history import HistoryBuffers, trailing_true
 from .kinematics import constant_velocity_paths, fill_back, path_kinematics
 from .parameters import Settings
 from .scoring import OnlineScore
+from ..common.frames import local_to_map, neighbours, PATCH_PX, STEP_NS, target_heading, to_local
+from ..data.raster import MapRaster
+from ..model.inference import InferenceModel, ReferenceModel
+from ..model.network import ReCoG
 
 
 @dataclass
@@ -40,8 +40,8 @@ class TickResult:
 
     @classmethod
     def empty(cls, stamp_ns: int, tf: int, tracks_held: int, timings: dict) -> "TickResult":
-        return cls(stamp_ns, [], np.zeros((0, tf + 1, 2)), np.zeros((0, tf + 1)), np.zeros((0, tf + 1, 2)),
-                   np.zeros(0, bool), timings, tracks_held)
+        return cls(stamp_ns, [], np.zeros((0, tf + 1, 2)), np.zeros((0, tf + 1)),
+                   np.zeros((0, tf + 1, 2)), np.zeros(0, bool), timings, tracks_held)
 
 
 @dataclass
@@ -75,15 +75,16 @@ class _StageTimer:
 class Predictor:
     """Per tick: pick targets, build their graphs and crops, one forward pass, back to ``map``."""
 
-    def __init__(self, model: ReCoG, raster: MapRaster | None = None, settings: Settings | None = None,
+    def __init__(self, model: ReCoG, raster: MapRaster | None = None,
+                 settings: Settings | None = None,
                  reference: bool = False, threads: int | None = None, **overrides):
         """
         Set up the tick for ``model``.
 
         ``settings`` (or keyword ``overrides`` of single parameters, see ``predictor.parameters``)
         give the node's parameters. ``threads`` is the number of inference threads as
-        ``runtime.configure_inference_threads`` resolved it (default: ``inference_threads``, 0 = 1).
-        ``reference`` runs the network's own modules instead of the prepared inference paths
+        ``runtime.configure_inference_threads`` resolved it (default: ``inference_threads``, 0 =
+        1). ``reference`` runs the network's own modules instead of the prepared inference paths
         (what ``recog bench --compare-reference`` times).
         """
         self.settings = settings if settings is not None else Settings()
@@ -119,9 +120,11 @@ class Predictor:
         """
         c = self.config
         targets = MIN_TARGETS_PER_SHARD * self.forward.threads
-        patches = np.zeros((targets, PATCH_PX, PATCH_PX), np.float32) if c.variant == "GH" else None
-        self.forward(np.zeros((targets, c.th, 5), np.float32), np.zeros((targets, c.th, 5), np.float32),
-                     np.ones(targets, np.int64), patches)
+        patches = None
+        if c.variant == "GH":
+            patches = np.zeros((targets, PATCH_PX, PATCH_PX), np.float32)
+        self.forward(np.zeros((targets, c.th, 5), np.float32),
+                     np.zeros((targets, c.th, 5), np.float32), np.ones(targets, np.int64), patches)
 
     def close(self) -> None:
         """Stop the inference threads (the node calls this when it is destroyed)."""
@@ -172,8 +175,9 @@ class Predictor:
         result.timings_ms = timer.finish()
         return result
 
-    def _select_targets(self, slots: np.ndarray, labels: np.ndarray, valid: np.ndarray) -> _Targets:
-        """Model targets: present now, of a target type, within ``max_targets``, with enough history."""
+    def _select_targets(self, slots: np.ndarray, labels: np.ndarray,
+                        valid: np.ndarray) -> _Targets:
+        """Model targets: present, of a target type, within ``max_targets``, enough history."""
         s = self.settings
         agents = np.array([self.buffers.agent[slot] for slot in slots])
         candidates = np.flatnonzero(valid[:, -1] & np.isin(agents, s.target_agent_types))
@@ -187,7 +191,8 @@ class Predictor:
         model = candidates[trailing_true(valid)[candidates] >= s.min_history_steps]
         if s.fallback != "constant_velocity":
             return _Targets(model, np.zeros(0, np.int64))
-        return _Targets(model, np.concatenate([np.setdiff1d(candidates, model), over]).astype(np.int64))
+        return _Targets(model,
+                        np.concatenate([np.setdiff1d(candidates, model), over]).astype(np.int64))
 
     def _model_paths(self, history: np.ndarray, valid: np.ndarray, heading: np.ndarray,
                      targets: np.ndarray, timer: _StageTimer) -> np.ndarray:
@@ -202,16 +207,19 @@ class Predictor:
             owner = np.repeat(np.arange(targets.size), counts)
             flat = present[rows]
             origin, target_heading_ = current[targets], heading[targets]
-            target_local = to_local(fill_back(history[targets], valid[targets]), origin, target_heading_)
+            target_local = to_local(fill_back(history[targets], valid[targets]), origin,
+                                    target_heading_)
             neighbour_local = to_local(history[flat], origin[owner], target_heading_[owner])
             neighbour_local[~valid[flat]] = 0.0
         with timer.stage("map"):
             patches = None
             if self.config.variant == "GH":
-                patches = (self.raster.crops(origin[:, 0], origin[:, 1], target_heading_) if self.raster is not None
+                patches = (self.raster.crops(origin[:, 0], origin[:, 1], target_heading_)
+                           if self.raster is not None
                            else np.zeros((targets.size, PATCH_PX, PATCH_PX), np.float32))
         with timer.stage("forward"):
-            return self.forward(target_local.astype(np.float32), neighbour_local.astype(np.float32), counts,
+            return self.forward(target_local.astype(np.float32),
+                                neighbour_local.astype(np.float32), counts,
                                 patches).astype(np.float64)
 
     def _result(self, now_ns: int, labels: np.ndarray, current: np.ndarray, heading: np.ndarray,

@@ -21,7 +21,8 @@ MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than t
 class ShardedForward:
     """(B, Tf, 2) model paths in each target's frame, the targets cut into per-thread shards."""
 
-    def __init__(self, runner: InferenceModel | ReferenceModel, device: str = "cpu", threads: int = 1):
+    def __init__(self, runner: InferenceModel | ReferenceModel, device: str = "cpu",
+                 threads: int = 1):
         self.runner = runner
         self.config = runner.config
         self.device = device
@@ -41,12 +42,15 @@ class ShardedForward:
         b = len(counts)
         shards = max(1, min(self.threads, b // MIN_TARGETS_PER_SHARD))
         bounds = np.linspace(0, b, shards + 1).round().astype(np.int64)
-        rows = np.concatenate([[0], np.cumsum(counts)])[bounds]   # neighbour rows are grouped by target
+        # neighbour rows are grouped by target
+        rows = np.concatenate([[0], np.cumsum(counts)])[bounds]
 
         def forward(k: int) -> np.ndarray:
             lo, hi = bounds[k], bounds[k + 1]
-            graph = build_graph_batch(self.config, target_hist[lo:hi], neighbour_hist[rows[k]:rows[k + 1]],
-                                      counts[lo:hi], None if patches is None else patches[lo:hi], self.device)
+            graph = build_graph_batch(self.config, target_hist[lo:hi],
+                                      neighbour_hist[rows[k]:rows[k + 1]],
+                                      counts[lo:hi], None if patches is None else patches[lo:hi],
+                                      self.device)
             return self.runner(graph).cpu().numpy()
 
         if shards == 1:

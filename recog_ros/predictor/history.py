@@ -41,7 +41,8 @@ class HistoryBuffers:
         if slot is not None:
             return slot
         if len(self.slot_of) >= self.max_objects:
-            raise OverflowError(f"history full ({self.max_objects} objects): {label!r} not tracked")
+            raise OverflowError(f"history full ({self.max_objects} objects): "
+                                f"{label!r} not tracked")
         if self.free:
             slot = self.free.pop()
             self.labels[slot], self.agent[slot] = label, agent
@@ -49,8 +50,10 @@ class HistoryBuffers:
             slot = len(self.labels)
             grow = max(16, slot)
             if slot >= self.stamps.shape[0]:
-                self.stamps = np.concatenate([self.stamps, np.zeros((grow, self.capacity), np.int64)])
-                self.states = np.concatenate([self.states, np.zeros((grow, self.capacity, STATE_DIM))])
+                self.stamps = np.concatenate([self.stamps,
+                                              np.zeros((grow, self.capacity), np.int64)])
+                self.states = np.concatenate([self.states,
+                                              np.zeros((grow, self.capacity, STATE_DIM))])
                 self.count = np.concatenate([self.count, np.zeros(grow, np.int64)])
                 self.head = np.concatenate([self.head, np.zeros(grow, np.int64)])
             self.labels.append(label)
@@ -60,9 +63,13 @@ class HistoryBuffers:
         return slot
 
     def add(self, label: str, agent: str, stamp_ns: int, state) -> str:
-        """Store one observation. Returns 'ok', 'duplicate' (same stamp: replaced),
-        'out_of_order' (older than the object's newest: dropped) or 'reset' (stamps jumped back:
-        every buffer was cleared before storing)."""
+        """
+        Store one observation.
+
+        Returns 'ok', 'duplicate' (same stamp: replaced), 'out_of_order' (older than the
+        object's newest: dropped) or 'reset' (stamps jumped back: every buffer was cleared
+        before storing).
+        """
         result = "ok"
         if self.newest_ns is not None and stamp_ns < self.newest_ns - JUMP_BACK_NS:
             self.clear()
@@ -112,7 +119,7 @@ class HistoryBuffers:
         return np.fromiter(self.slot_of.values(), np.int64, len(self.slot_of))
 
     def ordered(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Stamps and states of the chosen slots oldest-first, right-aligned, with a validity mask."""
+        """Stamps and states of the chosen slots oldest-first, right-aligned, with a mask."""
         k = np.arange(self.capacity)
         index = (self.head[slots, None] + k[None, :]) % self.capacity
         valid = k[None, :] >= self.capacity - self.count[slots, None]
@@ -121,8 +128,12 @@ class HistoryBuffers:
 
     def resample(self, slots: np.ndarray, times_ns: np.ndarray, tolerance_ns: int = STEP_NS // 2
                  ) -> tuple[np.ndarray, np.ndarray]:
-        """States of each slot at each grid time (linear interpolation between observations,
-        nearest observation within tolerance at the ends); mask False where not covered."""
+        """
+        Return the states of each slot at each grid time, and a mask of where they exist.
+
+        States are linearly interpolated between observations, and the nearest observation
+        within tolerance at the ends; the mask is False where neither covers a grid time.
+        """
         stamps, states, valid = self.ordered(slots)
         big = np.iinfo(np.int64).max // 4
         stamps = np.where(valid, stamps, -big)
@@ -155,7 +166,8 @@ _ROW_SPAN = 1 << 40  # ns (about 18 min): stamps are clipped to +-this around th
 
 
 def last_at_or_before(stamps: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
-    """(S, T) index of each row's last stamp <= each grid time (-1 if none); rows are sorted.
+    """
+    (S, T) index of each row's last stamp <= each grid time (-1 if none); rows are sorted.
 
     One searchsorted over all rows at once, O(S T log(S C)) instead of comparing every stamp with
     every grid time: each row's stamps, relative to the grid, are clipped to +-_ROW_SPAN (which

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..common.frames import STEP_S, step_offsets
 from .history import trailing_true
+from ..common.frames import step_offsets, STEP_S
 
 
 def constant_velocity_paths(position: np.ndarray, velocity: np.ndarray, steps: int) -> np.ndarray:
@@ -41,6 +41,7 @@ def fill_back(history: np.ndarray, valid: np.ndarray) -> np.ndarray:
     missing = back > 0
     out = history.copy()
     out[..., :2] = np.where(missing[..., None], earliest[:, None, :2]
-                            - earliest[:, None, 2:4] * (back * STEP_S)[..., None], history[..., :2])
+                            - earliest[:, None, 2:4] * (back * STEP_S)[..., None],
+                            history[..., :2])
     out[..., 2:] = np.where(missing[..., None], earliest[:, None, 2:], history[..., 2:])
     return out

@@ -10,8 +10,8 @@ the two equal).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 
 @dataclass(frozen=True)
@@ -29,9 +29,10 @@ class Parameter:
 
 
 PARAMETERS: tuple[Parameter, ...] = (
-    Parameter("checkpoint", "", "model checkpoint file; empty = the packaged GH model", read_only=True),
-    Parameter("rate_hz", 10.0, "ticks per second (sim time when use_sim_time is true)", (0.5, 50.0),
+    Parameter("checkpoint", "", "model checkpoint file; empty = the packaged GH model",
               read_only=True),
+    Parameter("rate_hz", 10.0, "ticks per second (sim time when use_sim_time is true)",
+              (0.5, 50.0), read_only=True),
     Parameter("neighbour_radius_m", 20.0, "neighbours within this distance join a target's graph",
               (1.0, 100.0)),
     Parameter("history_timeout_s", 1.0, "forget objects unseen for this long, by message stamps",
@@ -45,7 +46,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               (0, 10000)),
     Parameter("target_agent_types", ["car"], "agent types that are predicted (the part of "
               "child_frame_id before the id)"),
-    Parameter("map_file", "", "Lanelet2 OSM to rasterize instead of waiting for /map", read_only=True),
+    Parameter("map_file", "", "Lanelet2 OSM to rasterize instead of waiting for /map",
+              read_only=True),
     Parameter("map_frame", "map", "the only accepted input frame_id", read_only=True),
     Parameter("inference_threads", 0, "CPU threads running the model, one shard of the targets "
               "each; 0 = one per core, at most 4", (0, 256), read_only=True),
@@ -69,7 +71,8 @@ def check(name: str, value):
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             raise ValueError(f"{name} must be a list of strings, got {value!r}")
         if not value or any(not v for v in value):
-            raise ValueError(f"{name} needs at least one name and no empty names, got {list(value)!r}")
+            raise ValueError(f"{name} needs at least one name and no empty names, got "
+                             f"{list(value)!r}")
         return list(value)
     if not isinstance(value, kind) or isinstance(value, bool) != (kind is bool):
         raise ValueError(f"{name} must be a {kind.__name__}, got {value!r}")

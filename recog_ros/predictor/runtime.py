@@ -10,18 +10,20 @@ import os
 
 
 def default_inference_threads() -> int:
-    """The CPU cores this process may run on."""
+    """Count the CPU cores this process may run on."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return os.cpu_count() or 1
 
 
-AUTO_INFERENCE_THREADS_MAX = 4  # each shard's Python holds the GIL for a few ms; more shards queue on it
+# each shard's Python holds the GIL for a few ms; more shards queue on it
+AUTO_INFERENCE_THREADS_MAX = 4
 
 
 def configure_inference_threads(requested: int) -> tuple[int, str]:
-    """How many threads run the model, and torch's intra-op threads to go with them.
+    """
+    How many threads run the model, and torch's intra-op threads to go with them.
 
     ``requested`` 0 means one per CPU core this process may use, at most
     ``AUTO_INFERENCE_THREADS_MAX``. With more than one thread, each runs its shard of the tick's

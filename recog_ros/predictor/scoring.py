@@ -7,13 +7,13 @@ steps of message time have passed; then both are compared with what the object a
 """
 from __future__ import annotations
 
-import math
 from collections import deque
+import math
 
 import numpy as np
 
-from ..common.frames import STEP_NS
 from .history import HistoryBuffers
+from ..common.frames import STEP_NS
 
 
 class RollingAccuracy:
@@ -41,7 +41,7 @@ class RollingAccuracy:
 
 
 class OnlineScore:
-    """Pending predictions of the model and of constant velocity, scored when their future is in."""
+    """Pending predictions of the model and of constant velocity, scored once the future is in."""
 
     def __init__(self, tf: int):
         self.tf = tf
@@ -54,7 +54,7 @@ class OnlineScore:
         self.pending.clear()
 
     def add(self, stamp_ns: int, labels: list[str], predicted: np.ndarray, cv: np.ndarray) -> None:
-        """Keep (K, Tf, 2) model and constant-velocity paths (point 0 excluded) made at stamp_ns."""
+        """Keep (K, Tf, 2) model and constant-velocity paths (without point 0) made at stamp_ns."""
         if labels:
             self.pending.append((stamp_ns, labels, predicted, cv))
 

@@ -8,13 +8,13 @@ diagnostics and the processing times.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import random
 import signal
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -32,21 +32,25 @@ def _listen(node, records: dict) -> None:
 
     def on_prediction(msg):
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        paths = np.array([[[t.translation.x, t.translation.y] for t in p.transforms] for p in msg.points])
-        records["predictions"].append((stamp, list(msg.joint_names), paths.transpose(1, 0, 2) if paths.size else paths))
+        paths = np.array([[[t.translation.x, t.translation.y] for t in p.transforms]
+                          for p in msg.points])
+        records["predictions"].append((stamp, list(msg.joint_names),
+                                       paths.transpose(1, 0, 2) if paths.size else paths))
 
     def on_diagnostics(msg):
         for status in msg.status:
             if status.name == "recog_ros/predictor":
                 records["diagnostics"].append({kv.key: kv.value for kv in status.values})
 
-    node.create_subscription(MultiDOFJointTrajectory, "/predictor/predictions", on_prediction, reliable)
+    node.create_subscription(MultiDOFJointTrajectory, "/predictor/predictions", on_prediction,
+                             reliable)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, reliable)
     node.create_subscription(Float64, "/predictor/debug/processing_time_ms",
                              lambda m: records["processing_ms"].append(m.data), reliable)
 
 
-def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None, extra_params: list[str] = (),
+def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
+                    extra_params: list[str] = (),
                     domain_id: int | None = None, timeout_s: float = 120.0) -> dict:
     """Start the predictor, replay the bag into it, return what a subscriber received."""
     domain = domain_id if domain_id is not None else random.randint(1, 200)
@@ -55,7 +59,8 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
     params = ["-p", "use_sim_time:=true", *extra_params]
     if checkpoint:
         params += ["-p", f"checkpoint:={checkpoint}"]
-    predictor = subprocess.Popen([sys.executable, "-m", "recog_ros.ros.node", "--ros-args", *params], env=env,
+    predictor = subprocess.Popen([sys.executable, "-m", "recog_ros.ros.node", "--ros-args",
+                                  *params], env=env,
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     records = {"predictions": [], "diagnostics": [], "processing_ms": []}
     rclpy.init()
@@ -75,7 +80,8 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
     try:
         objects = player.publishers_by_topic["/tracking/objects"]
         deadline = time.monotonic() + timeout_s
-        while objects.get_subscription_count() == 0 or listener.count_publishers("/predictor/predictions") == 0:
+        while (objects.get_subscription_count() == 0
+               or listener.count_publishers("/predictor/predictions") == 0):
             if predictor.poll() is not None:
                 raise RuntimeError(f"predictor exited early:\n{predictor.stdout.read()}")
             if time.monotonic() > deadline:

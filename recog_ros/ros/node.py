@@ -12,8 +12,13 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from msg_adapters import AdapterError, occupancy_grid_to_raster, odometry_to_state
+from msg_adapters.diagnostics import ERROR, OK, status_array, WARN
+from msg_adapters.markers import marker_array_to_states, predictions_to_markers
+from msg_adapters.trajectory import encode_predictions_cdr
 from nav_msgs.msg import OccupancyGrid, Odometry
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 import rclpy
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
@@ -23,28 +28,24 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters import AdapterError, occupancy_grid_to_raster, odometry_to_state
-from msg_adapters.diagnostics import ERROR, OK, status_array, WARN
-from msg_adapters.markers import marker_array_to_states, predictions_to_markers
-from msg_adapters.trajectory import encode_predictions_cdr
-
+from .process import tune_allocator
 from ..common.errors import RecogError
 from ..model.checkpoint import load_checkpoint
 from ..predictor import parameters
 from ..predictor.core import Predictor, TickResult
 from ..predictor.runtime import configure_inference_threads
-from .process import tune_allocator
 
 DIAGNOSTIC_NAME = "recog_ros/predictor"
 INPUT_QUEUE_DEPTH = 2000
 
 
 def descriptor(spec: parameters.Parameter) -> ParameterDescriptor:
-    """The ROS descriptor of one row of the parameter table."""
+    """Build the ROS descriptor of one row of the parameter table."""
     text = spec.description + (f" ({' | '.join(spec.choices)})" if spec.choices else "")
     d = ParameterDescriptor(description=text, read_only=spec.read_only)
     if spec.kind is float:
-        d.dynamic_typing = True  # an integer (-p rate_hz:=10) is a float; the on-set check converts
+        # an integer (-p rate_hz:=10) is a float; the on-set check converts
+        d.dynamic_typing = True
         if spec.range:
             d.floating_point_range = [FloatingPointRange(from_value=float(spec.range[0]),
                                                          to_value=float(spec.range[1]))]
@@ -65,8 +66,9 @@ class PredictorNode(Node):
                                           for spec in parameters.PARAMETERS})
         model, _ = load_checkpoint(settings.checkpoint or None, settings.device)
         if settings.min_history_steps > model.config.th:
-            raise RecogError(f"parameter min_history_steps is {settings.min_history_steps}, more than the "
-                             f"checkpoint's Th = {model.config.th}: every target would get the fallback")
+            raise RecogError(f"parameter min_history_steps is {settings.min_history_steps}, more "
+                             f"than the checkpoint's Th = {model.config.th}: every target would "
+                             "get the fallback")
         self.frame = settings.map_frame
         raster = None
         if settings.map_file:
@@ -78,7 +80,8 @@ class PredictorNode(Node):
                                  else (1, "inference: one forward pass per tick on cuda"))
         self.core = Predictor(model, raster, settings, threads=threads)
         self.core.warm_up()  # the first forward pass allocates; keep that out of the first tick
-        self.get_logger().info(f"{self.core.describe()}; from {settings.checkpoint or 'the packaged checkpoint'}; "
+        self.get_logger().info(f"{self.core.describe()}; from "
+                               f"{settings.checkpoint or 'the packaged checkpoint'}; "
                                f"map: {'map_file' if raster else 'waiting for /map'}")
         self.get_logger().info(threads_line)
         self._warned_no_map = False
@@ -92,12 +95,15 @@ class PredictorNode(Node):
         inputs = QoSProfile(depth=INPUT_QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                             history=HistoryPolicy.KEEP_LAST)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
-        outputs = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             history=HistoryPolicy.KEEP_LAST)
+        outputs = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             history=HistoryPolicy.KEEP_LAST)
         self.create_subscription(Odometry, "/tracking/objects", self._on_odometry, inputs)
         self.create_subscription(MarkerArray, "/tracking/markers", self._on_markers, inputs)
         self.create_subscription(OccupancyGrid, "/map", self._on_map, latched)
-        self.pub_predictions = self.create_publisher(MultiDOFJointTrajectory, "~/predictions", outputs)
+        self.pub_predictions = self.create_publisher(MultiDOFJointTrajectory, "~/predictions",
+                                                     outputs)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", outputs)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", outputs)
         self.pub_time = self.create_publisher(Float64, "~/debug/processing_time_ms", outputs)
@@ -117,7 +123,8 @@ class PredictorNode(Node):
                 return SetParametersResult(successful=False, reason=str(error))
             if param.name == "min_history_steps" and core is not None and value > core.config.th:
                 return SetParametersResult(successful=False, reason=(
-                    f"min_history_steps {value} is more than the checkpoint's Th = {core.config.th}"))
+                    f"min_history_steps {value} is more than the checkpoint's Th = "
+                    f"{core.config.th}"))
         return SetParametersResult(successful=True)
 
     def _after_set_parameters(self, params) -> None:
@@ -137,17 +144,17 @@ class PredictorNode(Node):
 
     def _store(self, state) -> None:
         try:
-            outcome = self.core.observe(state.label, state.agent_type, state.stamp_ns, state.x, state.y,
-                                        state.vx, state.vy, state.yaw)
+            outcome = self.core.observe(state.label, state.agent_type, state.stamp_ns, state.x,
+                                        state.y, state.vx, state.vy, state.yaw)
         except OverflowError as error:
             self._reject(error)
             return
         if outcome == "reset":
-            self.get_logger().warning("input stamps jumped back by more than 1 s (bag looped or /clock "
-                                      "reset): cleared all history")
+            self.get_logger().warning("input stamps jumped back by more than 1 s (bag looped or "
+                                      "/clock reset): cleared all history")
         elif outcome == "out_of_order":
-            self._reject(AdapterError(f"object {state.label!r}: stamp {state.stamp_ns} ns is older than its "
-                                      "newest observation"))
+            self._reject(AdapterError(f"object {state.label!r}: stamp {state.stamp_ns} ns is "
+                                      "older than its newest observation"))
         self._last_input_wall = time.monotonic()
 
     def _on_odometry(self, msg: Odometry) -> None:
@@ -159,7 +166,8 @@ class PredictorNode(Node):
         self._store(state)
 
     def _on_markers(self, msg: MarkerArray) -> None:
-        states, errors = marker_array_to_states(msg, self.core.buffers.last_observation, self.frame)
+        states, errors = marker_array_to_states(msg, self.core.buffers.last_observation,
+                                                self.frame)
         for error in errors:
             self._reject(error)
         for state in states:
@@ -183,19 +191,24 @@ class PredictorNode(Node):
     # ---------------------------------------------------------------- tick
     def _on_tick(self) -> None:
         started = time.perf_counter()
-        if self.core.raster is None and self.core.config.variant == "GH" and not self._warned_no_map:
-            self.get_logger().warning("no map yet (neither /map nor map_file): predicting with an empty map node")
+        no_map = self.core.raster is None and self.core.config.variant == "GH"
+        if no_map and not self._warned_no_map:
+            self.get_logger().warning("no map yet (neither /map nor map_file): predicting with an "
+                                      "empty map node")
             self._warned_no_map = True
         try:
             result = self.core.tick()
         except Exception as error:  # a tick must never take the node down
-            self.get_logger().error(f"tick failed, publishing no targets: {error!r}", throttle_duration_sec=2.0)
+            self.get_logger().error(f"tick failed, publishing no targets: {error!r}",
+                                    throttle_duration_sec=2.0)
             result = None
-        stamp_ns = result.stamp_ns if result is not None and result.stamp_ns else self.get_clock().now().nanoseconds
+        stamp_ns = (result.stamp_ns if result is not None and result.stamp_ns
+                    else self.get_clock().now().nanoseconds)
         self.pub_predictions.publish(self._trajectory(result, stamp_ns))
-        if result is not None and self.pub_markers.get_subscription_count():  # visual only: skip when unwatched
-            self.pub_markers.publish(predictions_to_markers(stamp_ns, self.frame, result.labels, result.paths,
-                                                            result.fallback))
+        # visual only: skip when unwatched
+        if result is not None and self.pub_markers.get_subscription_count():
+            self.pub_markers.publish(predictions_to_markers(stamp_ns, self.frame, result.labels,
+                                                            result.paths, result.fallback))
         elapsed_ms = (time.perf_counter() - started) * 1e3
         if elapsed_ms > self._period_ms:
             self._overruns += 1
@@ -209,8 +222,8 @@ class PredictorNode(Node):
         """CDR bytes of the MultiDOFJointTrajectory (vectorised; see msg_adapters.trajectory)."""
         if result is None or not result.labels:
             return encode_predictions_cdr(stamp_ns, self.frame, [], None, None, None)
-        return encode_predictions_cdr(stamp_ns, self.frame, result.labels, result.paths, result.yaws,
-                                      result.velocities)
+        return encode_predictions_cdr(stamp_ns, self.frame, result.labels, result.paths,
+                                      result.yaws, result.velocities)
 
     def _diagnostics(self, result: TickResult | None, stamp_ns: int) -> DiagnosticArray:
         score = self.core.score
@@ -226,9 +239,10 @@ class PredictorNode(Node):
             "targets_predicted": 0 if result is None else len(result.labels),
             "fallbacks": 0 if result is None else int(result.fallback.sum()),
             "processing_time_ms": f"{self._last_tick_ms:.2f}",
-            "input_to_output_latency_ms": f"{self._last_latency_ms:.2f}", "overruns": self._overruns,
-            "rejected_inputs": self._rejected, "realized_ade_m": f"{ade:.3f}", "realized_fde_m": f"{fde:.3f}",
-            "realized_samples": n, "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}",
+            "input_to_output_latency_ms": f"{self._last_latency_ms:.2f}",
+            "overruns": self._overruns, "rejected_inputs": self._rejected,
+            "realized_ade_m": f"{ade:.3f}", "realized_fde_m": f"{fde:.3f}", "realized_samples": n,
+            "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}",
             "cumulative_ade_m": f"{total_ade:.3f}", "cumulative_fde_m": f"{total_fde:.3f}",
             "cumulative_samples": total_n, "cumulative_cv_ade_m": f"{total_cv_ade:.3f}",
             "cumulative_cv_fde_m": f"{total_cv_fde:.3f}"}

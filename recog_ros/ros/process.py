@@ -26,7 +26,8 @@ def tune_allocator() -> str:
         mallopt = libc.mallopt
     except (OSError, AttributeError, TypeError):
         return f"allocator: left as is (no glibc mallopt in {name!r})"
-    settings = ((_M_MMAP_THRESHOLD, MMAP_THRESHOLD), (_M_TRIM_THRESHOLD, TRIM_THRESHOLD), (_M_TOP_PAD, TOP_PAD))
+    settings = ((_M_MMAP_THRESHOLD, MMAP_THRESHOLD), (_M_TRIM_THRESHOLD, TRIM_THRESHOLD),
+                (_M_TOP_PAD, TOP_PAD))
     if not all(mallopt(option, value) == 1 for option, value in settings):
         return "allocator: glibc mallopt refused the thresholds; left as is"
     return (f"allocator: glibc mmap threshold {MMAP_THRESHOLD >> 20} MiB, trim threshold "

@@ -1,11 +1,14 @@
-"""``recog replay``: publish a rosbag2 MCAP bag's topics with their recorded QoS, as raw CDR bytes,
-paced by log time, /clock included (what ``ros2 bag play --clock`` does for a node running with
-``use_sim_time:=true``)."""
+"""
+``recog replay``: publish a rosbag2 MCAP bag's topics as ``ros2 bag play --clock`` does.
+
+Each topic is offered with its recorded QoS and its messages are published as raw CDR bytes,
+paced by log time, /clock included, for a node running with ``use_sim_time:=true``.
+"""
 from __future__ import annotations
 
 import importlib
-import time
 from pathlib import Path
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -32,9 +35,10 @@ def _qos(connection) -> QoSProfile:
         transient = q.durability.name == "TRANSIENT_LOCAL"
     if reliable and not transient:
         depth = max(depth, 1000)  # writer history: a briefly busy reader must not lose samples
-    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
+    reliability = ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT
+    durability = DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=reliability,
+                      durability=durability)
 
 
 class BagPlayer(Node):
@@ -54,7 +58,8 @@ class BagPlayer(Node):
         count, first_log, wall0 = 0, None, None
         for topic, msgtype, log_ns, raw, connection in iter_bag_messages(self.bag):
             if topic not in self.publishers_by_topic:
-                self.publishers_by_topic[topic] = self.create_publisher(_message_class(msgtype), topic, _qos(connection))
+                self.publishers_by_topic[topic] = self.create_publisher(_message_class(msgtype),
+                                                                        topic, _qos(connection))
             if first_log is None:
                 first_log, wall0 = log_ns, time.monotonic()
             offset_s = (log_ns - first_log) / 1e9
@@ -70,7 +75,8 @@ class BagPlayer(Node):
         return count
 
 
-def replay(bag: Path, rate: float = 1.0, loop: bool = False, start_s: float = 0.0, wait_s: float = 1.0) -> int:
+def replay(bag: Path, rate: float = 1.0, loop: bool = False, start_s: float = 0.0,
+           wait_s: float = 1.0) -> int:
     rclpy.init()
     node = None
     total = 0

@@ -1,4 +1,5 @@
-"""``recog bench``: tick latency of the node's own code path under load, and eval throughput.
+"""
+``recog bench``: tick latency of the node's own code path under load, and eval throughput.
 
 Scene: a SUMO roundabout scene simulated on the spot, tiled side by side (copies 400 m apart,
 each with its own time offset) until N vehicles with full histories drive at once, about 20 per
@@ -10,18 +11,17 @@ per-target (unbatched) implementation to show what batching buys.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import json
+from pathlib import Path
 import platform
 import resource
 import tempfile
 import time
-from dataclasses import dataclass
-from pathlib import Path
-
-import numpy as np
-import torch
 
 from msg_adapters.trajectory import encode_predictions_cdr
+import numpy as np
+import torch
 
 from ..common.frames import STEP_NS, target_heading, to_local
 from ..data.interaction import InteractionRoot, read_lanelet_map
@@ -50,7 +50,7 @@ def _scene(seed: int = 11):
 
 
 def tiled_vehicles(tracks, lanelet_map: LaneletMap, vehicles: int, frames: int, rng):
-    """(frames, vehicles, 5) states and labels of `vehicles` windows of real tracks, plus the raster."""
+    """(frames, vehicles, 5) states and labels of `vehicles` windows of tracks, and the raster."""
     lengths = np.bincount(tracks.track_id)
     long_ids = np.flatnonzero(lengths >= frames)
     if long_ids.size == 0:
@@ -63,15 +63,16 @@ def tiled_vehicles(tracks, lanelet_map: LaneletMap, vehicles: int, frames: int, 
         start = rng.integers(0, rows.size - frames + 1)
         pick = rows[start:start + frames]
         copy = v // PER_COPY
-        states[:, v] = np.stack([tracks.x[pick] + copy * COPY_SPACING_M, tracks.y[pick], tracks.vx[pick],
-                                 tracks.vy[pick], tracks.psi[pick]], 1)
+        states[:, v] = np.stack([tracks.x[pick] + copy * COPY_SPACING_M, tracks.y[pick],
+                                 tracks.vx[pick], tracks.vy[pick], tracks.psi[pick]], 1)
     ways = [MapWay(w.id + 10**6 * c, w.type, w.subtype, w.points + (c * COPY_SPACING_M, 0.0))
             for c in range(copies) for w in lanelet_map.ways]
-    return states, [f"car/{v}" for v in range(vehicles)], MapRaster.from_lanelet_map(LaneletMap("tiled", ways))
+    raster = MapRaster.from_lanelet_map(LaneletMap("tiled", ways))
+    return states, [f"car/{v}" for v in range(vehicles)], raster
 
 
 def naive_tick(predictor: Predictor, now_ns: int) -> None:
-    """The same prediction, one target at a time (what batching replaces)."""
+    """Predict one target at a time, as batching replaces."""
     from scipy.spatial import cKDTree
     b = predictor.buffers
     slots = b.active()
@@ -82,13 +83,15 @@ def naive_tick(predictor: Predictor, now_ns: int) -> None:
     tree = cKDTree(current[:, :2])
     for i in range(len(slots)):
         heading = target_heading(current[i:i + 1, 2], current[i:i + 1, 3], current[i:i + 1, 4])
-        neighbours = [j for j in tree.query_ball_point(current[i, :2], predictor.settings.neighbour_radius_m) if j != i]
+        hits = tree.query_ball_point(current[i, :2], predictor.settings.neighbour_radius_m)
+        neighbours = [j for j in hits if j != i]
         origin = current[i:i + 1, :2]
         target = to_local(history[i:i + 1], origin, heading)
-        nbr = to_local(history[neighbours], np.repeat(origin, len(neighbours), 0), np.repeat(heading, len(neighbours)))
+        nbr = to_local(history[neighbours], np.repeat(origin, len(neighbours), 0),
+                       np.repeat(heading, len(neighbours)))
         patch = predictor.raster.crops(origin[:, 0], origin[:, 1], heading)
-        graph = build_graph_batch(predictor.config, target.astype(np.float32), nbr.astype(np.float32),
-                                  np.array([len(neighbours)]), patch)
+        graph = build_graph_batch(predictor.config, target.astype(np.float32),
+                                  nbr.astype(np.float32), np.array([len(neighbours)]), patch)
         predictor.forward.runner(graph)
 
 
@@ -106,11 +109,15 @@ class Variant:
     reference: bool = False
 
 
-def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str, naive_ticks: int,
-                variants: list[Variant], seed: int = 0) -> list[dict]:
-    """Tick latency of each variant on the same scene, the variants taking turns tick by tick
-    (so a slow phase of a shared host hits all of them alike); the per-target implementation
-    runs ``naive_ticks`` times after them with the first variant's settings."""
+def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str,
+                naive_ticks: int, variants: list[Variant], seed: int = 0) -> list[dict]:
+    """
+    Measure the tick latency of each variant on the same scene.
+
+    The variants take turns tick by tick, so a slow phase of a shared host hits all of them
+    alike; the per-target implementation runs ``naive_ticks`` times after them with the first
+    variant's settings.
+    """
     rng = np.random.default_rng(seed)
     th = model.config.th
     states, labels, raster = tiled_vehicles(tracks, lanelet_map, vehicles, th + ticks, rng)
@@ -118,7 +125,8 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
     for variant in variants:
         torch.set_num_threads(variant.torch_threads)
         predictors.append(Predictor(model, raster, min_history_steps=th, device=device,
-                                    inference_threads=variant.inference_threads, reference=variant.reference))
+                                    inference_threads=variant.inference_threads,
+                                    reference=variant.reference))
         predictors[-1].warm_up()
     latencies = [[] for _ in variants]
     parts = [[] for _ in variants]
@@ -128,19 +136,23 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
             for i, (variant, predictor) in enumerate(zip(variants, predictors)):
                 torch.set_num_threads(variant.torch_threads)
                 t0 = time.perf_counter()
-                for v, label in enumerate(labels):  # the Odometry callback's work, minus message parsing
+                # the Odometry callback's work, minus message parsing
+                for v, label in enumerate(labels):
                     predictor.observe(label, "car", stamp, *states[k, v])
                 observe_ms = (time.perf_counter() - t0) * 1e3
                 if k < th - 1:
                     continue
                 result = predictor.tick(stamp)
                 t1 = time.perf_counter()
-                encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws, result.velocities)
+                encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws,
+                                       result.velocities)
                 message_ms = (time.perf_counter() - t1) * 1e3
                 latencies[i].append(result.timings_ms["total_ms"] + message_ms)
                 timings = result.timings_ms
-                parts[i].append({"observe_ms": observe_ms, "buffers_ms": timings.get("buffers_ms", 0.0),
-                                 "graph_ms": timings.get("graph_ms", 0.0), "map_ms": timings.get("map_ms", 0.0),
+                parts[i].append({"observe_ms": observe_ms,
+                                 "buffers_ms": timings.get("buffers_ms", 0.0),
+                                 "graph_ms": timings.get("graph_ms", 0.0),
+                                 "map_ms": timings.get("map_ms", 0.0),
                                  "forward_ms": timings.get("forward_ms", 0.0),
                                  "message_ms": message_ms + timings.get("output_ms", 0.0)})
                 assert len(result.labels) == vehicles and not result.fallback.any()
@@ -149,21 +161,26 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
             predictor.close()
         torch.set_num_threads(variants[0].torch_threads)
     naive = []
-    for _ in range(naive_ticks):  # one target at a time: needs the buffers, not the inference threads
+    # one target at a time: needs the buffers, not the inference threads
+    for _ in range(naive_ticks):
         t0 = time.perf_counter()
         naive_tick(predictors[0], stamp)
         naive.append((time.perf_counter() - t0) * 1e3)
     naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
     rows = []
+    peak_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     for lat, part in zip(latencies, parts):
         lat = np.array(lat[1:] if len(lat) > 1 else lat)  # the first tick warms caches
+        steady = part[1:] or part
         p95 = float(np.percentile(lat, 95))
-        rows.append({"vehicles": vehicles, "ticks": len(lat), "p50_ms": round(float(np.percentile(lat, 50)), 2),
+        rows.append({"vehicles": vehicles, "ticks": len(lat),
+                     "p50_ms": round(float(np.percentile(lat, 50)), 2),
                      "p95_ms": round(p95, 2), "p99_ms": round(float(np.percentile(lat, 99)), 2),
-                     "naive_p95_ms": round(naive_p95, 2) if naive else None,  # None, not NaN: valid JSON
+                     # None, not NaN: valid JSON
+                     "naive_p95_ms": round(naive_p95, 2) if naive else None,
                      "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
-                     "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-                     "breakdown_ms": {key: round(float(np.median([p[key] for p in part[1:] or part])), 2)
+                     "peak_rss_mb": round(peak_rss_kb / 1024, 1),
+                     "breakdown_ms": {key: round(float(np.median([p[key] for p in steady])), 2)
                                       for key in part[0]}})
     return rows
 
@@ -177,16 +194,20 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
     return len(samples) / (time.perf_counter() - t0)
 
 
-def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None, naive_ticks: int = 3,
-              json_path: Path | None = None, compare_reference: bool = False, inference_threads: int = 0) -> dict:
+def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None,
+              naive_ticks: int = 3,
+              json_path: Path | None = None, compare_reference: bool = False,
+              inference_threads: int = 0) -> dict:
     allocator = tune_allocator()  # what the node does at start-up
     default_torch_threads = torch.get_num_threads()
     threads, threads_line = (configure_inference_threads(inference_threads) if device == "cpu"
                              else (1, "inference: one forward pass per tick on cuda"))
     node = Variant(threads, torch.get_num_threads())
     variants = [node]
-    if compare_reference:  # what the inference work changed: a second pass, the variants taking turns
-        variants.append(Variant(threads, node.torch_threads, reference=True))  # nn.GRU / BatchNorm2d
+    # what the inference work changed: a second pass, the variants taking turns
+    if compare_reference:
+        variants.append(Variant(threads, node.torch_threads,
+                                reference=True))  # nn.GRU / BatchNorm2d
         if threads > 1:  # one forward pass of all targets at torch's default thread count
             variants.append(Variant(1, default_torch_threads))
     try:
@@ -201,13 +222,20 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                     row[name] = {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
                                  "forward_ms": other["breakdown_ms"]["forward_ms"]}
             rows.append(row)
-        torch.set_num_threads(default_torch_threads)  # offline evaluation: one big batch at a time, every core
-        result = {"ticks": rows, "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device), 1),
-                  "machine": {"cpu": platform.processor() or platform.machine(), "torch_threads": node.torch_threads,
-                              "eval_torch_threads": default_torch_threads, "inference_threads": threads,
+        # offline evaluation: one big batch at a time, every core
+        torch.set_num_threads(default_torch_threads)
+        result = {"ticks": rows,
+                  "eval_samples_per_s": round(eval_throughput(model, tracks, lanelet_map, device),
+                                              1),
+                  "machine": {"cpu": platform.processor() or platform.machine(),
+                              "torch_threads": node.torch_threads,
+                              "eval_torch_threads": default_torch_threads,
+                              "inference_threads": threads,
                               "torch": torch.__version__, "device": device, "allocator": allocator,
-                              "gru_kernels": InferenceModel(model).describe(), "inference": threads_line,
-                              "compared": "interleaved tick by tick" if len(variants) > 1 else None}}
+                              "gru_kernels": InferenceModel(model).describe(),
+                              "inference": threads_line,
+                              "compared": ("interleaved tick by tick" if len(variants) > 1
+                                           else None)}}
     finally:  # the node keeps its setting; a library caller gets torch back as it was
         torch.set_num_threads(default_torch_threads)
     if json_path is not None:
@@ -221,21 +249,29 @@ def format_table(result: dict) -> str:
              "observe | buffers | graph | map | forward | message |", "|" + "---|" * 13]
     for r in result["ticks"]:
         b = r["breakdown_ms"]
-        naive, speedup = ("-", "-") if r["speedup_p95"] is None else (r["naive_p95_ms"], f"{r['speedup_p95']}x")
-        lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | {naive} | "
+        naive, speedup = ("-", "-") if r["speedup_p95"] is None else (r["naive_p95_ms"],
+                                                                      f"{r['speedup_p95']}x")
+        lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | "
+                     f"{naive} | "
                      f"{speedup} | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
                      f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} |")
     if any("reference" in r for r in result["ticks"]):
-        lines += ["", "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | reference p50 ms | "
-                  "reference p95 ms | forward ms | one forward ms | reference forward ms |", "|" + "---|" * 10]
+        lines += ["",
+                  "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | "
+                  "reference p50 ms | "
+                  "reference p95 ms | forward ms | one forward ms | reference forward ms |",
+                  "|" + "---|" * 10]
         for r in (r for r in result["ticks"] if "reference" in r):
             node, ref, one = r["interleaved"], r["reference"], r.get("one_forward", {})
-            lines.append(f"| {r['vehicles']} | {node['p50_ms']} | {node['p95_ms']} | {one.get('p50_ms', '-')} | "
+            lines.append(f"| {r['vehicles']} | {node['p50_ms']} | {node['p95_ms']} | "
+                         f"{one.get('p50_ms', '-')} | "
                          f"{one.get('p95_ms', '-')} | {ref['p50_ms']} | {ref['p95_ms']} | "
-                         f"{node['forward_ms']} | {one.get('forward_ms', '-')} | {ref['forward_ms']} |")
+                         f"{node['forward_ms']} | {one.get('forward_ms', '-')} | "
+                         f"{ref['forward_ms']} |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
                  f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
     machine = result["machine"]
     lines.append(f"{machine['cpu']}, torch {machine['torch']} on {machine['device']}; "
-                 f"{machine.get('inference', '')}; {machine['allocator']}; {machine.get('gru_kernels', '')}")
+                 f"{machine.get('inference', '')}; {machine['allocator']}; "
+                 f"{machine.get('gru_kernels', '')}")
     return "\n".join(lines)

@@ -1,4 +1,5 @@
-"""``recog``: one command line with a subcommand per pipeline step (DESIGN.md section 6).
+"""
+``recog``: one command line with a subcommand per pipeline step (DESIGN.md section 6).
 
 Every failure the core can name (a RecogError) is printed as ``recog <cmd>: error: ...`` and
 exits with status 2; nothing is dropped silently.
@@ -8,8 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from pathlib import Path
+import sys
 
 from ..common.errors import RecogError
 
@@ -27,7 +28,8 @@ def _cmd_bag(args) -> int:
     else:
         if args.case is None:
             raise RecogError("--case N (and --split) is required for a v1.2 root")
-        recordings = {rec.case_id: t for rec, t in root.load(args.scenario) if rec.split == args.split}
+        recordings = {rec.case_id: t for rec,
+                      t in root.load(args.scenario) if rec.split == args.split}
         if args.case not in recordings:
             raise RecogError(f"{args.scenario} {args.split}: no case {args.case}")
         tracks = recordings[args.case]
@@ -55,7 +57,8 @@ def _cmd_synth(args) -> int:
     from tqdm import tqdm
 
     from ..data.synth import generate_scene
-    for seed in tqdm(args.seed, desc=f"synth {args.family}", unit="scene", disable=len(args.seed) < 2):
+    for seed in tqdm(args.seed, desc=f"synth {args.family}", unit="scene",
+                     disable=len(args.seed) < 2):
         print(json.dumps(generate_scene(args.family, seed, args.minutes, args.out)))
     return 0
 
@@ -64,7 +67,8 @@ def _add_synth(sub):
     p = sub.add_parser("synth", help="simulate INTERACTION-format scenes with SUMO")
     p.add_argument("--family", required=True, choices=("roundabout", "intersection", "merge"))
     p.add_argument("--seed", type=int, nargs="+", default=[0], help="one scene per seed")
-    p.add_argument("--minutes", type=float, default=2.0, help="recorded minutes (after 60 s warm-up)")
+    p.add_argument("--minutes", type=float, default=2.0,
+                   help="recorded minutes (after 60 s warm-up)")
     p.add_argument("--out", required=True, type=Path, help="INTERACTION root to write into")
     p.set_defaults(func=_cmd_synth)
 
@@ -78,7 +82,8 @@ def _cmd_plot(args) -> int:
         root = InteractionRoot(args.root)
         tracks = read_track_csv(root.track_file(args.scene, args.file))
         raster = MapRaster.from_lanelet_map(read_lanelet_map(root.map_path(args.scene)))
-        print(plot_scene(tracks, raster, args.out, title=f"{args.scene} vehicle_tracks_{args.file:03d}"))
+        print(plot_scene(tracks, raster, args.out,
+                         title=f"{args.scene} vehicle_tracks_{args.file:03d}"))
         return 0
     from .plotting import plot_predictions
     print(plot_predictions(args.data, args.checkpoint, args.out, args.samples))
@@ -86,7 +91,8 @@ def _cmd_plot(args) -> int:
 
 
 def _add_plot(sub):
-    p = sub.add_parser("plot", help="PNG of a scene (--scene) or of predictions on samples (--data)")
+    p = sub.add_parser("plot",
+                       help="PNG of a scene (--scene) or of predictions on samples (--data)")
     p.add_argument("--root", type=Path, help="INTERACTION root (with --scene)")
     p.add_argument("--scene", help="scenario name: draw its map with the tracks of --file")
     p.add_argument("--file", type=int, default=0)
@@ -115,18 +121,21 @@ def _cmd_dataset(args) -> int:
     from ..learning.samples import build_samples
     samples = build_samples(args.root, args.scenarios, args.th, args.tf, args.stride, args.split)
     samples.save(args.out)
-    print(json.dumps({"out": str(args.out), "samples": len(samples), "neighbours": int(samples.neighbour_offsets[-1]),
+    print(json.dumps({"out": str(args.out), "samples": len(samples),
+                      "neighbours": int(samples.neighbour_offsets[-1]),
                       "scenarios": samples.scenarios}))
     return 0
 
 
 def _add_dataset(sub):
-    p = sub.add_parser("dataset", help="cache target-centred training samples of an INTERACTION root")
+    p = sub.add_parser("dataset",
+                       help="cache target-centred training samples of an INTERACTION root")
     p.add_argument("--root", required=True, type=Path)
     p.add_argument("--scenarios", nargs="+", help="default: every scenario of the root")
     p.add_argument("--th", type=int, default=30, help="history frames (t included)")
     p.add_argument("--tf", type=int, default=50, help="future frames")
-    p.add_argument("--stride", type=float, default=1.0, help="seconds between anchor frames (0.1 = enlarged set)")
+    p.add_argument("--stride", type=float, default=1.0,
+                   help="seconds between anchor frames (0.1 = enlarged set)")
     p.add_argument("--split", default="all", choices=("train", "val", "all"))
     p.add_argument("--out", required=True, type=Path)
     p.set_defaults(func=_cmd_dataset)
@@ -138,9 +147,10 @@ def _cmd_train(args) -> int:
     from ..model.network import ModelConfig
     th = args.th or SampleSet.load(args.data).th
     tf = SampleSet.load(args.data).tf
-    config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs, th=th, tf=tf)
-    result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed, args.device,
-                   max_samples=args.max_samples)
+    config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs,
+                         th=th, tf=tf)
+    result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed,
+                   args.device, max_samples=args.max_samples)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
@@ -172,7 +182,8 @@ def _cmd_eval(args) -> int:
 
 
 def _add_eval(sub):
-    p = sub.add_parser("eval", help="DE@1..5 s, ADE, FDE per scenario; constant velocity always included")
+    p = sub.add_parser("eval",
+                       help="DE@1..5 s, ADE, FDE per scenario; constant velocity always included")
     p.add_argument("--data", required=True, type=Path)
     p.add_argument("--checkpoint", nargs="+", type=Path, help="default: the packaged model")
     p.add_argument("--out", type=Path, help="prefix of the .md and .csv tables")
@@ -209,39 +220,46 @@ def _cmd_params(args) -> int:
 
 
 def _add_params(sub):
-    p = sub.add_parser("params", help="the node's parameters with defaults, as a --params-file YAML")
-    p.add_argument("--out", type=Path, help="file to write (config/predictor.param.yaml); default: print")
+    p = sub.add_parser("params",
+                       help="the node's parameters with defaults, as a --params-file YAML")
+    p.add_argument("--out", type=Path,
+                   help="file to write (config/predictor.param.yaml); default: print")
     p.set_defaults(func=_cmd_params)
 
 
 def _cmd_bench(args) -> int:
     from .bench import format_table, run_bench
     counts = [int(v) for v in args.vehicles.split(",")]
-    result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks, args.json,
-                       args.compare_reference, args.inference_threads)
+    result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks,
+                       args.json, args.compare_reference, args.inference_threads)
     print(format_table(result))
     return 0
 
 
 def _add_bench(sub):
-    p = sub.add_parser("bench", help="tick latency under load (batched vs per-target) and eval throughput")
+    p = sub.add_parser("bench",
+                       help="tick latency under load (batched vs per-target) and eval throughput")
     p.add_argument("--vehicles", default="10,50,100,200", help="comma-separated vehicle counts")
     p.add_argument("--ticks", type=int, default=50)
-    p.add_argument("--naive-ticks", type=int, default=3, help="ticks of the per-target implementation")
+    p.add_argument("--naive-ticks", type=int, default=3,
+                   help="ticks of the per-target implementation")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
     p.add_argument("--json", type=Path)
     p.add_argument("--inference-threads", type=int, default=0,
-                   help="threads running the model, one shard of the targets each (the node's parameter); "
+                   help="threads running the model, one shard of the targets each (the node's "
+                        "parameter); "
                         "0 = one per core, at most 4")
     p.add_argument("--compare-reference", action="store_true",
-                   help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no inference paths) "
-                        "and, with several inference threads, as one forward pass at torch's default threads")
+                   help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no "
+                        "inference paths) "
+                        "and, with several inference threads, as one forward pass at torch's "
+                        "default threads")
     p.set_defaults(func=_cmd_bench)
 
 
-_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay, _add_demo,
-            _add_bench, _add_params]
+_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay,
+            _add_demo, _add_bench, _add_params]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,20 +8,19 @@ velocity against the bag's own future) and writes a PNG of predicted paths over 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
+import sys
 
 import numpy as np
 
-from ..ros.bag_session import run_node_on_bag
 from .plotting import plot_replay_predictions
-
+from ..ros.bag_session import run_node_on_bag
 
 
 def summarise(records: dict) -> dict:
     predictions = records["predictions"]
     targets = np.array([len(labels) for _, labels, _ in predictions])
-    processing = np.array(records["processing_ms"]) if records["processing_ms"] else np.array([np.nan])
+    processing = np.array(records["processing_ms"] or [np.nan])
     last = records["diagnostics"][-1] if records["diagnostics"] else {}
     return {"ticks": len(predictions), "messages_replayed": records.get("published"),
             "targets_per_tick_mean": round(float(targets.mean()), 2) if targets.size else 0.0,

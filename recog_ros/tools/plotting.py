@@ -1,4 +1,4 @@
-"""PNG figures: a scene, predictions on training samples, and a replay's predictions over the map."""
+"""PNG figures: a scene, predictions on training samples, a replay's predictions over the map."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -26,7 +26,8 @@ def figure(size=(8, 8)):
 def draw_raster(ax, raster: MapRaster) -> None:
     extent = (raster.x_min, raster.x_min + raster.image.shape[1] * raster.resolution,
               raster.y_min, raster.y_max)
-    ax.imshow(raster.image, cmap="gray_r", vmin=0, vmax=1.6, extent=extent, interpolation="nearest")
+    ax.imshow(raster.image, cmap="gray_r", vmin=0, vmax=1.6, extent=extent,
+              interpolation="nearest")
 
 
 def plot_scene(tracks: Tracks, raster: MapRaster, out: str | Path, title: str = "",
@@ -88,7 +89,8 @@ def plot_predictions(data: Path, checkpoint: Path | None, out: Path, count: int 
         ax.plot(cv[k, :, 0], cv[k, :, 1], "b:", lw=1.5, label="CV")
         ax.set_xlim(-half, half)
         ax.set_ylim(-half, half)
-        ax.set_title(f"{chosen.scenarios[chosen.scenario_index[k]]} #{chosen.track_id[k]}", fontsize=8)
+        ax.set_title(f"{chosen.scenarios[chosen.scenario_index[k]]} #{chosen.track_id[k]}",
+                     fontsize=8)
         if k == 0:
             ax.legend(fontsize=7, loc="lower left")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -105,8 +107,10 @@ def plot_replay_predictions(bag: Path, records: dict, out: Path, ticks: int = 4)
     plt, fig = figure((12, 12))
     end_ns = int(tracks.timestamp_ms.max()) * 1_000_000
     # ticks whose whole predicted horizon lies inside the bag, so the truth can be drawn
-    busy = [p for p in records["predictions"] if len(p[1]) and p[0] + (p[2].shape[1] - 1) * STEP_NS <= end_ns]
-    chosen = [busy[int(i)] for i in np.linspace(len(busy) // 4, len(busy) - 1, min(ticks, len(busy)))] if busy else []
+    busy = [p for p in records["predictions"]
+            if len(p[1]) and p[0] + (p[2].shape[1] - 1) * STEP_NS <= end_ns]
+    chosen = [busy[int(i)] for i in np.linspace(len(busy) // 4, len(busy) - 1,
+                                                min(ticks, len(busy)))] if busy else []
     for k, (stamp, labels, paths) in enumerate(chosen):
         ax = fig.add_subplot(2, 2, k + 1)
         draw_raster(ax, raster)
@@ -114,8 +118,9 @@ def plot_replay_predictions(bag: Path, records: dict, out: Path, ticks: int = 4)
         for i, label in enumerate(labels):
             track = int(label.rpartition("/")[2])
             rows = tracks.track_id == track
-            future = rows & (tracks.timestamp_ms > frame_ms) & (tracks.timestamp_ms <= frame_ms + 5000)
-            past = rows & (tracks.timestamp_ms <= frame_ms) & (tracks.timestamp_ms > frame_ms - 3000)
+            t = tracks.timestamp_ms
+            future = rows & (t > frame_ms) & (t <= frame_ms + 5000)
+            past = rows & (t <= frame_ms) & (t > frame_ms - 3000)
             ax.plot(tracks.x[past], tracks.y[past], "k-", lw=1.5)
             ax.plot(tracks.x[future], tracks.y[future], "g-", lw=1.5)
             ax.plot(paths[i, :, 0], paths[i, :, 1], "r--", lw=1.5)
@@ -123,7 +128,8 @@ def plot_replay_predictions(bag: Path, records: dict, out: Path, ticks: int = 4)
         ax.set_xlim(xy[:, 0].min() - 15, xy[:, 0].max() + 15)
         ax.set_ylim(xy[:, 1].min() - 15, xy[:, 1].max() + 15)
         ax.set_aspect("equal")
-        ax.set_title(f"t = {stamp / 1e9:.1f} s: {len(labels)} targets (black past, green truth, red ReCoG)", fontsize=9)
+        ax.set_title(f"t = {stamp / 1e9:.1f} s: {len(labels)} targets (black past, green truth, "
+                     "red ReCoG)", fontsize=9)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(out)

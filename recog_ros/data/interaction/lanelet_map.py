@@ -1,4 +1,5 @@
-"""Lanelet2 OSM maps as INTERACTION ships them, read into typed polylines.
+"""
+Lanelet2 OSM maps as INTERACTION ships them, read into typed polylines.
 
 Nodes carry ``lat``/``lon`` near (0, 0) (projected as :mod:`.projection` says); nodes with
 ``local_x``/``local_y`` tags use those directly. Ways keep their ``type``/``subtype`` tags;
@@ -7,14 +8,14 @@ encoding, so one reader serves real and generated maps.
 """
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from ...common.errors import MapFileError
 from .projection import latlon_to_xy, xy_to_latlon
+from ...common.errors import MapFileError
 
 
 @dataclass
@@ -138,7 +139,7 @@ def read_lanelet_map(path: str | Path) -> LaneletMap:
 
 
 def write_lanelet_map(lanelet_map: LaneletMap, path: str | Path) -> None:
-    """Write a map in the INTERACTION encoding: lat/lon nodes around (0, 0), typed ways, lanelets."""
+    """Write a map in the INTERACTION encoding: lat/lon nodes near (0, 0), typed ways, lanelets."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     root = ET.Element("osm", version="0.6", generator="recog_ros")

@@ -1,4 +1,5 @@
-"""The two INTERACTION root layouts (DESIGN.md section 3) and the recordings they hold.
+"""
+The two INTERACTION root layouts (DESIGN.md section 3) and the recordings they hold.
 
 A *recording* is one scene: a whole ``vehicle_tracks_NNN.csv`` (v1.x) or one case of a
 v1.2 ``<scenario>_<split>.csv``. Its name (``<scenario>/vehicle_tracks_000`` or
@@ -9,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from .tracks import read_track_csv, Tracks
 from ...common.errors import InputFileError
-from .tracks import Tracks, read_track_csv
+
 
 @dataclass(frozen=True)
 class Recording:
@@ -30,7 +32,8 @@ class InteractionRoot:
             raise InputFileError(self.root, "not an INTERACTION root: no maps/ folder")
         self.layout = "v1.x" if (self.root / "recorded_trackfiles").is_dir() else "v1.2"
         if self.layout == "v1.2" and not any((self.root / s).is_dir() for s in ("train", "val")):
-            raise InputFileError(self.root, "not an INTERACTION root: neither recorded_trackfiles/ "
+            raise InputFileError(self.root,
+                                 "not an INTERACTION root: neither recorded_trackfiles/ "
                                  "(v1.x) nor train/ or val/ (v1.2)")
 
     def map_path(self, scenario: str) -> Path:
@@ -67,7 +70,8 @@ class InteractionRoot:
         return files
 
     def track_file(self, scenario: str, file_number: int) -> Path:
-        path = self.root / "recorded_trackfiles" / scenario / f"vehicle_tracks_{file_number:03d}.csv"
+        name = f"vehicle_tracks_{file_number:03d}.csv"
+        path = self.root / "recorded_trackfiles" / scenario / name
         if not path.is_file():
             raise InputFileError(path, "track file not found")
         return path

@@ -1,4 +1,5 @@
-"""The INTERACTION map projection: UTM zone 31 relative to (lat, lon) = (0, 0).
+"""
+The INTERACTION map projection: UTM zone 31 relative to (lat, lon) = (0, 0).
 
 Real INTERACTION maps store lat/lon near the origin; x/y = UTM31(lat, lon) - UTM31(0, 0), which is
 what Lanelet2's ``UtmProjector(Origin(0, 0))`` computes. Track CSVs use the same frame.
@@ -29,5 +30,6 @@ def latlon_to_xy(lat, lon) -> tuple[np.ndarray, np.ndarray]:
 def xy_to_latlon(x, y) -> tuple[np.ndarray, np.ndarray]:
     """WGS84 degrees (lat, lon) of map-frame metres; inverse of :func:`latlon_to_xy`."""
     _, inverse, east0, north0 = _transformers()
-    lon, lat = inverse.transform(np.asarray(x, np.float64) + east0, np.asarray(y, np.float64) + north0)
+    lon, lat = inverse.transform(np.asarray(x, np.float64) + east0,
+                                 np.asarray(y, np.float64) + north0)
     return np.asarray(lat), np.asarray(lon)

@@ -1,4 +1,5 @@
-"""INTERACTION track CSVs into a columnar, validated structure.
+"""
+INTERACTION track CSVs into a columnar, validated structure.
 
 Both dataset layouts share the columns of DESIGN.md section 3; v1.2 files lead with ``case_id``.
 Rows are checked as they are parsed, so an error names the file, the line and the column.
@@ -6,8 +7,8 @@ Rows are checked as they are parsed, so an error names the file, the line and th
 from __future__ import annotations
 
 import csv
-import math
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ _OPTIONAL_FOR_PEDESTRIANS = ("psi_rad", "length", "width")
 
 
 def track_label(track_id: int) -> str:
-    """The dataset's spelling of a track id: pedestrians in v1.x/v1.2 files are ``P<n>``."""
+    """Spell a track id as the dataset does: pedestrians in v1.x/v1.2 files are ``P<n>``."""
     return f"P{-track_id}" if track_id < 0 else str(track_id)
 
 
@@ -44,7 +45,8 @@ def parse_track_label(text: str) -> int:
 
 @dataclass
 class Tracks:
-    """States of every agent of one recording, one row per (case, track, frame).
+    """
+    States of every agent of one recording, one row per (case, track, frame).
 
     Rows are sorted by (case_id, track_id, frame_id). ``case_id`` is -1 for v1.x files.
     Pedestrian rows may hold NaN in psi, length and width, as the dataset leaves them empty.
@@ -65,19 +67,19 @@ class Tracks:
     width: np.ndarray
     line: np.ndarray = field(default=None)  # source line of each row (1-based), for messages
 
-    ARRAYS = ("case_id", "track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx", "vy",
-              "psi", "length", "width", "line")
+    ARRAYS = ("case_id", "track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx",
+              "vy", "psi", "length", "width", "line")
 
     def __len__(self) -> int:
         return int(self.track_id.shape[0])
 
     def select(self, mask_or_index) -> "Tracks":
-        """A new Tracks holding the chosen rows (boolean mask or index array)."""
+        """Return a new Tracks holding the chosen rows (boolean mask or index array)."""
         return Tracks(source=self.source,
                       **{name: getattr(self, name)[mask_or_index] for name in self.ARRAYS})
 
     def cases(self) -> dict[int, "Tracks"]:
-        """Split a v1.2 file into its cases (each case is its own scene)."""
+        """Split a v1.2 file into its cases; each case is its own scene."""
         ids, starts = np.unique(self.case_id, return_index=True)
         bounds = list(starts) + [len(self)]
         return {int(c): self.select(slice(bounds[i], bounds[i + 1])) for i, c in enumerate(ids)}
@@ -88,7 +90,7 @@ class Tracks:
 
     @property
     def headings(self) -> np.ndarray:
-        """psi where given, else the velocity heading (pedestrian rows), else 0."""
+        """Heading per row: psi where given, else the velocity heading (pedestrians), else 0."""
         velocity_heading = np.arctan2(self.vy, self.vx)
         return np.where(np.isfinite(self.psi), self.psi,
                         np.where(np.hypot(self.vx, self.vy) > 0, velocity_heading, 0.0))
@@ -100,7 +102,8 @@ def _empty_columns() -> dict[str, list]:
 
 
 def read_track_csv(path: str | Path) -> Tracks:
-    """Read one INTERACTION track CSV (v1.x ``vehicle_tracks_NNN.csv`` or v1.2 ``*_train.csv``).
+    """
+    Read one INTERACTION track CSV (v1.x ``vehicle_tracks_NNN.csv`` or v1.2 ``*_train.csv``).
 
     Raises TrackFileError naming file, line and column for a wrong header, an unparsable or
     non-finite value, an unknown agent type, a duplicate (track_id, frame_id) row or a frame gap.
@@ -166,7 +169,8 @@ def _parse_row(path: Path, line_number: int, row: list[str], offset: int, column
     columns["agent_type"].append(agent_index)
     for k, name in enumerate(_FLOAT_COLUMNS):
         index = offset + 4 + k
-        if agent_index == PEDESTRIAN and name in _OPTIONAL_FOR_PEDESTRIANS and not row[index].strip():
+        optional = agent_index == PEDESTRIAN and name in _OPTIONAL_FOR_PEDESTRIANS
+        if optional and not row[index].strip():
             columns[name].append(math.nan)
         else:
             columns[name].append(number(index, name))
@@ -193,8 +197,12 @@ def validate_continuity(tracks: Tracks) -> None:
     same_track = (tracks.case_id[1:] == tracks.case_id[:-1]) & (
         tracks.track_id[1:] == tracks.track_id[:-1])
     step = tracks.frame_id[1:] - tracks.frame_id[:-1]
-    for bad, reason in ((step == 0, "duplicate row for track {track} frame {frame} (first seen on line {previous_line})"),
-                        (step > 1, "frame gap in track {track}: frame {previous_frame} is followed by {frame}")):
+    for bad, reason in ((step == 0,
+                         "duplicate row for track {track} frame {frame} (first seen on line "
+                         "{previous_line})"),
+                        (step > 1,
+                         "frame gap in track {track}: frame {previous_frame} is followed by "
+                         "{frame}")):
         hits = np.flatnonzero(same_track & bad)
         if hits.size:
             i = hits[0] + 1

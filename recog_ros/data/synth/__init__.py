@@ -1,4 +1,5 @@
-"""``recog synth``: INTERACTION-format scenes made with the SUMO traffic simulator.
+"""
+``recog synth``: INTERACTION-format scenes made with the SUMO traffic simulator.
 
 The real dataset cannot be redistributed, so bags, tests and the packaged model use these.
 One call writes ``ROOT/maps/<scenario>.osm`` and
@@ -12,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..interaction.lanelet_map import write_lanelet_map
-from ..interaction.tracks import write_track_csv
 from .lanelets import net_to_lanelet_map
 from .networks import BUILDERS, FAMILIES, FAMILY_NAMES
-from .simulate import WARMUP_S, build_network, fcd_to_tracks, read_fcd, run_sumo, write_demand
+from .simulate import build_network, fcd_to_tracks, read_fcd, run_sumo, WARMUP_S, write_demand
+from ..interaction.lanelet_map import write_lanelet_map
+from ..interaction.tracks import write_track_csv
 
 
 def scenario_name(family: str, seed: int) -> str:

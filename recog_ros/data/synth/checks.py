@@ -1,13 +1,13 @@
-"""Plausibility and interaction measures of a scene: used by the tests and ``recog synth --check``."""
+"""Plausibility and interaction measures of a generated scene (the synth tests use them)."""
 from __future__ import annotations
 
-import numpy as np
 from matplotlib.path import Path as PolygonPath
+import numpy as np
 from scipy.spatial import cKDTree
 
-from ...common.frames import STEP_S
 from ..interaction.lanelet_map import LaneletMap
 from ..interaction.tracks import Tracks
+from ...common.frames import STEP_S
 
 
 def _per_track(tracks: Tracks):
@@ -36,7 +36,8 @@ def physics_report(tracks: Tracks, dt: float = STEP_S) -> dict[str, float]:
             "max_heading_error": worst_heading}
 
 
-def share_outside_lanes(tracks: Tracks, lanelet_map: LaneletMap, tolerance_m: float = 0.5) -> float:
+def share_outside_lanes(tracks: Tracks, lanelet_map: LaneletMap,
+                        tolerance_m: float = 0.5) -> float:
     """Fraction of track points not inside any lanelet polygon (grown by tolerance_m)."""
     ways = {w.id: w.points for w in lanelet_map.ways}
     points = np.stack([tracks.x, tracks.y], 1)
@@ -47,8 +48,8 @@ def share_outside_lanes(tracks: Tracks, lanelet_map: LaneletMap, tolerance_m: fl
         candidates = ~inside & (points >= lo).all(1) & (points <= hi).all(1)
         if candidates.any():
             path = PolygonPath(polygon)
-            hit = path.contains_points(points[candidates], radius=tolerance_m) | path.contains_points(
-                points[candidates], radius=-tolerance_m)
+            hit = (path.contains_points(points[candidates], radius=tolerance_m)
+                   | path.contains_points(points[candidates], radius=-tolerance_m))
             inside[np.flatnonzero(candidates)[hit]] = True
     return float(1.0 - inside.mean())
 
@@ -71,12 +72,16 @@ def interaction_report(tracks: Tracks, radius: float = 20.0) -> dict[str, float]
             continue
         # a slow-down: speed falls by 3 m/s or more within 3 s, then the vehicle goes on
         for k in range(0, hi - lo - 30, 10):
-            if speed[k] - speed[k:k + 30].min() >= 3.0 and speed[k + 30:].max(initial=0) > speed[k:k + 30].min() + 1.0:
+            low = speed[k:k + 30].min()
+            if speed[k] - low >= 3.0 and speed[k + 30:].max(initial=0) > low + 1.0:
                 slowdowns += 1
-                frame, x, y = tracks.frame_id[lo + k + 15], tracks.x[lo + k + 15], tracks.y[lo + k + 15]
+                middle = lo + k + 15
+                frame, x, y = tracks.frame_id[middle], tracks.x[middle], tracks.y[middle]
                 heading = np.arctan2(tracks.vy[lo + k], tracks.vx[lo + k])
-                others = np.flatnonzero((tracks.frame_id == frame) & (tracks.track_id != tracks.track_id[lo]))
-                ahead = ((tracks.x[others] - x) * np.cos(heading) + (tracks.y[others] - y) * np.sin(heading))
+                others = np.flatnonzero((tracks.frame_id == frame)
+                                        & (tracks.track_id != tracks.track_id[lo]))
+                ahead = ((tracks.x[others] - x) * np.cos(heading)
+                         + (tracks.y[others] - y) * np.sin(heading))
                 near = np.hypot(tracks.x[others] - x, tracks.y[others] - y) < radius
                 following += int(((ahead > 0) & near).any())
                 break

@@ -1,4 +1,5 @@
-"""A SUMO network as a Lanelet2 map in the INTERACTION encoding.
+"""
+A SUMO network as a Lanelet2 map in the INTERACTION encoding.
 
 Every lane (junction-internal ones included) becomes a ``lanelet`` with left/right boundary
 ways offset half a lane width from SUMO's centre line. Outer borders are ``curbstone`` (or
@@ -74,7 +75,8 @@ def net_to_lanelet_map(net_file, outer_type: str = "curbstone") -> LaneletMap:
             left_type, left_subtype = ("line_thin", "dashed")
             if top:
                 left_type, left_subtype = (("line_thin", "solid") if opposite
-                                           else (outer_type, "high" if outer_type == "curbstone" else ""))
+                                           else (outer_type,
+                                                 "high" if outer_type == "curbstone" else ""))
             boundary = new_way(left_type, left_subtype, offset_polyline(shape, half))
             next_id[0] += 1
             lanelet = Lanelet(next_id[0], boundary, right)
@@ -101,7 +103,7 @@ def net_to_lanelet_map(net_file, outer_type: str = "curbstone") -> LaneletMap:
 
 
 def _outline_away_from_mouths(outline: np.ndarray, mouths, spacing: float = 0.5):
-    """Runs of a closed junction outline farther than a lane half-width from every lane end."""
+    """Split a closed junction outline into runs farther than a lane half-width from lane ends."""
     dense = [outline[0]]
     for a, b in zip(outline[:-1], outline[1:]):
         steps = max(int(np.ceil(np.linalg.norm(b - a) / spacing)), 1)

@@ -1,4 +1,5 @@
-"""SUMO plain-XML road networks for the three INTERACTION families, with seeded geometry.
+"""
+SUMO plain-XML road networks for the three INTERACTION families, with seeded geometry.
 
 Each builder returns a :class:`PlainNetwork` (nodes, edges, optional roundabout) and the routes
 (from edge, to edge) that traffic may take. Sizes follow the real scenes: 100-200 m across.
@@ -6,8 +7,8 @@ Coordinates are centred on CENTRE so map x/y look like real INTERACTION values.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -24,28 +25,33 @@ class PlainNetwork:
     roundabout: list[str] | None = None     # ring node ids, counter-clockwise
     routes: list[tuple[str, str]] = field(default_factory=list)
     demand_veh_per_h: dict[str, float] = field(default_factory=dict)  # per entry edge
-    connections: list[tuple[str, int, str, int]] = field(default_factory=list)  # explicit lane links
+    # explicit lane links
+    connections: list[tuple[str, int, str, int]] = field(default_factory=list)
     netconvert_options: list[str] = field(default_factory=list)
     min_headway_s: dict[str, float] = field(default_factory=dict)  # per entry edge, default 1.2 s
     description: str = ""
 
     def node(self, node_id: str, x: float, y: float, **attrs) -> None:
-        self.nodes.append({"id": node_id, "x": f"{x + CENTRE[0]:.3f}", "y": f"{y + CENTRE[1]:.3f}", **attrs})
+        self.nodes.append({"id": node_id, "x": f"{x + CENTRE[0]:.3f}", "y": f"{y + CENTRE[1]:.3f}",
+                           **attrs})
 
     def edge(self, edge_id: str, start: str, end: str, lanes: int, speed: float, width: float,
              priority: int, shape=None, **attrs) -> None:
         entry = {"id": edge_id, "from": start, "to": end, "numLanes": str(lanes),
-                 "speed": f"{speed:.2f}", "width": f"{width:.2f}", "priority": str(priority), **attrs}
+                 "speed": f"{speed:.2f}", "width": f"{width:.2f}", "priority": str(priority),
+                 **attrs}
         if shape is not None:
             entry["shape"] = " ".join(f"{x + CENTRE[0]:.3f},{y + CENTRE[1]:.3f}" for x, y in shape)
         self.edges.append(entry)
 
     def write(self, nodes_path, edges_path, connections_path) -> None:
         def element(tag, attrs):
-            return f"  <{tag} " + " ".join(f"{k}={quoteattr(str(v))}" for k, v in attrs.items()) + "/>\n"
+            pairs = " ".join(f"{k}={quoteattr(str(v))}" for k, v in attrs.items())
+            return f"  <{tag} {pairs}/>\n"
 
         with open(nodes_path, "w") as handle:
-            handle.write("<nodes>\n" + "".join(element("node", n) for n in self.nodes) + "</nodes>\n")
+            handle.write("<nodes>\n" + "".join(element("node", n) for n in self.nodes)
+                         + "</nodes>\n")
         with open(edges_path, "w") as handle:
             handle.write("<edges>\n" + "".join(element("edge", e) for e in self.edges))
             if self.roundabout:
@@ -72,7 +78,8 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
     arm_length = rng.uniform(55.0, 80.0)
     angles = np.sort(_arm_angles(rng, 18.0))
     ring_speed = rng.uniform(6.5, 8.0)
-    net.description = f"radius {radius:.1f} m, lane width {width:.2f} m, arms {(np.rad2deg(angles) % 360).round(0).tolist()} deg"
+    arms = (np.rad2deg(angles) % 360).round(0).tolist()
+    net.description = f"radius {radius:.1f} m, lane width {width:.2f} m, arms {arms} deg"
     ring = [f"r{i}" for i in range(4)]
     for i, a in enumerate(angles):
         net.node(ring[i], radius * math.cos(a), radius * math.sin(a), type="priority")
@@ -100,7 +107,8 @@ def intersection(rng: np.random.Generator) -> PlainNetwork:
     width = rng.uniform(3.2, 3.8)
     angles = _arm_angles(rng, 14.0)
     lengths = rng.uniform(60.0, 90.0, 4)
-    net.description = f"{kind}, lane width {width:.2f} m, arms {(np.rad2deg(angles) % 360).round(0).tolist()} deg"
+    arms = (np.rad2deg(angles) % 360).round(0).tolist()
+    net.description = f"{kind}, lane width {width:.2f} m, arms {arms} deg"
     net.node("c", 0.0, 0.0, type=kind)
     for i, (a, length) in enumerate(zip(angles, lengths)):
         net.node(f"a{i}", length * math.cos(a), length * math.sin(a), type="dead_end")
@@ -109,7 +117,8 @@ def intersection(rng: np.random.Generator) -> PlainNetwork:
         priority = 3 if major else 2
         net.edge(f"in{i}", f"a{i}", "c", 1, speed, width, priority)
         net.edge(f"out{i}", "c", f"a{i}", 1, speed, width, priority)
-        net.demand_veh_per_h[f"in{i}"] = rng.uniform(300.0, 480.0) if major else rng.uniform(180.0, 320.0)
+        low, high = (300.0, 480.0) if major else (180.0, 320.0)
+        net.demand_veh_per_h[f"in{i}"] = rng.uniform(low, high)
     net.routes = [(f"in{i}", f"out{j}") for i in range(4) for j in range(4) if i != j]
     return net
 
@@ -124,13 +133,15 @@ def merge(rng: np.random.Generator) -> PlainNetwork:
     heading = rng.uniform(0, 2 * np.pi)
     c, s = math.cos(heading), math.sin(heading)
     rot = lambda x, y: (c * x - s * y, s * x + c * y)  # noqa: E731
-    net.description = f"merge lane {merge_length:.0f} m, ramp angle {np.rad2deg(ramp_angle):.0f} deg, lane width {width:.2f} m"
+    net.description = (f"merge lane {merge_length:.0f} m, "
+                       f"ramp angle {np.rad2deg(ramp_angle):.0f} deg, lane width {width:.2f} m")
     net.node("h0", *rot(-110.0, 0.0), type="dead_end")
     net.node("m1", *rot(0.0, 0.0), type="priority")
     net.node("m2", *rot(merge_length, 0.0), type="priority")
     net.node("h3", *rot(merge_length + 80.0, 0.0), type="dead_end")
     ramp_length = 90.0
-    start = (-ramp_length * math.cos(ramp_angle), -ramp_length * math.sin(ramp_angle) - 1.5 * width)
+    start = (-ramp_length * math.cos(ramp_angle),
+             -ramp_length * math.sin(ramp_angle) - 1.5 * width)
     net.node("r0", *rot(*start), type="dead_end")
     net.edge("hw_in", "h0", "m1", 2, speed, width, 4)
     net.edge("hw_merge", "m1", "m2", 3, speed, width, 4)
@@ -149,7 +160,8 @@ def merge(rng: np.random.Generator) -> PlainNetwork:
                        ("hw_in", 1, "hw_merge", 2), ("hw_merge", 1, "hw_out", 0),
                        ("hw_merge", 2, "hw_out", 1)]
     net.routes = [("hw_in", "hw_out"), ("ramp", "hw_out")]
-    net.demand_veh_per_h = {"hw_in": rng.uniform(2200.0, 2800.0), "ramp": rng.uniform(500.0, 700.0)}
+    net.demand_veh_per_h = {"hw_in": rng.uniform(2200.0, 2800.0),
+                            "ramp": rng.uniform(500.0, 700.0)}
     net.min_headway_s = {"hw_in": 0.7}  # two lanes: two cars may enter close together
     return net
 

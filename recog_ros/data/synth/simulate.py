@@ -1,4 +1,5 @@
-"""Run SUMO on a generated network and export its vehicles as INTERACTION tracks.
+"""
+Run SUMO on a generated network and export its vehicles as INTERACTION tracks.
 
 Demand: Poisson arrivals per entry edge, each vehicle with its own vType (speed factor,
 accel/decel, tau, imperfection sigma, length, width) drawn from the seed. 0.1 s steps, smooth
@@ -10,26 +11,27 @@ splits the track so no track jumps.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import numpy as np
 
+from .networks import PlainNetwork
+from ..interaction.tracks import CAR, Tracks, tracks_from_arrays
 from ...common.errors import RecogError
 from ...common.frames import STEP_S
-from ..interaction.tracks import CAR, Tracks, tracks_from_arrays
-from .networks import PlainNetwork
 
 WARMUP_S = 60.0
-SMOOTH_FRAMES = 7  # odd; tracks lose SMOOTH_FRAMES // 2 frames at each end, where the filter is short
+# odd; tracks lose SMOOTH_FRAMES // 2 frames at each end, where the filter is short
+SMOOTH_FRAMES = 7
 MIN_TRACK_FRAMES = 10
 
 
 def sumo_binary(name: str) -> str:
-    """A SUMO program from the eclipse-sumo wheel (or PATH)."""
+    """Find a SUMO program in the eclipse-sumo wheel (or on PATH)."""
     candidates = [Path(sys.prefix) / "bin" / name]
     try:
         import sumo
@@ -41,7 +43,8 @@ def sumo_binary(name: str) -> str:
             return str(candidate)
     found = shutil.which(name)
     if not found:
-        raise RecogError(f"SUMO program '{name}' not found: install eclipse-sumo (requirements.txt)")
+        raise RecogError(f"SUMO program '{name}' not found: install eclipse-sumo "
+                         "(requirements.txt)")
     return found
 
 
@@ -56,11 +59,12 @@ def build_network(net: PlainNetwork, workdir: Path) -> Path:
     workdir.mkdir(parents=True, exist_ok=True)
     net.write(workdir / "plain.nod.xml", workdir / "plain.edg.xml", workdir / "plain.con.xml")
     out = workdir / "scene.net.xml"
-    _run([sumo_binary("netconvert"), "--node-files", "plain.nod.xml", "--edge-files", "plain.edg.xml",
-          "--connection-files", "plain.con.xml", "--output-file", out.name,
+    _run([sumo_binary("netconvert"), "--node-files", "plain.nod.xml", "--edge-files",
+          "plain.edg.xml", "--connection-files", "plain.con.xml", "--output-file", out.name,
           "--offset.disable-normalization", "true", "--no-turnarounds", "true",
           "--junctions.corner-detail", "8", "--junctions.limit-turn-speed", "3.0",
-          *(net.netconvert_options or ["--default.junctions.radius", "9"]), "--no-warnings", "true"], workdir)
+          *(net.netconvert_options or ["--default.junctions.radius", "9"]), "--no-warnings",
+          "true"], workdir)
     return out
 
 
@@ -73,12 +77,14 @@ def vehicle_types(rng: np.random.Generator, count: int) -> list[dict]:
             "id": f"t{i}", "length": f"{length:.2f}",
             "width": f"{float(np.clip(rng.normal(1.85, 0.08), 1.6, 2.1)):.2f}",
             "minGap": f"{rng.uniform(1.5, 3.0):.2f}", "accel": f"{rng.uniform(1.6, 3.0):.2f}",
-            "decel": f"{rng.uniform(3.0, 4.5):.2f}", "emergencyDecel": "7.0", "apparentDecel": "4.5",
+            "decel": f"{rng.uniform(3.0, 4.5):.2f}", "emergencyDecel": "7.0",
+            "apparentDecel": "4.5",
             "tau": f"{rng.uniform(0.8, 1.6):.2f}", "sigma": f"{rng.uniform(0.1, 0.5):.2f}",
             "speedFactor": f"{float(np.clip(rng.normal(1.0, 0.08), 0.8, 1.2)):.3f}",
             "speedDev": "0", "lcCooperative": f"{rng.uniform(0.6, 1.0):.2f}",
             "lcAssertive": f"{rng.uniform(1.0, 2.0):.2f}",
-            "jmTimegapMinor": f"{rng.uniform(0.8, 1.6):.2f}", "impatience": f"{rng.uniform(0.0, 0.4):.2f}",
+            "jmTimegapMinor": f"{rng.uniform(0.8, 1.6):.2f}",
+            "impatience": f"{rng.uniform(0.0, 0.4):.2f}",
         })
     return types
 
@@ -132,8 +138,11 @@ def read_fcd(fcd: Path) -> dict[str, np.ndarray]:
 
 
 def _smooth(values: np.ndarray, frames: int) -> np.ndarray:
-    """Centred moving average whose window shrinks symmetrically at the ends, so that straight
-    constant-speed motion passes unchanged (no end bias in the derived velocity)."""
+    """
+    Smooth with a centred moving average whose window shrinks symmetrically at the ends.
+
+    Straight constant-speed motion passes unchanged (no end bias in the derived velocity).
+    """
     index = np.arange(values.size)
     half = np.minimum(np.minimum(index, values.size - 1 - index), frames // 2)
     cumulative = np.concatenate([[0.0], np.cumsum(values)])
@@ -161,7 +170,8 @@ def fcd_to_tracks(fcd: dict[str, np.ndarray], types: list[dict], warmup_s: float
     new[1:] = (np.diff(fcd["vehicle"]) != 0) | (np.diff(frame) != 1) | (step > allowed)
     starts = np.flatnonzero(new)
     ends = np.append(starts[1:], frame.size)
-    columns = {k: [] for k in ("track_id", "frame_id", "x", "y", "vx", "vy", "psi", "length", "width")}
+    columns = {k: [] for k in ("track_id", "frame_id", "x", "y", "vx", "vy", "psi", "length",
+                               "width")}
     track_id = 0
     for lo, hi in zip(starts, ends):
         if hi - lo < MIN_TRACK_FRAMES:

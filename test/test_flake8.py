@@ -1,0 +1,15 @@
+"""flake8 with the ROS 2 settings (ament_flake8's configuration), as ros2 packages ship it."""
+from pathlib import Path
+
+from ament_flake8.main import main_with_errors
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.flake8
+@pytest.mark.linter
+def test_flake8():
+    paths = [str(ROOT / name) for name in ("recog_ros", "msg_adapters", "test", "setup.py")]
+    rc, errors = main_with_errors(argv=paths)
+    assert rc == 0, f"Found {len(errors)} code style errors / warnings:\n" + "\n".join(errors)
