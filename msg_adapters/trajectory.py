@@ -1,10 +1,10 @@
 """
 Predictions -> trajectory_msgs/MultiDOFJointTrajectory, as a message or as ready CDR bytes.
 
-Building 50 targets x 51 points as Python message objects costs tens of milliseconds, most of the
-tick budget. :func:`encode_predictions_cdr` writes the same message's CDR serialization straight
-from the numpy arrays (one ``tobytes`` per point); the node publishes those bytes, and the tests
-check them byte for byte against rclpy's own serializer.
+Building thousands of Python message objects per tick (targets x points x fields) would cost
+more than the rest of the tick. :func:`encode_predictions_cdr` writes the same message's CDR
+serialization straight from the numpy arrays (one ``tobytes`` per point); the node publishes
+those bytes, and the tests check them byte for byte against rclpy's own serializer.
 """
 from __future__ import annotations
 

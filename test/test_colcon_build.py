@@ -23,8 +23,8 @@ COLCON = Path(sys.executable).parent / "colcon"
 
 
 def tracked_files() -> list[str]:
-    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-                            cwd=ROOT, capture_output=True, check=True).stdout
+    command = ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"]
+    listed = subprocess.run(command, cwd=ROOT, capture_output=True, check=True).stdout
     return [name for name in listed.decode().split("\0") if name and (ROOT / name).is_file()]
 
 
@@ -55,9 +55,11 @@ def test_colcon_installs_the_package_layout(workspace):
     assert (prefix / "lib" / "recog_ros" / "predictor").is_file()
     assert (prefix / "share" / "recog_ros" / "package.xml").is_file()
     assert (prefix / "share" / "recog_ros" / "config" / "predictor.param.yaml").is_file()
-    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "recog_ros").is_file()
+    index = prefix / "share" / "ament_index" / "resource_index" / "packages"
+    assert (index / "recog_ros").is_file()
     site = next((prefix / "lib").glob("python3*/site-packages"))
-    assert (site / "recog_ros" / "model" / "packaged" / "recog_gh_gru_gat_d4_th30_tf50.pt").is_file()
+    packaged = site / "recog_ros" / "model" / "packaged"
+    assert (packaged / "recog_gh_gru_gat_d4_th30_tf50.pt").is_file()
     where = in_install_space(workspace, f"{sys.executable} -c 'import recog_ros; "
                              "print(recog_ros.__file__)'")
     out, _ = where.communicate(timeout=60)

@@ -251,3 +251,22 @@ def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
             configure_inference_threads(-1)
     finally:
         torch.set_num_threads(before)
+
+
+def test_marker_ids_are_track_ids_or_a_stable_hash():
+    """Track ids that are numbers are the marker ids; other ids hash the same in every run."""
+    import subprocess
+    import sys
+
+    from msg_adapters.markers import marker_id, predictions_to_markers
+    assert marker_id("car/17") == 17
+    code = "from msg_adapters.markers import marker_id; print(marker_id('pedestrian/bicycle/P3'))"
+    hashed = marker_id("pedestrian/bicycle/P3")
+    runs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           env={"PYTHONHASHSEED": seed}).stdout for seed in ("1", "2")}
+    assert runs == {f"{hashed}\n"}  # not Python's hash(), which changes with the seed
+    paths = np.zeros((2, 11, 2))
+    msg = predictions_to_markers(5 * S, "map", ["car/17", "pedestrian/bicycle/P3"], paths,
+                                 np.array([False, True]))
+    assert [m.id for m in msg.markers[1:]] == [17, 17, hashed, hashed]
+    assert msg.markers[4].text.endswith("(cv)") and len(msg.markers[1].points) == 3

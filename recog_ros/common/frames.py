@@ -3,7 +3,7 @@ Frames, time step and neighbourhood shared by the training samples and the node.
 
 Training (``learning.samples``) and inference (``predictor``) both put every state into the
 frame of its target: origin at the target's position at time t, rotated so the target heading
-is +x (the paper's frame, DESIGN.md section 2). Both call the functions here, so the two cannot
+is +x (the paper's frame). Both call the functions here, so the two cannot
 drift apart: the same heading rule, the same 0.1 s step, the same 20 m neighbourhood, the same
 160 x 160 map patch at 0.25 m per pixel.
 """

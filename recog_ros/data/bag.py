@@ -1,5 +1,5 @@
 """
-rosbag2 MCAP bags of INTERACTION scenes (DESIGN.md section 5), written and read with rosbags.
+rosbag2 MCAP bags of INTERACTION scenes, written and read with rosbags (docs/interface.md).
 
 Pure Python (no rclpy): a bag holds ``/clock`` and ``/tracking/objects`` (Odometry per agent per
 frame, stamped with the dataset's own clock) and ``/map`` once, with the offered QoS that

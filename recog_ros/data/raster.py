@@ -1,7 +1,7 @@
 """
 Top-view map rasters: one global raster per map and batched target-centred local crops.
 
-Values follow the authors' renderer (DESIGN.md section 2): background 0; road_border,
+Values follow the authors' renderer: background 0; road_border,
 curbstone, guard_rail 1.0; line_thin / pedestrian_marking 0.5 (1 px); line_thick 0.5 (2 px);
 stop_line 0.5 (3 px); virtual lines are not drawn.
 

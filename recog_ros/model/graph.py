@@ -2,7 +2,7 @@
 The batched heterogeneous graph of ReCoG, built with array arithmetic.
 
 Graph of one sample, nodes in the order [target v1, neighbours..., map node]; edges
-E = {v1 -> v_j, j = 1..N-1} U {v_j -> v1, j = 1..N} (DESIGN.md section 2). All graphs of a batch
+E = {v1 -> v_j, j = 1..N-1} U {v_j -> v1, j = 1..N}. All graphs of a batch
 form one PyG ``Batch`` and go through one forward pass; no per-graph Python objects are made.
 """
 from __future__ import annotations

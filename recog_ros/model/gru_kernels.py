@@ -28,6 +28,8 @@ except ImportError:  # the model then runs the plain nn.GRU modules (model.infer
     numba = None
 
 AVAILABLE = numba is not None
+#: ``RECOG_ROS_GRU_BLAS=numpy`` skips torch's sgemm symbol (to compare the two BLAS paths)
+BLAS_CHOICE = os.environ.get("RECOG_ROS_GRU_BLAS", "torch")
 #: fast-math without the no-NaN / no-inf assumptions, so bad values stay visible
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
@@ -46,7 +48,7 @@ def _torch_sgemm():
 
 
 if AVAILABLE:
-    _SGEMM = _torch_sgemm()
+    _SGEMM = _torch_sgemm() if BLAS_CHOICE != "numpy" else None
     BLAS = "MKL sgemm (torch)" if _SGEMM is not None else "NumPy BLAS"
     _jit = numba.njit(fastmath=_FASTMATH, error_model="numpy", cache=False, nogil=True)
 
@@ -99,8 +101,8 @@ if AVAILABLE:
         Row views with non-negative indices keep every access a contiguous vector load (a column
         offset added to the index made Numba emit wraparound-checked gathers). r and z are
         computed for the whole row first, then n: two short dependency chains per element
-        instead of one long one (r feeds n), which about halves the pass. `out` must not
-        alias `h` (the callers alternate two buffers).
+        instead of one long one (r feeds n). `out` must not alias `h` (the callers alternate
+        two buffers).
         """
         rows, hidden = h.shape
         half = np.float32(0.5)

@@ -1,5 +1,5 @@
 """
-The ``predictor`` node (DESIGN.md section 4): tracked objects in, ReCoG predictions out.
+The ``predictor`` node: tracked objects in, ReCoG predictions out (docs/interface.md).
 
 Inputs and outputs are translated by ``msg_adapters``; the tick itself is
 :class:`predictor.core.Predictor`; the parameters come from ``predictor.parameters``. A bad

@@ -1,5 +1,5 @@
 """
-``recog``: one command line with a subcommand per pipeline step (DESIGN.md section 6).
+``recog``: one command line with a subcommand per pipeline step.
 
 Every failure the core can name (a RecogError) is printed as ``recog <cmd>: error: ...`` and
 exits with status 2; nothing is dropped silently.

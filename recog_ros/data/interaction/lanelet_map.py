@@ -42,12 +42,6 @@ class LaneletMap:
     lanelets: list[Lanelet] = field(default_factory=list)
     regulatory_elements: dict[int, dict[str, str]] = field(default_factory=dict)
 
-    def way(self, way_id: int) -> MapWay:
-        for way in self.ways:
-            if way.id == way_id:
-                return way
-        raise KeyError(way_id)
-
     def bounds(self) -> tuple[float, float, float, float]:
         """(x_min, y_min, x_max, y_max) over all way points."""
         points = np.concatenate([w.points for w in self.ways]) if self.ways else np.zeros((1, 2))

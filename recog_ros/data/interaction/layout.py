@@ -1,5 +1,5 @@
 """
-The two INTERACTION root layouts (DESIGN.md section 3) and the recordings they hold.
+The two INTERACTION root layouts (v1.x and v1.2) and the recordings they hold.
 
 A *recording* is one scene: a whole ``vehicle_tracks_NNN.csv`` (v1.x) or one case of a
 v1.2 ``<scenario>_<split>.csv``. Its name (``<scenario>/vehicle_tracks_000`` or

@@ -1,7 +1,8 @@
 """
 INTERACTION track CSVs into a columnar, validated structure.
 
-Both dataset layouts share the columns of DESIGN.md section 3; v1.2 files lead with ``case_id``.
+Both dataset layouts share the columns ``track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,
+psi_rad,length,width``; v1.2 files lead with ``case_id``.
 Rows are checked as they are parsed, so an error names the file, the line and the column.
 """
 from __future__ import annotations
@@ -85,7 +86,7 @@ class Tracks:
         return {int(c): self.select(slice(bounds[i], bounds[i + 1])) for i, c in enumerate(ids)}
 
     def label(self, row: int) -> str:
-        """``<agent_type>/<track_id>``, the child_frame_id of DESIGN.md section 4."""
+        """``<agent_type>/<track_id>``, the child_frame_id of the node's inputs."""
         return f"{AGENT_TYPES[self.agent_type[row]]}/{track_label(int(self.track_id[row]))}"
 
     @property

@@ -69,7 +69,7 @@ def build_network(net: PlainNetwork, workdir: Path) -> Path:
 
 
 def vehicle_types(rng: np.random.Generator, count: int) -> list[dict]:
-    """One vType per vehicle: the per-driver parameters of issue #3."""
+    """One vType per vehicle, so that every driver has parameters of their own."""
     types = []
     for i in range(count):
         length = float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
