@@ -4,15 +4,20 @@
 # Use: predictor --ros-args --params-file config/predictor.param.yaml
 /**:
   ros__parameters:
-    checkpoint: ""               # model checkpoint file; empty = the packaged GH model (read-only)
-    rate_hz: 10.0                # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
-    neighbour_radius_m: 20.0     # neighbours within this distance join a target's graph [1.0, 100.0]
-    history_timeout_s: 1.0       # forget objects unseen for this long, by message stamps [0.1, 30.0]
-    min_history_steps: 10        # 0.1 s steps of history a target needs for the model; fewer get the fallback [1, 100]
-    fallback: constant_velocity  # for targets the model does not cover: constant_velocity | none
-    device: cpu                  # torch device: cpu | cuda (read-only)
-    max_targets: 0               # model targets per tick, most recently updated first; 0 = all [0, 10000]
-    target_agent_types: ["car"]  # agent types that are predicted (the part of child_frame_id before the id)
-    map_file: ""                 # Lanelet2 OSM to rasterize instead of waiting for /map (read-only)
-    map_frame: map               # the only accepted input frame_id (read-only)
-    inference_threads: 0         # CPU threads running the model, one shard of the targets each; 0 = one per core, at most 4 [0, 256] (read-only)
+    checkpoint: ""                  # model checkpoint file; empty = the packaged GH model (read-only)
+    rate_hz: 10.0                   # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
+    neighbour_radius_m: 20.0        # neighbours within this distance join a target's graph [1.0, 100.0]
+    history_timeout_s: 1.0          # forget objects unseen for this long, by message stamps [0.1, 30.0]
+    min_history_steps: 10           # 0.1 s steps of history a target needs for the model; fewer get the fallback [1, 100]
+    fallback: constant_velocity     # for targets the model does not cover: constant_velocity | none
+    device: cpu                     # torch device: cpu | cuda (read-only)
+    max_targets: 0                  # model targets per tick, most recently updated first; 0 = all [0, 10000]
+    target_agent_types: ["car"]     # agent types that are predicted (the part of child_frame_id before the id)
+    map_file: ""                    # Lanelet2 OSM to rasterize instead of waiting for /map (read-only)
+    map_frame: map                  # the only accepted input frame_id (read-only)
+    inference_threads: 0            # CPU threads running the model, one shard of the targets each; 0 = one per core, at most 4 [0, 256] (read-only)
+    input_timeout_s: 1.0            # no input for this long (steady time): diagnostics WARN [0.1, 600.0]
+    future_tolerance_s: 0.5         # stamps further ahead of the node clock are dropped [0.0, 60.0]
+    max_abs_position_m: 10000000.0  # positions beyond +- this in map are dropped [1.0, 1000000000.0]
+    max_speed_mps: 100.0            # speeds above this are dropped [1.0, 1000.0]
+    max_map_cells: 50000000         # maps with more cells are refused (a float32 raster of this many cells is 200 MB) [1, 1000000000]

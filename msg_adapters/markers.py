@@ -44,7 +44,10 @@ def marker_array_to_states(msg: MarkerArray, last_observation: LastObservation |
                                    f"{marker.header.frame_id!r}, expected {expected_frame!r}")
             p, o = marker.pose.position, marker.pose.orientation
             check_finite(label, **{"pose.position.x": p.x, "pose.position.y": p.y,
+                                   "pose.orientation.x": o.x, "pose.orientation.y": o.y,
                                    "pose.orientation.z": o.z, "pose.orientation.w": o.w})
+            if o.x == o.y == o.z == o.w == 0.0:
+                raise AdapterError(f"object {label!r}: pose.orientation is the zero quaternion")
             stamp = stamp_to_ns(marker.header.stamp)
             yaw = float(quaternion_to_yaw(o.x, o.y, o.z, o.w))
             vx = vy = 0.0
@@ -57,6 +60,7 @@ def marker_array_to_states(msg: MarkerArray, last_observation: LastObservation |
             states.append(ObjectState(label, marker.ns, stamp, float(p.x), float(p.y), vx, vy, yaw,
                                       float(marker.scale.x), float(marker.scale.y)))
         except AdapterError as error:
+            error.label = label
             errors.append(error)
     return states, errors
 

@@ -3,17 +3,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+import struct
 
 from nav_msgs.msg import Odometry
 from recog_ros.common.errors import RecogError
-from recog_ros.common.frames import (body_to_world, MAP_FRAME, quaternion_to_yaw, world_to_body,
-                                     yaw_to_quaternion)
+from recog_ros.common.frames import MAP_FRAME, world_to_body, yaw_to_quaternion
 
 from .time import ns_to_stamp, stamp_to_ns
 
 
 class AdapterError(RecogError):
     """A message that cannot become a core state; the text names the object and field."""
+
+    label = "?"  # the object's label where the message had one
 
 
 @dataclass(frozen=True)
@@ -43,27 +45,79 @@ def split_label(label: str, field: str = "child_frame_id") -> str:
 def check_finite(label: str, **values: float) -> None:
     for name, value in values.items():
         if not math.isfinite(value):
-            raise AdapterError(f"object {label!r}: {name} is {value} (not finite)")
+            error = AdapterError(f"object {label!r}: {name} is {value} (not finite)")
+            error.label = label
+            raise error
 
 
 def odometry_to_state(msg: Odometry, expected_frame: str = MAP_FRAME) -> ObjectState:
-    label = msg.child_frame_id
-    agent = split_label(label)
-    if msg.header.frame_id != expected_frame:
-        raise AdapterError(f"object {label!r}: header.frame_id is {msg.header.frame_id!r}, "
-                           f"expected {expected_frame!r} (no tf lookup is done)")
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     lin = msg.twist.twist.linear
-    check_finite(label, **{"pose.position.x": p.x, "pose.position.y": p.y,
-                           "pose.orientation.x": o.x, "pose.orientation.y": o.y,
-                           "pose.orientation.z": o.z, "pose.orientation.w": o.w,
-                           "twist.linear.x": lin.x, "twist.linear.y": lin.y})
-    if o.x == o.y == o.z == o.w == 0.0:
-        raise AdapterError(f"object {label!r}: pose.orientation is the zero quaternion")
-    yaw = float(quaternion_to_yaw(o.x, o.y, o.z, o.w))
-    vx, vy = body_to_world(lin.x, lin.y, yaw)
-    return ObjectState(label, agent, stamp_to_ns(msg.header.stamp), float(p.x), float(p.y),
-                       float(vx), float(vy), yaw)
+    return _state(msg.child_frame_id, msg.header.frame_id, stamp_to_ns(msg.header.stamp),
+                  (p.x, p.y, o.x, o.y, o.z, o.w, lin.x, lin.y), expected_frame)
+
+
+_STAMP = struct.Struct("<iI")
+_LENGTH = struct.Struct("<I")
+_POSE = struct.Struct("<7d")
+_LINEAR = struct.Struct("<2d")
+_POSE_TO_TWIST = (7 + 36) * 8  # position, orientation, then the 6 x 6 covariance
+
+
+def odometry_cdr_to_state(raw: bytes, expected_frame: str = MAP_FRAME) -> ObjectState:
+    """
+    Read the fields the node uses straight from an Odometry's CDR bytes (a raw subscription).
+
+    The same validation and result as :func:`odometry_to_state`, without building the message
+    object and its two 36-element covariance arrays (most of the cost at a thousand objects per
+    update). Raises AdapterError for bytes that are not a little-endian Odometry.
+    """
+    try:
+        if raw[1] != 1:
+            raise AdapterError("Odometry: not little-endian CDR")
+        sec, nanosec = _STAMP.unpack_from(raw, 4)
+        offset = 12
+        (n,) = _LENGTH.unpack_from(raw, offset)
+        frame = raw[offset + 4:offset + 3 + n].decode()
+        offset += 4 + n
+        offset += -(offset - 4) % 4
+        (n,) = _LENGTH.unpack_from(raw, offset)
+        label = raw[offset + 4:offset + 3 + n].decode()
+        offset += 4 + n
+        offset += -(offset - 4) % 8
+        x, y, _, qx, qy, qz, qw = _POSE.unpack_from(raw, offset)
+        forward, left = _LINEAR.unpack_from(raw, offset + _POSE_TO_TWIST)
+    except (struct.error, UnicodeDecodeError, IndexError) as error:
+        raise AdapterError(f"Odometry: unreadable CDR ({error})") from None
+    return _state(label, frame, sec * 1_000_000_000 + nanosec,
+                  (x, y, qx, qy, qz, qw, forward, left), expected_frame)
+
+
+def _state(label: str, frame: str, stamp_ns: int, values: tuple,
+           expected_frame: str) -> ObjectState:
+    try:
+        agent = split_label(label)
+    except AdapterError as error:
+        error.label = label or "?"
+        raise
+    if frame != expected_frame:
+        error = AdapterError(f"object {label!r}: header.frame_id is {frame!r}, "
+                             f"expected {expected_frame!r} (no tf lookup is done)")
+        error.label = label
+        raise error
+    x, y, qx, qy, qz, qw, forward, left = values
+    check_finite(label, **{"pose.position.x": x, "pose.position.y": y,
+                           "pose.orientation.x": qx, "pose.orientation.y": qy,
+                           "pose.orientation.z": qz, "pose.orientation.w": qw,
+                           "twist.linear.x": forward, "twist.linear.y": left})
+    if qx == qy == qz == qw == 0.0:
+        error = AdapterError(f"object {label!r}: pose.orientation is the zero quaternion")
+        error.label = label
+        raise error
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    c, s = math.cos(yaw), math.sin(yaw)
+    return ObjectState(label, agent, stamp_ns, float(x), float(y), c * forward - s * left,
+                       s * forward + c * left, yaw)
 
 
 def state_to_odometry(state: ObjectState, frame_id: str = MAP_FRAME) -> Odometry:

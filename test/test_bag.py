@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -103,9 +104,23 @@ def test_occupancy_grid_adapter_round_trip_and_validation(toy_root):
     np.testing.assert_array_equal(back.image, raster.image)
     assert (back.x_min, back.y_max) == pytest.approx((raster.x_min, raster.y_max))
     bad = OccupancyGrid()
+    bad.header.frame_id = "map"
     bad.info.width, bad.info.height, bad.info.resolution = 10, 10, 0.25
     bad.data = [0] * 99
     with pytest.raises(RecogError, match="width 10 x height 10 = 100 cells, data has 99"):
+        occupancy_grid_to_raster(bad)
+    bad.data = [0] * 100
+    assert occupancy_grid_to_raster(bad).image.shape == (10, 10)
+    with pytest.raises(RecogError, match="more than max_map_cells"):
+        occupancy_grid_to_raster(bad, max_cells=99)
+    bad.info.origin.position.x = math.nan
+    with pytest.raises(RecogError, match="info.origin.position.x.*not finite"):
+        occupancy_grid_to_raster(bad)
+    bad.info.origin.position.x = 2e9
+    with pytest.raises(RecogError, match="origin beyond"):
+        occupancy_grid_to_raster(bad, max_abs_position_m=1e7)
+    bad.info.origin.position.x, bad.header.frame_id = 0.0, "odom"
+    with pytest.raises(RecogError, match="frame must be 'map'.*'odom'"):
         occupancy_grid_to_raster(bad)
 
 

@@ -78,13 +78,14 @@ def test_installed_predictor_comes_up_and_shuts_down_cleanly(workspace):
             chunk = node.stdout.readline()
             if chunk:
                 lines.append(chunk)
-                if "no map yet" in chunk:  # the first tick ran
+                if "allocator:" in chunk:  # main() logs it once the node is constructed
                     break
             else:
                 time.sleep(0.05)
+        time.sleep(1.5)  # a few ticks and one diagnostics message on its own threads
         log = "".join(lines)
         assert node.poll() is None, f"predictor exited early:\n{log}"
-        assert "model GH/gru/gat/d4 Th=30 Tf=50" in log and "no map yet" in log, log
+        assert "model GH/gru/gat/d4 Th=30 Tf=50" in log and "allocator:" in log, log
     finally:
         node.send_signal(signal.SIGINT)
         try:

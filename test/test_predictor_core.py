@@ -75,7 +75,7 @@ def test_markers_estimate_velocity_from_history_and_isolate_bad_markers():
     assert len(errors) == 2 and "car/5" in str(errors[0]) and "odom" in str(errors[1])
 
 
-def test_buffers_resample_duplicates_out_of_order_and_reset():
+def test_buffers_resample_duplicates_out_of_order_and_prune():
     b = HistoryBuffers(capacity=8)
     for k in range(5):
         assert b.add("car/1", "car", k * STEP_NS, (k * 1.0, 0, 10.0, 0, 0)) == "ok"
@@ -84,16 +84,43 @@ def test_buffers_resample_duplicates_out_of_order_and_reset():
     states, valid = b.resample(b.active(),
                                np.array([-STEP_NS, 0, STEP_NS // 2, 3 * STEP_NS, 4 * STEP_NS]))
     assert valid.tolist() == [[False, True, True, True, True]]
-    np.testing.assert_allclose(states[0, 1:, 0],
-                               [0.0, 0.5, 3.0, 4.5])  # interpolated, duplicate replaced
+    # interpolated, duplicate replaced
+    np.testing.assert_allclose(states[0, 1:, 0], [0.0, 0.5, 3.0, 4.5])
+    # on from the newest observation at its velocity, only within extrapolate_ns
+    states, valid = b.resample(b.active(), np.array([4 * STEP_NS + 90_000_000, 6 * STEP_NS]),
+                               extrapolate_ns=STEP_NS)
+    assert valid.tolist() == [[True, False]] and states[0, 0, 0] == pytest.approx(4.5 + 0.9)
     for k in range(5, 20):  # ring wraps: only the newest 8 remain
-        b.add("car/1", "car", k * STEP_NS, (k * 1.0, 0, 10.0, 0, 0))
+        b.add("car/1", "car", k * STEP_NS, (k * 1.0, 0, 10.0, 0, 0), received_s=19.0)
     _, valid = b.resample(b.active(), np.arange(10, 20) * STEP_NS)
     assert valid.tolist() == [[False, False] + [True] * 8]
-    assert b.add("car/2", "car", 5 * STEP_NS,
-                 (0, 0, 0, 0, 0)) == "reset"  # 1.4 s back: source restarted
-    assert list(b.slot_of) == ["car/2"]
-    assert b.prune(5 * STEP_NS + 2 * S) == ["car/2"] and len(b) == 0
+    b.add("car/2", "car", 19 * STEP_NS, (0, 0, 0, 0, 0), received_s=10.0)
+    # by stamps nothing is stale yet; by the wall clock car/2 is (0.5 s timeout)
+    b.timeout_ns = S // 2
+    assert b.prune(19 * STEP_NS + S // 4, now_s=19.2) == ["car/2"] and list(b.slot_of) == ["car/1"]
+    assert b.prune(19 * STEP_NS + S) == ["car/1"] and len(b) == 0
+
+
+def test_a_restart_without_a_clock_resets_once_a_whole_update_jumped_back():
+    """
+    Stamps far behind every object's newest, without a clock to judge them by.
+
+    One object alone is dropped (counted); a whole update's worth in a row is the source
+    restarting (a looped bag without /clock): everything resets and they are kept.
+    """
+    predictor = Predictor(ReCoG(ModelConfig(th=10, tf=12)), None, min_history_steps=10)
+    feed_straight_road(predictor, vehicles=4, steps=30, start=100)
+    assert predictor.tick() is not None
+    assert predictor.observe("car/1", "car", 5 * STEP_NS, 0, 0, 10, 0, 0) == "held"
+    predictor.observe("car/0", "car", 130 * STEP_NS, 0, 0, 10, 0, 0)  # normal: not a restart
+    assert predictor.rejections.by_reason == {"jumped_back": 1} and predictor.resets == 0
+    outcomes = [predictor.observe(f"car/{v}", "car", 5 * STEP_NS, 8.0 * v, 0, 10, 0, 0)
+                for v in range(4)]
+    outcomes.append(predictor.observe("pedestrian/bicycle/P1", "pedestrian/bicycle", 5 * STEP_NS,
+                                      5, 5, 0, 1, 1.5))
+    assert outcomes == ["held"] * 4 + ["reset"]  # the last update had 5 objects
+    assert predictor.resets == 1 and len(predictor.buffers) == 5
+    assert predictor.buffers.newest_stamp("car/3") == 5 * STEP_NS  # the held ones were kept
 
 
 @settings(max_examples=40, deadline=None)
@@ -159,31 +186,43 @@ def test_sharded_forward_gives_the_single_forward_paths():
         one, three = single.tick(), sharded.tick()
     finally:
         sharded.close()
-    assert one.labels == three.labels and len(one.labels) == 30 and not three.fallback.any()
+    assert one.labels == three.labels and len(one.labels) == 31
+    assert three.fallback.sum() == 1  # the pedestrian: constant velocity
     np.testing.assert_allclose(three.paths, one.paths, rtol=1e-5, atol=1e-5)
     assert sharded.forward.threads == 1  # closed: later ticks run on the calling thread
-    np.testing.assert_allclose(sharded.tick().paths, one.paths, rtol=1e-5, atol=1e-5)
+    for predictor in (single, sharded):
+        feed_straight_road(predictor, vehicles=30, steps=1, start=12)
+    np.testing.assert_allclose(sharded.tick().paths, single.tick().paths, rtol=1e-5, atol=1e-5)
 
 
 def test_tick_predicts_every_present_target_in_one_pass():
     config = ModelConfig(th=10, tf=12)
     predictor = Predictor(ReCoG(config), None, min_history_steps=10)
-    assert predictor.tick().labels == []  # nothing received: empty result, not an error
+    assert predictor.tick() is None  # nothing received: nothing to publish, not an error
     feed_straight_road(predictor, steps=8)
+    assert predictor.tick().stamp_ns == 6 * STEP_NS  # two complete updates wait, oldest first
     early = predictor.tick()
-    assert early.fallback.all() and len(early.labels) == 4  # too little history: constant velocity
-    np.testing.assert_allclose(early.paths[:, -1, 0] - early.paths[:, 0, 0], 12.0, atol=1e-6)
+    assert early.stamp_ns == 7 * STEP_NS and predictor.updates.skipped == 6
+    assert early.fallback.all() and len(early.labels) == 5  # too little history: constant velocity
+    cars = [i for i, label in enumerate(early.labels) if label.startswith("car/")]
+    np.testing.assert_allclose(early.paths[cars, -1, 0] - early.paths[cars, 0, 0], 12.0,
+                               atol=1e-6)
+    assert predictor.tick() is None  # the same update is never predicted twice
     feed_straight_road(predictor, steps=20, start=8)
-    result = predictor.tick()
-    assert sorted(result.labels) == [f"car/{v}" for v in range(4)]  # pedestrians are not targets
-    assert not result.fallback.any()
-    assert result.paths.shape == (4, 13, 2) and result.stamp_ns == 27 * STEP_NS
+    while (newer := predictor.tick()) is not None:
+        result = newer
+    # every tracked object: the cars by the model, the pedestrian (not a target type) by CV
+    assert result.labels[:4] == [f"car/{v}" for v in range(4)]
+    assert result.labels[4] == "pedestrian/bicycle/P1"
+    assert result.reason.tolist() == [0, 0, 0, 0, 2]
+    assert result.paths.shape == (5, 13, 2) and result.stamp_ns == 27 * STEP_NS
     # point 0 is the current pose
-    for i, label in enumerate(result.labels):
+    for i, label in enumerate(result.labels[:4]):
         v = int(label.split("/")[1])
         np.testing.assert_allclose(result.paths[i, 0], (10.0 * 2.7 + 8.0 * v, 3.5 * (v % 2)))
     predictor.update("max_targets", 2)
     predictor.update("fallback", "none")
+    feed_straight_road(predictor, steps=1, start=28)
     assert len(predictor.tick().labels) == 2
 
 

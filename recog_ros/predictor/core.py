@@ -1,17 +1,22 @@
 """
-The predictor's tick without ROS: observations in, every target's predicted path out.
+The predictor's work without ROS: observations in, every object's predicted path out, per update.
 
-A tick picks the targets present at the prediction time, brings each one's history and its
-neighbours' into the target's frame (``common.frames``, the same code the training samples
-use), cuts the map patches, runs the model once per shard of the targets, and turns the paths
-back into ``map``. Objects the model does not cover get constant velocity. Everything is keyed
-by the object's ``child_frame_id`` and timed by message stamps, never the wall clock; the node
-(``ros.node``) only converts messages and calls :class:`Predictor`.
+``observe`` judges each observation on its own (physical bounds; its stamp against the object's
+own history and against the node clock) and files it into the history and into the current
+tracker cycle (``updates``). ``tick`` takes the newest complete update and predicts every object
+in it: model targets through the model (their histories and neighbours in the target's frame,
+``common.frames``, the code the training samples use; map patches; one batched forward pass per
+shard), everything else by constant velocity, each flagged with its reason. Global state is
+reset only by the clock jumping back, or by a whole cycle of stamps jumping back together.
+
+Everything is keyed by the object's ``child_frame_id`` and timed by message stamps; the node
+(``ros.node``) only converts messages, keeps time and calls :class:`Predictor`.
 """
 from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+import math
 import time
 
 import numpy as np
@@ -20,11 +25,30 @@ from .forward import MIN_TARGETS_PER_SHARD, ShardedForward
 from .history import HistoryBuffers, trailing_true
 from .kinematics import constant_velocity_paths, fill_back, path_kinematics
 from .parameters import Settings
+from .rejections import Rejections
 from .scoring import OnlineScore
+from .updates import Update, UpdateTracker
+from ..common.errors import RecogError
 from ..common.frames import local_to_map, neighbours, PATCH_PX, STEP_NS, target_heading, to_local
 from ..data.raster import MapRaster
 from ..model.inference import InferenceModel, ReferenceModel
 from ..model.network import ReCoG
+
+JUMP_BACK_NS = 1_000_000_000  # stamps or clock this far back: the source restarted (bag loop)
+# why a target is not predicted by the model; index = TickResult.reason
+REASONS = ("model", "short_history", "other_type", "over_max_targets", "non_finite")
+MODEL, SHORT_HISTORY, OTHER_TYPE, OVER_MAX_TARGETS, NON_FINITE = range(len(REASONS))
+# agent types a tracker may send; another one is predicted by constant velocity and logged once
+KNOWN_AGENT_TYPES = ("car", "truck", "bus", "van", "trailer", "motorcycle", "bicycle",
+                     "pedestrian", "pedestrian/bicycle", "animal", "unknown")
+
+
+class RejectedObservation(RecogError):
+    """An observation dropped on its own merits; ``reason`` names the rule, the text the object."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass
@@ -34,22 +58,19 @@ class TickResult:
     paths: np.ndarray        # (K, Tf + 1, 2) map frame, point 0 = current position
     yaws: np.ndarray         # (K, Tf + 1)
     velocities: np.ndarray   # (K, Tf + 1, 2) map frame
-    fallback: np.ndarray     # (K,) bool: constant velocity instead of the model
+    reason: np.ndarray       # (K,) int: index into REASONS, MODEL for the model's own paths
     timings_ms: dict[str, float] = field(default_factory=dict)
     tracks_held: int = 0
 
+    @property
+    def fallback(self) -> np.ndarray:
+        """(K,) bool: constant velocity instead of the model."""
+        return self.reason != MODEL
+
     @classmethod
-    def empty(cls, stamp_ns: int, tf: int, tracks_held: int, timings: dict) -> "TickResult":
+    def empty(cls, stamp_ns: int, tf: int, tracks_held: int = 0) -> "TickResult":
         return cls(stamp_ns, [], np.zeros((0, tf + 1, 2)), np.zeros((0, tf + 1)),
-                   np.zeros((0, tf + 1, 2)), np.zeros(0, bool), timings, tracks_held)
-
-
-@dataclass
-class _Targets:
-    """Rows (into the tick's active slots) predicted by the model and by constant velocity."""
-
-    model: np.ndarray
-    constant_velocity: np.ndarray
+                   np.zeros((0, tf + 1, 2)), np.zeros(0, np.int64), {}, tracks_held)
 
 
 class _StageTimer:
@@ -73,7 +94,7 @@ class _StageTimer:
 
 
 class Predictor:
-    """Per tick: pick targets, build their graphs and crops, one forward pass, back to ``map``."""
+    """Observations in; per complete update, every object's path out (see the module)."""
 
     def __init__(self, model: ReCoG, raster: MapRaster | None = None,
                  settings: Settings | None = None,
@@ -93,12 +114,23 @@ class Predictor:
         s = self.settings
         model = model.to(s.device).eval()
         self.config = model.config
+        if s.min_history_steps > self.config.th:
+            raise RecogError(f"min_history_steps is {s.min_history_steps}, more than the "
+                             f"checkpoint's Th = {self.config.th}: every target would get the "
+                             "fallback")
         runner = ReferenceModel(model) if reference else InferenceModel(model)
         self.forward = ShardedForward(runner, s.device, threads or s.inference_threads or 1)
         self.raster = raster
         self.buffers = HistoryBuffers(capacity=self.config.th + self.config.tf + 20,
                                       timeout_s=s.history_timeout_s)
+        self.updates = UpdateTracker(STEP_NS)
         self.score = OnlineScore(self.config.tf)
+        self.resets = 0
+        self.rejections = Rejections()
+        self.unknown_types: set[str] = set()
+        self._newest_ns: int | None = None      # newest accepted stamp of any object
+        self._clock_high_ns: int | None = None  # newest node clock seen
+        self._jump_run: list[tuple] = []        # observations far behind _newest_ns, in a row
 
     def describe(self) -> str:
         """One line for the log: the model and the inference paths it takes."""
@@ -108,6 +140,9 @@ class Predictor:
 
     def update(self, name: str, value) -> None:
         """Apply a changed parameter at run time (the node's post-set callback)."""
+        if name == "min_history_steps" and value > self.config.th:
+            raise RecogError(f"min_history_steps {value} is more than the checkpoint's Th = "
+                             f"{self.config.th}")
         setattr(self.settings, name, value)
         if name == "history_timeout_s":
             self.buffers.timeout_ns = int(self.settings.history_timeout_s * 1e9)
@@ -130,69 +165,186 @@ class Predictor:
         """Stop the inference threads (the node calls this when it is destroyed)."""
         self.forward.close()
 
-    def observe(self, label: str, agent: str, stamp_ns: int, x, y, vx, vy, yaw) -> str:
-        outcome = self.buffers.add(label, agent, stamp_ns, (x, y, vx, vy, yaw))
-        if outcome == "reset":  # predictions made before the jump can never be scored
-            self.score.clear_pending()
+    # ------------------------------------------------------------------ input
+    def reset(self) -> None:
+        """Forget every object, the open update and the unscored predictions."""
+        self.buffers.clear()
+        self.updates.clear()
+        self.score.clear_pending()
+        self._newest_ns = None
+        self._jump_run = []
+        self.resets += 1
+
+    def check_clock(self, clock_ns: int | None) -> bool:
+        """Reset everything when the node clock jumps back (a bag looped); True if it did."""
+        if not clock_ns:
+            return False
+        high = self._clock_high_ns
+        self._clock_high_ns = clock_ns if high is None else max(high, clock_ns)
+        if high is None or clock_ns >= high - JUMP_BACK_NS:
+            return False
+        run = self._jump_run
+        self.reset()
+        self._clock_high_ns = clock_ns
+        for observation in run:  # stamps of the new time base that arrived before the clock
+            self._store(*observation)
+        return True
+
+    def observe(self, label: str, agent: str, stamp_ns: int, x, y, vx, vy, yaw,
+                clock_ns: int | None = None, received_s: float | None = None) -> str:
+        """
+        Judge and store one observation: 'ok', 'duplicate', 'held' or 'reset'.
+
+        Raises RejectedObservation (naming the object, the field or stamp, and the rule) for an
+        observation dropped on its own: outside the physical bounds, behind the object's newest
+        stamp, further behind the node clock than ``history_timeout_s`` or ahead of it by more
+        than ``future_tolerance_s``. Without a clock, a stamp far behind every object's newest
+        is held back: if a whole update's worth of them arrives in a row, the source restarted
+        (everything is reset and they are stored); if a normal one comes first, they are
+        dropped. Every dropped
+        observation is counted in ``rejections``.
+        """
+        try:
+            return self._judge(label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns, received_s)
+        except RejectedObservation as error:
+            self.rejections.add(label, error.reason)
+            raise
+
+    def _judge(self, label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns, received_s) -> str:
+        s = self.settings
+        received_s = time.monotonic() if received_s is None else received_s
+        bound = s.max_abs_position_m
+        if not (abs(x) <= bound and abs(y) <= bound):
+            field_ = "x" if not abs(x) <= bound else "y"
+            raise RejectedObservation("out_of_bounds", f"object {label!r}: position {field_} = "
+                                      f"{x if field_ == 'x' else y!r} m, beyond +-{bound:g} m")
+        if not math.hypot(vx, vy) <= s.max_speed_mps:
+            raise RejectedObservation("out_of_bounds", f"object {label!r}: speed "
+                                      f"{math.hypot(vx, vy):.4g} m/s, above {s.max_speed_mps:g} "
+                                      "m/s")
+        if agent not in KNOWN_AGENT_TYPES:
+            self.unknown_types.add(agent)
+        newest = self._newest_ns
+        if not clock_ns and newest is not None and stamp_ns < newest - JUMP_BACK_NS:
+            # no clock to judge by: a source restart shows as a whole update of such stamps
+            self._jump_run.append((label, agent, stamp_ns, (x, y, vx, vy, yaw), received_s))
+            if len(self._jump_run) >= max(2, len(self.updates.expected)):
+                run = self._jump_run
+                self.reset()
+                for observation in run:
+                    self._store(*observation)
+                return "reset"
+            return "held"
+        if clock_ns:
+            if stamp_ns < clock_ns - self.buffers.timeout_ns:
+                raise RejectedObservation("stale", f"object {label!r}: stamp {stamp_ns / 1e9:.3f} "
+                                                   "s "
+                                          f"is {(clock_ns - stamp_ns) / 1e9:.3f} s behind the "
+                                          "node "
+                                          f"clock (history_timeout_s {s.history_timeout_s:g})")
+            if stamp_ns > clock_ns + s.future_tolerance_s * 1e9:
+                raise RejectedObservation("future", f"object {label!r}: stamp "
+                                                    f"{stamp_ns / 1e9:.3f} s "
+                                          f"is {(stamp_ns - clock_ns) / 1e9:.3f} s ahead of the "
+                                          "node "
+                                          f"clock (future_tolerance_s {s.future_tolerance_s:g})")
+        self.drop_jump_run()
+        return self._store(label, agent, stamp_ns, (x, y, vx, vy, yaw), received_s)
+
+    def drop_jump_run(self) -> None:
+        """Discard held-back observations (a normal one arrived), counting each one."""
+        for observation in self._jump_run:
+            self.rejections.add(observation[0], "jumped_back")
+        self._jump_run = []
+
+    def _store(self, label, agent, stamp_ns, state, received_s) -> str:
+        try:
+            outcome = self.buffers.add(label, agent, stamp_ns, state, received_s)
+        except OverflowError as error:
+            raise RejectedObservation("history_full", str(error)) from None
+        if outcome == "out_of_order":
+            newest = self.buffers.newest_stamp(label)
+            raise RejectedObservation("out_of_order", f"object {label!r}: stamp "
+                                      f"{stamp_ns / 1e9:.3f} s is older than its newest "
+                                      "observation "
+                                      f"({newest / 1e9:.3f} s)")
+        self._newest_ns = stamp_ns if self._newest_ns is None else max(self._newest_ns, stamp_ns)
+        if outcome == "ok":
+            self.updates.observe(label, stamp_ns, received_s)
         return outcome
 
-    def complete_stamp(self) -> int | None:
-        """
-        Return the newest stamp whose update looks complete.
-
-        Objects arrive one message each; a tick can fall between the first and the last message
-        of one update. If an object seen one step before the newest stamp has not reported at the
-        newest stamp yet, predict at the previous stamp, where every object is known.
-        """
-        b = self.buffers
-        if b.newest_ns is None or not b.slot_of:
-            return b.newest_ns
-        previous = b.newest_ns - STEP_NS
-        return previous if np.any(b.last_stamps(b.active()) == previous) else b.newest_ns
-
     # ------------------------------------------------------------------ the tick
-    def tick(self, now_ns: int | None = None) -> TickResult:
+    def tick(self, clock_ns: int | None = None, now_s: float | None = None,
+             last_input_s: float | None = None) -> TickResult | None:
+        """
+        Predict the oldest complete update not predicted yet, or return None when there is none.
+
+        Call it until it returns None: more than one update can be complete at once.
+
+        ``clock_ns`` is the node clock (None: judge by stamps alone), ``now_s`` steady time,
+        ``last_input_s`` the steady time the newest input arrived (see ``updates``). Objects not
+        seen for ``history_timeout_s`` are forgotten first (see the code for what counts).
+        """
         timer = _StageTimer()
-        now_ns = self.complete_stamp() if now_ns is None else now_ns
+        now_s = time.monotonic() if now_s is None else now_s
+        # forgotten: objects whose newest stamp is older than the newest stamp of any object by
+        # history_timeout_s, and, once no input at all has arrived for that long, every object
+        # not heard of for that long; not by the clock, which runs on while a busy node still
+        # works through queued input
+        if self._newest_ns is not None:
+            timeout_s = self.buffers.timeout_ns / 1e9
+            quiet = last_input_s is None or now_s - last_input_s > timeout_s
+            self.buffers.prune(self._newest_ns, now_s if quiet else None)
+        update = self.updates.take(now_s, set(self.buffers.slot_of), last_input_s)
+        if update is None:
+            return None
+        slots = np.array([self.buffers.slot_of[label] for label in update.labels
+                          if label in self.buffers.slot_of], np.int64)
         tf = self.config.tf
-        if now_ns is None:
-            return TickResult.empty(0, tf, len(self.buffers), timer.ms)
-        self.buffers.prune(now_ns)
-        slots = self.buffers.active()
         if slots.size == 0:
-            self.score.score(now_ns, self.buffers)
-            return TickResult.empty(now_ns, tf, 0, timer.ms)
+            return TickResult.empty(update.newest_ns, tf, len(self.buffers))
         with timer.stage("buffers"):
-            grid = now_ns - np.arange(self.config.th - 1, -1, -1, dtype=np.int64) * STEP_NS
-            history, valid = self.buffers.resample(slots, grid)          # (S, th, 5), (S, th)
+            history, valid = self._histories(slots, update)
         current = history[:, -1]
         heading = target_heading(current[:, 2], current[:, 3], current[:, 4])
         labels = np.array([self.buffers.labels[s] for s in slots])
-        targets = self._select_targets(slots, labels, valid)
-        local_paths = self._model_paths(history, valid, heading, targets.model, timer)
+        targets, reasons = self._select_targets(slots, labels, valid)
+        local_paths = self._model_paths(history, valid, heading, targets, timer)
         with timer.stage("output"):
-            result = self._result(now_ns, labels, current, heading, targets, local_paths)
+            result = self._result(update.newest_ns, labels, current, heading, targets, reasons,
+                                  local_paths)
         result.timings_ms = timer.finish()
         return result
 
-    def _select_targets(self, slots: np.ndarray, labels: np.ndarray,
-                        valid: np.ndarray) -> _Targets:
-        """Model targets: present, of a target type, within ``max_targets``, enough history."""
+    def _histories(self, slots: np.ndarray, update: Update) -> tuple[np.ndarray, np.ndarray]:
+        """(S, Th, 5) states on the 0.1 s grid ending at the update's time, and the mask."""
+        grid = update.newest_ns - np.arange(self.config.th - 1, -1, -1, dtype=np.int64) * STEP_NS
+        return self.buffers.resample(slots, grid, extrapolate_ns=self.updates.period_ns)
+
+    def _select_targets(self, slots: np.ndarray, labels: np.ndarray, valid: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Rows for the model, and every row's reason (MODEL or why constant velocity).
+
+        Model targets: covered now, of a target type, with enough history, within
+        ``max_targets`` (most recently updated first). With ``fallback`` none, the others get
+        no prediction: their reason is -1.
+        """
         s = self.settings
         agents = np.array([self.buffers.agent[slot] for slot in slots])
-        candidates = np.flatnonzero(valid[:, -1] & np.isin(agents, s.target_agent_types))
-        over = np.zeros(0, np.int64)
+        reason = np.full(len(slots), MODEL, np.int64)
+        reason[~np.isin(agents, s.target_agent_types)] = OTHER_TYPE
+        reason[(reason == MODEL) & (trailing_true(valid) < s.min_history_steps)] = SHORT_HISTORY
+        reason[~valid[:, -1]] = -1  # not covered at the update's time: nothing to predict from
+        candidates = np.flatnonzero(reason == MODEL)
         if s.max_targets and candidates.size > s.max_targets:
             # most recently updated first; ties broken by label for determinism
             last_stamp = self.buffers.last_stamps(slots[candidates])
             order = np.lexsort((labels[candidates], -last_stamp))
-            over = candidates[order[s.max_targets:]]
-            candidates = candidates[order[:s.max_targets]]
-        model = candidates[trailing_true(valid)[candidates] >= s.min_history_steps]
+            reason[candidates[order[s.max_targets:]]] = OVER_MAX_TARGETS
         if s.fallback != "constant_velocity":
-            return _Targets(model, np.zeros(0, np.int64))
-        return _Targets(model,
-                        np.concatenate([np.setdiff1d(candidates, model), over]).astype(np.int64))
+            reason[reason != MODEL] = -1
+        return np.flatnonzero(reason == MODEL), reason
 
     def _model_paths(self, history: np.ndarray, valid: np.ndarray, heading: np.ndarray,
                      targets: np.ndarray, timer: _StageTimer) -> np.ndarray:
@@ -219,22 +371,26 @@ class Predictor:
                            else np.zeros((targets.size, PATCH_PX, PATCH_PX), np.float32))
         with timer.stage("forward"):
             return self.forward(target_local.astype(np.float32),
-                                neighbour_local.astype(np.float32), counts,
-                                patches).astype(np.float64)
+                                neighbour_local.astype(np.float32),
+                                counts, patches).astype(np.float64)
 
-    def _result(self, now_ns: int, labels: np.ndarray, current: np.ndarray, heading: np.ndarray,
-                targets: _Targets, local_paths: np.ndarray) -> TickResult:
+    def _result(self, stamp_ns: int, labels: np.ndarray, current: np.ndarray, heading: np.ndarray,
+                targets: np.ndarray, reason: np.ndarray, local_paths: np.ndarray) -> TickResult:
         """Paths in ``map`` (model first, then constant velocity), kinematics, and scoring."""
-        chosen = np.concatenate([targets.model, targets.constant_velocity]).astype(np.int64)
+        model = local_to_map(local_paths, current[targets, :2], heading[targets])
+        finite = np.isfinite(model).all(axis=(1, 2))
+        if not finite.all():  # the model's output is never published unless finite
+            reason[targets[~finite]] = NON_FINITE
+            targets, model = targets[finite], model[finite]
+        others = np.flatnonzero(reason > MODEL)
+        chosen = np.concatenate([targets, others])
         origin = current[chosen, :2]
         cv = constant_velocity_paths(origin, current[chosen, 2:4], self.config.tf)
-        model = local_to_map(local_paths, current[targets.model, :2], heading[targets.model])
-        future = np.concatenate([model, cv[targets.model.size:]])
+        future = np.concatenate([model, cv[targets.size:]])
         paths = np.concatenate([origin[:, None, :], future], axis=1)
         yaws, velocities = path_kinematics(paths, current[chosen, 4], current[chosen, 2:4])
-        fallback = np.arange(chosen.size) >= targets.model.size
-        result = TickResult(now_ns, labels[chosen].tolist(), paths, yaws, velocities, fallback,
-                            tracks_held=len(self.buffers))
-        self.score.add(now_ns, result.labels[:targets.model.size], model, cv[:targets.model.size])
-        self.score.score(now_ns, self.buffers)
+        result = TickResult(stamp_ns, labels[chosen].tolist(), paths, yaws, velocities,
+                            reason[chosen], tracks_held=len(self.buffers))
+        self.score.add(stamp_ns, result.labels[:targets.size], model, cv[:targets.size])
+        self.score.score(stamp_ns, self.buffers)
         return result

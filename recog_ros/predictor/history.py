@@ -10,11 +10,15 @@ import numpy as np
 
 from ..common.frames import STATE_DIM, STEP_NS
 
-JUMP_BACK_NS = 1_000_000_000  # a stamp this far behind the newest one means the source restarted
-
 
 class HistoryBuffers:
-    """Fixed-size ring buffers of stamped states (x, y, vx, vy, yaw), one slot per object."""
+    """
+    Fixed-size ring buffers of stamped states (x, y, vx, vy, yaw), one slot per object.
+
+    Each slot also keeps the steady (monotonic) time its newest observation arrived, so that an
+    object times out when either its stamps or the wall clock say it has not been seen for
+    ``timeout_s`` (a paused or finished bag stops the ROS clock but not the wall clock).
+    """
 
     def __init__(self, capacity: int = 80, timeout_s: float = 1.0, max_objects: int = 4096):
         self.capacity = capacity
@@ -24,11 +28,11 @@ class HistoryBuffers:
         self.states = np.zeros((0, capacity, STATE_DIM), np.float64)
         self.count = np.zeros(0, np.int64)   # valid entries per slot
         self.head = np.zeros(0, np.int64)    # next write position per slot
+        self.received = np.zeros(0, np.float64)  # steady seconds of the newest observation
         self.labels: list[str | None] = []
         self.agent: list[str] = []
         self.slot_of: dict[str, int] = {}
         self.free: list[int] = []
-        self.newest_ns: int | None = None
 
     def __len__(self) -> int:
         return len(self.slot_of)
@@ -56,24 +60,28 @@ class HistoryBuffers:
                                               np.zeros((grow, self.capacity, STATE_DIM))])
                 self.count = np.concatenate([self.count, np.zeros(grow, np.int64)])
                 self.head = np.concatenate([self.head, np.zeros(grow, np.int64)])
+                self.received = np.concatenate([self.received, np.zeros(grow)])
             self.labels.append(label)
             self.agent.append(agent)
         self.count[slot] = self.head[slot] = 0
         self.slot_of[label] = slot
         return slot
 
-    def add(self, label: str, agent: str, stamp_ns: int, state) -> str:
+    def newest_stamp(self, label: str) -> int | None:
+        """Stamp of the object's newest observation, None if it is not held."""
+        slot = self.slot_of.get(label)
+        if slot is None or not self.count[slot]:
+            return None
+        return int(self.stamps[slot, (self.head[slot] - 1) % self.capacity])
+
+    def add(self, label: str, agent: str, stamp_ns: int, state, received_s: float = 0.0) -> str:
         """
         Store one observation.
 
-        Returns 'ok', 'duplicate' (same stamp: replaced), 'out_of_order' (older than the
-        object's newest: dropped) or 'reset' (stamps jumped back: every buffer was cleared
-        before storing).
+        Returns 'ok', 'duplicate' (same stamp as the object's newest: replaced) or
+        'out_of_order' (older than the object's newest: dropped). Judging a stamp against the
+        clock is the caller's (``Predictor.observe``).
         """
-        result = "ok"
-        if self.newest_ns is not None and stamp_ns < self.newest_ns - JUMP_BACK_NS:
-            self.clear()
-            result = "reset"
         slot = self._slot(label, agent)
         n = self.count[slot]
         if n:
@@ -81,6 +89,7 @@ class HistoryBuffers:
             last_stamp = self.stamps[slot, last]
             if stamp_ns == last_stamp:
                 self.states[slot, last] = state
+                self.received[slot] = received_s
                 return "duplicate"
             if stamp_ns < last_stamp:
                 return "out_of_order"
@@ -89,8 +98,8 @@ class HistoryBuffers:
         self.states[slot, position] = state
         self.head[slot] = (position + 1) % self.capacity
         self.count[slot] = min(n + 1, self.capacity)
-        self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
-        return result
+        self.received[slot] = received_s
+        return "ok"
 
     def last_observation(self, label: str) -> tuple[int, np.ndarray] | None:
         """(stamp ns, state) of the object's newest observation, or None if it is not held."""
@@ -104,12 +113,20 @@ class HistoryBuffers:
         """Stamp of the newest observation of each chosen slot."""
         return self.stamps[slots, (self.head[slots] - 1) % self.capacity]
 
-    def prune(self, now_ns: int) -> list[str]:
-        """Forget objects not observed for ``timeout_s`` of message time; returns their labels."""
+    def prune(self, now_ns: int, now_s: float | None = None) -> list[str]:
+        """
+        Forget objects not observed for ``timeout_s``; return their labels.
+
+        Message time (``now_ns`` against each object's newest stamp) and, when ``now_s`` is
+        given, steady time (against when that observation arrived) both count.
+        """
         slots = self.active()
-        stale = slots[now_ns - self.last_stamps(slots) > self.timeout_ns]
-        gone = [self.labels[slot] for slot in stale]
-        for label, slot in zip(gone, stale.tolist()):
+        stale = now_ns - self.last_stamps(slots) > self.timeout_ns
+        if now_s is not None:
+            stale |= now_s - self.received[slots] > self.timeout_ns / 1e9
+        gone_slots = slots[stale]
+        gone = [self.labels[slot] for slot in gone_slots]
+        for label, slot in zip(gone, gone_slots.tolist()):
             del self.slot_of[label]
             self.labels[slot] = None
             self.free.append(slot)
@@ -126,13 +143,16 @@ class HistoryBuffers:
         rows = slots[:, None]
         return self.stamps[rows, index], self.states[rows, index], valid
 
-    def resample(self, slots: np.ndarray, times_ns: np.ndarray, tolerance_ns: int = STEP_NS // 2
-                 ) -> tuple[np.ndarray, np.ndarray]:
+    def resample(self, slots: np.ndarray, times_ns: np.ndarray, tolerance_ns: int = STEP_NS // 2,
+                 extrapolate_ns: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """
         Return the states of each slot at each grid time, and a mask of where they exist.
 
         States are linearly interpolated between observations, and the nearest observation
-        within tolerance at the ends; the mask is False where neither covers a grid time.
+        within tolerance at the ends. Grid times up to ``extrapolate_ns`` after an object's
+        newest observation are extrapolated from it at its velocity (an object of an update is
+        brought to the update's prediction time from its own stamp). The mask is False where
+        none of these covers a grid time.
         """
         stamps, states, valid = self.ordered(slots)
         big = np.iinfo(np.int64).max // 4
@@ -153,13 +173,23 @@ class HistoryBuffers:
         # yaw interpolates on the circle
         dyaw = (s_hi[..., 4] - s_lo[..., 4] + np.pi) % (2 * np.pi) - np.pi
         out[..., 4] = np.where(both, s_lo[..., 4] + dyaw * w, 0.0)
-        near_lo = have_lo & (np.abs(times_ns[None, :] - t_lo) <= tolerance_ns)
+        ahead = times_ns[None, :] - t_lo
+        near_lo = have_lo & (np.abs(ahead) <= tolerance_ns)
         near_hi = have_hi & (np.abs(t_hi - times_ns[None, :]) <= tolerance_ns)
         only_lo = ~both & near_lo
         only_hi = ~both & ~near_lo & near_hi
         out[only_lo] = s_lo[only_lo]
         out[only_hi] = s_hi[only_hi]
-        return out, both | only_lo | only_hi
+        covered = both | only_lo | only_hi
+        if extrapolate_ns:
+            # after the newest observation: on at its velocity, for at most extrapolate_ns
+            beyond = have_lo & ~have_hi & (ahead > 0) & (ahead <= extrapolate_ns)
+            dt = np.where(beyond, ahead, 0) / 1e9
+            moved = s_lo.copy()
+            moved[..., 0:2] += s_lo[..., 2:4] * dt[..., None]
+            out = np.where(beyond[..., None], moved, out)
+            covered |= beyond
+        return out, covered
 
 
 _ROW_SPAN = 1 << 40  # ns (about 18 min): stamps are clipped to +-this around the grid

@@ -51,6 +51,15 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("map_frame", "map", "the only accepted input frame_id", read_only=True),
     Parameter("inference_threads", 0, "CPU threads running the model, one shard of the targets "
               "each; 0 = one per core, at most 4", (0, 256), read_only=True),
+    Parameter("input_timeout_s", 1.0, "no input for this long (steady time): diagnostics WARN",
+              (0.1, 600.0)),
+    Parameter("future_tolerance_s", 0.5, "stamps further ahead of the node clock are dropped",
+              (0.0, 60.0)),
+    Parameter("max_abs_position_m", 1.0e7, "positions beyond +- this in map are dropped",
+              (1.0, 1.0e9)),
+    Parameter("max_speed_mps", 100.0, "speeds above this are dropped", (1.0, 1000.0)),
+    Parameter("max_map_cells", 50_000_000, "maps with more cells are refused (a float32 raster of "
+              "this many cells is 200 MB)", (1, 1_000_000_000)),
 )
 BY_NAME = {p.name: p for p in PARAMETERS}
 

@@ -140,9 +140,11 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                 for v, label in enumerate(labels):
                     predictor.observe(label, "car", stamp, *states[k, v])
                 observe_ms = (time.perf_counter() - t0) * 1e3
+                # this frame's update, after any the warm-up left waiting (the node ticks all)
+                while (newest := predictor.tick(stamp)) is not None:
+                    result = newest
                 if k < th - 1:
                     continue
-                result = predictor.tick(stamp)
                 t1 = time.perf_counter()
                 encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws,
                                        result.velocities)
