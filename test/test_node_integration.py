@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from recog_ros.common.frames import local_to_map
-from recog_ros.data.bag import read_bag
+from recog_ros.data.bag import iter_bag_messages, read_bag
 from recog_ros.learning.samples import build_recording_samples, SampleSet
 from recog_ros.learning.train import predict
 from recog_ros.model.checkpoint import load_checkpoint, PACKAGED
@@ -21,21 +21,34 @@ BAG = Path(__file__).parents[1] / "bags" / "sumo_roundabout_s100"
 pytestmark = pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")
 
 
+WINDOW_S = 40.0  # of the bag, replayed at 1x
+
+
 @pytest.fixture(scope="module")
 def replayed():
     domain = 100 + os.getpid() % 100  # parallel runs do not collide
-    return run_node_on_bag(BAG, rate=2.0, domain_id=domain)
+    return run_node_on_bag(BAG, rate=1.0, domain_id=domain, duration_s=WINDOW_S)
 
 
-def test_predictions_arrive_with_input_stamps_and_ids(replayed):
+def test_every_update_predicted_exactly_once_with_input_stamps_and_ids(replayed):
     tracks, _ = read_bag(BAG)
-    predictions = replayed["predictions"]
-    # about one per 0.1 s of sim time
-    assert len(predictions) > 0.6 * 90 * 10, replayed["log"][-2000:]
-    stamps = np.array([s for s, _, _ in predictions])
-    assert np.all(np.diff(stamps) >= 0)
+    predictions = [p for p in replayed["predictions"] if p[1]]
+    stamps = [s for s, _, _ in predictions]
+    first_log_ns = next(iter_bag_messages(BAG))[2]  # the player's window starts there
+    frames = np.unique(tracks.timestamp_ms) * 1_000_000
+    replayed_frames = frames[frames < first_log_ns + WINDOW_S * 1e9].tolist()
+    missed = sorted(set(replayed_frames) - set(stamps))
+    # none missed, none repeated
+    last = replayed["diagnostics"][-1]
+    counters = {k: last.get(k) for k in ("updates_skipped", "late_observations", "rejected_inputs",
+                                         "ticks_skipped", "overruns", "rejected_detail")}
+    assert stamps == replayed_frames, (missed[:10], len(stamps), len(replayed_frames), counters)
     input_stamps = set((tracks.timestamp_ms * 1_000_000).tolist())
     assert all(int(s) in input_stamps for s in stamps)  # copied from the inputs, never wall clock
+    # every object of each frame is in its prediction
+    for stamp, names, _ in predictions[::25]:
+        rows = tracks.timestamp_ms == stamp // 1_000_000
+        assert sorted(names) == sorted(f"car/{t}" for t in tracks.track_id[rows])
     labels = {f"car/{t}" for t in np.unique(tracks.track_id)}
     seen = {label for _, names, _ in predictions for label in names}
     assert seen and seen <= labels

@@ -161,6 +161,14 @@ def test_last_at_or_before_matches_comparing_every_stamp(rows, base, start, step
     assert last_at_or_before(stamps, times[:0]).shape == (len(rows), 0)
 
 
+def newest_tick(predictor):
+    """Tick until no complete update is left; return the last result."""
+    result = None
+    while (newer := predictor.tick()) is not None:
+        result = newer
+    return result
+
+
 def feed_straight_road(predictor, vehicles=4, steps=40, start=0):
     for k in range(start, start + steps):
         for v in range(vehicles):
@@ -183,7 +191,7 @@ def test_sharded_forward_gives_the_single_forward_paths():
         for predictor in (single, sharded):
             predictor.warm_up()
             feed_straight_road(predictor, vehicles=30, steps=12)
-        one, three = single.tick(), sharded.tick()
+        one, three = newest_tick(single), newest_tick(sharded)
     finally:
         sharded.close()
     assert one.labels == three.labels and len(one.labels) == 31
@@ -192,7 +200,8 @@ def test_sharded_forward_gives_the_single_forward_paths():
     assert sharded.forward.threads == 1  # closed: later ticks run on the calling thread
     for predictor in (single, sharded):
         feed_straight_road(predictor, vehicles=30, steps=1, start=12)
-    np.testing.assert_allclose(sharded.tick().paths, single.tick().paths, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(newest_tick(sharded).paths, newest_tick(single).paths, rtol=1e-5,
+                               atol=1e-5)
 
 
 def test_tick_predicts_every_present_target_in_one_pass():
@@ -200,9 +209,9 @@ def test_tick_predicts_every_present_target_in_one_pass():
     predictor = Predictor(ReCoG(config), None, min_history_steps=10)
     assert predictor.tick() is None  # nothing received: nothing to publish, not an error
     feed_straight_road(predictor, steps=8)
-    assert predictor.tick().stamp_ns == 6 * STEP_NS  # two complete updates wait, oldest first
-    early = predictor.tick()
-    assert early.stamp_ns == 7 * STEP_NS and predictor.updates.skipped == 6
+    assert predictor.tick().stamp_ns == 3 * STEP_NS  # five complete updates wait, oldest first
+    early = newest_tick(predictor)
+    assert early.stamp_ns == 7 * STEP_NS and predictor.updates.skipped == 3
     assert early.fallback.all() and len(early.labels) == 5  # too little history: constant velocity
     cars = [i for i, label in enumerate(early.labels) if label.startswith("car/")]
     np.testing.assert_allclose(early.paths[cars, -1, 0] - early.paths[cars, 0, 0], 12.0,
@@ -309,3 +318,38 @@ def test_marker_ids_are_track_ids_or_a_stable_hash():
                                  np.array([False, True]))
     assert [m.id for m in msg.markers[1:]] == [17, 17, hashed, hashed]
     assert msg.markers[4].text.endswith("(cv)") and len(msg.markers[1].points) == 3
+
+
+@settings(max_examples=60, deadline=None)
+@given(x=st.floats(-1e7, 1e7), y=st.floats(-1e7, 1e7), vx=st.floats(-60, 60),
+       vy=st.floats(-60, 60), yaw=st.floats(-math.pi + 1e-6, math.pi - 1e-6),
+       stamp=st.integers(0, 2**62),
+       label=st.sampled_from(["car/1", "pedestrian/bicycle/P17", "truck/123456789"]),
+       frame=st.sampled_from(["map", "odom", ""]))
+def test_odometry_read_from_cdr_bytes_equals_the_message_adapter(x, y, vx, vy, yaw, stamp, label,
+                                                                 frame):
+    """The raw subscription's reader gives what odometry_to_state gives on rclpy's message."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from msg_adapters.odometry import odometry_cdr_to_state
+    from nav_msgs.msg import Odometry
+    msg = state_to_odometry(ObjectState(label, label.rpartition("/")[0], stamp, x, y, vx, vy, yaw))
+    msg.header.frame_id = frame
+    raw = serialize_message(msg)
+    try:
+        expected = odometry_to_state(deserialize_message(raw, Odometry))
+    except AdapterError as error:
+        with pytest.raises(AdapterError, match=str(error).split(":")[0]):
+            odometry_cdr_to_state(raw)
+        return
+    assert odometry_cdr_to_state(raw) == expected
+
+
+def test_unreadable_odometry_bytes_are_an_adapter_error():
+    from rclpy.serialization import serialize_message
+
+    from msg_adapters.odometry import odometry_cdr_to_state
+    raw = serialize_message(state_to_odometry(ObjectState("car/1", "car", 5, 1, 2, 3, 4, 0.5)))
+    for broken in (raw[:30], raw[:8], b"\x00\x00" + raw[2:]):
+        with pytest.raises(AdapterError, match="Odometry"):
+            odometry_cdr_to_state(broken)

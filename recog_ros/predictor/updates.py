@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-MAX_WAITING = 2  # complete updates kept for the next ticks; older ones are skipped (overload)
+MAX_WAITING = 5  # complete updates kept for the next ticks (0.5 s); older ones are skipped
 QUIET_PERIODS = 3  # no input for this many periods: the open update is over
 
 

@@ -51,8 +51,13 @@ def _listen(node, records: dict) -> None:
 
 def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
                     extra_params: list[str] = (),
-                    domain_id: int | None = None, timeout_s: float = 120.0) -> dict:
-    """Start the predictor, replay the bag into it, return what a subscriber received."""
+                    domain_id: int | None = None, timeout_s: float = 120.0,
+                    duration_s: float | None = None) -> dict:
+    """
+    Start the predictor, replay the bag into it, and return what a subscriber received.
+
+    ``duration_s`` replays only the bag's first seconds.
+    """
     domain = domain_id if domain_id is not None else random.randint(1, 200)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     os.environ["ROS_DOMAIN_ID"] = str(domain)
@@ -88,7 +93,7 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
                 raise RuntimeError("predictor did not come up in time")
             time.sleep(0.2)
         time.sleep(1.0)
-        published = player.play_once()
+        published = player.play_once(duration_s=duration_s)
         time.sleep(1.5)
     finally:
         stop.set()

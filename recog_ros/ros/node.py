@@ -117,7 +117,7 @@ class PredictorNode(Node):
         self._last_result: TickResult | None = None
         self._last_failure: tuple[float, str] | None = None
         self._last_input_s: float | None = None
-        self._started_s = self._step_end_s = time.monotonic()
+        self._started_s = self._work_end_s = time.monotonic()
         self._announced_empty = True   # nothing published yet that an empty message must clear
         self._warned = set()
         self._incompatible_qos: dict[str, str] = {}
@@ -282,7 +282,6 @@ class PredictorNode(Node):
                 return self._step(started)
             finally:
                 self._busy = False
-                self._step_end_s = time.monotonic()
 
     def _step(self, started: float) -> TickResult | None:
         clock = self.clock_ns()
@@ -292,8 +291,10 @@ class PredictorNode(Node):
         if self.core.check_clock(clock):
             self.get_logger().warning("the node clock jumped back (bag looped or /clock reset): "
                                       "cleared all history")
-        self._drain()
-        quiet_since = max(self._last_input_s or 0.0, self._step_end_s)
+        drained = self._drain()
+        # input counts as quiet from its last arrival, or from the end of the last step that had
+        # work to do (while that one ran, input may have waited to be taken)
+        quiet_since = max(self._last_input_s or 0.0, self._work_end_s)
         results = []
         while True:
             now_s = time.monotonic()
@@ -320,11 +321,15 @@ class PredictorNode(Node):
             last = self._last_result.stamp_ns if self._last_result is not None else 0
             results.append(TickResult.empty(clock or last, self.core.config.tf))
             self._publish(results[-1], started)
+        if drained or results:
+            self._work_end_s = time.monotonic()
         return results[-1] if results else None
 
-    def _drain(self) -> None:
+    def _drain(self) -> int:
+        """Feed the queued inputs to the core; return how many there were."""
         inbox = self._inbox
-        for _ in range(len(inbox)):  # what arrived until now; later messages wait for the next
+        count = len(inbox)
+        for _ in range(count):  # what arrived until now; later messages wait for the next
             item, (received, clock) = inbox.popleft()
             if isinstance(item, MarkerArray):
                 states, errors = marker_array_to_states(item, self.core.buffers.last_observation,
@@ -335,6 +340,7 @@ class PredictorNode(Node):
                 states = (item,)
             for state in states:
                 self._observe(state, clock, received)
+        return count
 
     def _observe(self, state, clock: int | None, received: float) -> None:
         try:

@@ -53,8 +53,8 @@ class BagPlayer(Node):
                 self.publishers_by_topic[connection.topic] = self.create_publisher(
                     _message_class(connection.msgtype), connection.topic, _qos(connection))
 
-    def play_once(self, should_stop=lambda: False) -> int:
-        """Publish every message once; returns the count."""
+    def play_once(self, should_stop=lambda: False, duration_s: float | None = None) -> int:
+        """Publish every message once (the first ``duration_s`` after start); return the count."""
         count, first_log, wall0 = 0, None, None
         for topic, msgtype, log_ns, raw, connection in iter_bag_messages(self.bag):
             if topic not in self.publishers_by_topic:
@@ -65,6 +65,8 @@ class BagPlayer(Node):
             offset_s = (log_ns - first_log) / 1e9
             if offset_s < self.start_s and msgtype != "nav_msgs/msg/OccupancyGrid":
                 continue
+            if duration_s is not None and offset_s >= self.start_s + duration_s:
+                break
             delay = wall0 + (offset_s - self.start_s) / self.rate - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
