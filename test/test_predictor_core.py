@@ -120,7 +120,8 @@ def test_a_restart_without_a_clock_resets_once_a_whole_update_jumped_back():
                                       5, 5, 0, 1, 1.5))
     assert outcomes == ["held"] * 4 + ["reset"]  # the last update had 5 objects
     assert predictor.resets == 1 and len(predictor.buffers) == 5
-    assert predictor.buffers.newest_stamp("car/3") == 5 * STEP_NS  # the held ones were kept
+    # the held ones were kept
+    assert predictor.buffers.last_observation("car/3")[0] == 5 * STEP_NS
 
 
 @settings(max_examples=40, deadline=None)

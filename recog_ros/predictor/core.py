@@ -263,7 +263,7 @@ class Predictor:
         except OverflowError as error:
             raise RejectedObservation("history_full", str(error)) from None
         if outcome == "out_of_order":
-            newest = self.buffers.newest_stamp(label)
+            newest, _ = self.buffers.last_observation(label)
             raise RejectedObservation("out_of_order", f"object {label!r}: stamp "
                                       f"{stamp_ns / 1e9:.3f} s is older than its newest "
                                       "observation "

@@ -67,13 +67,6 @@ class HistoryBuffers:
         self.slot_of[label] = slot
         return slot
 
-    def newest_stamp(self, label: str) -> int | None:
-        """Stamp of the object's newest observation, None if it is not held."""
-        slot = self.slot_of.get(label)
-        if slot is None or not self.count[slot]:
-            return None
-        return int(self.stamps[slot, (self.head[slot] - 1) % self.capacity])
-
     def add(self, label: str, agent: str, stamp_ns: int, state, received_s: float = 0.0) -> str:
         """
         Store one observation.
