@@ -18,6 +18,16 @@ from .networks import BUILDERS, FAMILIES, FAMILY_NAMES
 from .simulate import build_network, fcd_to_tracks, read_fcd, run_sumo, WARMUP_S, write_demand
 from ..interaction.lanelet_map import write_lanelet_map
 from ..interaction.tracks import write_track_csv
+from ...common.frames import NEIGHBOUR_RADIUS_M
+
+
+# position error of one detection (m, one standard deviation); see docs/scenes.md
+DETECTOR_NOISE_M = 0.015
+DETECTOR_DRIFT_M = 0.08
+# demand calibration: bisection bounds on the demand scale, rounds, accepted distance to target
+CALIBRATION_SCALES = (0.3, 3.0)
+CALIBRATION_ROUNDS = 6
+CALIBRATION_TOLERANCE = 0.1  # relative
 
 
 def scenario_name(family: str, seed: int) -> str:
@@ -35,21 +45,85 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
     workdir = root / "sumo" / scenario
     net_file = build_network(net, workdir)
     seconds = WARMUP_S + minutes * 60.0
-    demand_rng = np.random.default_rng([seed, FAMILIES.index(family), 1])
-    vehicles = write_demand(net, demand_rng, seconds, workdir / "demand.rou.xml")
-    fcd = run_sumo(net_file, workdir / "demand.rou.xml", seed, seconds, workdir)
-    vtypes = _read_vtypes(workdir / "demand.rou.xml")
-    tracks = fcd_to_tracks(read_fcd(fcd), vtypes, WARMUP_S,
-                           str(root / "recorded_trackfiles" / scenario / "vehicle_tracks_000.csv"))
-    fcd.unlink()  # large and derivable: rerun SUMO from the kept inputs
-    lanelet_map = net_to_lanelet_map(net_file, "road_border" if family == "merge" else "curbstone")
+    source = str(root / "recorded_trackfiles" / scenario / "vehicle_tracks_000.csv")
+
+    def demand(scale: float) -> int:
+        demand_rng = np.random.default_rng([seed, FAMILIES.index(family), 1])
+        return write_demand(net, demand_rng, seconds, workdir / "demand.rou.xml", scale)
+
+    def simulate(scale: float):
+        vehicles = demand(scale)
+        fcd = run_sumo(net_file, workdir / "demand.rou.xml", seed, seconds, workdir)
+        tracks = fcd_to_tracks(read_fcd(fcd), _read_vtypes(workdir / "demand.rou.xml"),
+                               WARMUP_S, source, noise_m=DETECTOR_NOISE_M, drift_m=DETECTOR_DRIFT_M,
+                               rng=np.random.default_rng([seed, FAMILIES.index(family), 2]))
+        fcd.unlink()  # large and derivable: rerun SUMO from the kept inputs
+        return vehicles, tracks
+
+    scale, (vehicles, tracks) = 1.0, simulate(1.0)
+    if net.calibration is not None:
+        name, low, high = net.calibration
+        target = np.random.default_rng([seed, FAMILIES.index(family), 3]).uniform(low, high)
+        scale, vehicles, tracks = _calibrate(simulate, CALIBRATED[name], target, vehicles,
+                                             tracks)
+        demand(scale)  # the kept SUMO inputs are those of the scene written
+    lanelet_map = net_to_lanelet_map(net_file, "road_border" if family == "merge" else "curbstone",
+                                     net.crossings, net.double_centre_line)
     write_lanelet_map(lanelet_map, root / "maps" / f"{scenario}.osm")
     write_track_csv(tracks, tracks.source)
     info = {"scenario": scenario, "family": family, "seed": seed, "minutes": minutes,
-            "geometry": net.description, "vehicles_inserted": vehicles,
+            "geometry": net.description, "demand_scale": round(scale, 3),
+            "vehicles_inserted": vehicles,
             "tracks": int(np.unique(tracks.track_id).size), "rows": len(tracks)}
     (workdir / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
     return info
+
+
+def stopped_share(tracks) -> float:
+    """Share of track rows standing (below 0.5 m/s), the quantity the demand is calibrated to."""
+    return float(np.mean(np.hypot(tracks.vx, tracks.vy) < 0.5)) if len(tracks) else 0.0
+
+
+def neighbours_mean(tracks) -> float:
+    """Mean count of other vehicles within 20 m, sampled once a second (density near the junction)."""
+    counts = []
+    sampled = tracks.frame_id % 10 == 0
+    frames, xs, ys = tracks.frame_id[sampled], tracks.x[sampled], tracks.y[sampled]
+    for frame in np.unique(frames):
+        here = frames == frame
+        points = np.stack([xs[here], ys[here]], 1)
+        distance = np.linalg.norm(points[:, None] - points[None], axis=2)
+        counts.append((distance < NEIGHBOUR_RADIUS_M).sum(1) - 1)
+    return float(np.concatenate(counts).mean()) if counts else 0.0
+
+
+CALIBRATED = {"stopped_share": stopped_share, "neighbours": neighbours_mean}
+
+
+def _calibrate(simulate, measure, target: float, vehicles: int, tracks,
+               rounds: int = CALIBRATION_ROUNDS):
+    """
+    Scale the demand until ``measure(tracks)`` (rising with demand) is near ``target``.
+
+    Queueing and density depend on demand against a capacity that every drawn geometry sets
+    differently (lanes, radius, arms, speeds, control), so a fixed demand range gives
+    free-flowing scenes for some seeds and gridlock for others. Traffic engineers calibrate
+    demand to observed queueing or counts; this does the same by bisection on a log scale,
+    keeping the closest run.
+    """
+    low, high, scale = CALIBRATION_SCALES[0], CALIBRATION_SCALES[1], 1.0
+    value = measure(tracks)
+    best = (abs(value - target) / target, 1.0, vehicles, tracks)
+    for _ in range(rounds):
+        if abs(value - target) / target < CALIBRATION_TOLERANCE:
+            break
+        low, high = (scale, high) if value < target else (low, scale)
+        scale = float(np.sqrt(low * high))
+        vehicles, tracks = simulate(scale)
+        value = measure(tracks)
+        best = min(best, (abs(value - target) / target, scale, vehicles, tracks),
+                   key=lambda entry: entry[0])
+    return best[1], best[2], best[3]
 
 
 def _read_vtypes(routes: Path) -> list[dict]:

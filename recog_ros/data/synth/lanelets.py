@@ -14,6 +14,8 @@ import numpy as np
 from ..interaction.lanelet_map import Lanelet, LaneletMap, MapWay
 
 YIELDING_LINK_STATES = {"m", "s", "w", "Z"}  # minor, stop, all-way stop, zipper
+CROSSING_SETBACK_M = 1.5   # from the lane's end at the junction to the crossing's near edge
+CROSSING_WIDTH_M = 3.0
 
 
 def offset_polyline(points: np.ndarray, distance: float) -> np.ndarray:
@@ -31,7 +33,15 @@ def offset_polyline(points: np.ndarray, distance: float) -> np.ndarray:
     return points + distance * normals
 
 
-def net_to_lanelet_map(net_file, outer_type: str = "curbstone") -> LaneletMap:
+def net_to_lanelet_map(net_file, outer_type: str = "curbstone", crossings=(),
+                       double_centre_line: bool = False) -> LaneletMap:
+    """
+    Lanelets and line ways of a SUMO network, with the markings real INTERACTION maps carry.
+
+    ``crossings`` names the entry edges that get a pedestrian crossing (two ``pedestrian_marking``
+    lines across the whole road, a few metres before the junction); ``double_centre_line`` draws
+    the line between opposite directions as ``solid_solid``.
+    """
     import sumolib
 
     net = sumolib.net.readNet(str(net_file), withInternal=True)
@@ -74,7 +84,8 @@ def net_to_lanelet_map(net_file, outer_type: str = "curbstone") -> LaneletMap:
             top = lane.getIndex() == len(lanes) - 1
             left_type, left_subtype = ("line_thin", "dashed")
             if top:
-                left_type, left_subtype = (("line_thin", "solid") if opposite
+                centre = "solid_solid" if double_centre_line else "solid"
+                left_type, left_subtype = (("line_thin", centre) if opposite
                                            else (outer_type,
                                                  "high" if outer_type == "curbstone" else ""))
             boundary = new_way(left_type, left_subtype, offset_polyline(shape, half))
@@ -92,6 +103,22 @@ def net_to_lanelet_map(net_file, outer_type: str = "curbstone") -> LaneletMap:
                 lanelet.regulatory_elements.append(next_id[0])
             lanelets.append(lanelet)
 
+    for edge_id in crossings:
+        lanes = sorted(net.getEdge(edge_id).getLanes(), key=lambda lane: lane.getIndex())
+        shape = np.asarray(lanes[0].getShape())
+        half = lanes[0].getWidth() / 2
+        width = sum(lane.getWidth() for lane in lanes)
+        reverse = [e for e in net.getEdge(edge_id).getToNode().getOutgoing()
+                   if e.getToNode() == net.getEdge(edge_id).getFromNode()]
+        if reverse:
+            width += sum(lane.getWidth() for lane in reverse[0].getLanes())
+        end, before = shape[-1], shape[-2]
+        direction = (end - before) / max(np.linalg.norm(end - before), 1e-9)
+        normal = np.array([-direction[1], direction[0]])
+        for back in (CROSSING_SETBACK_M, CROSSING_SETBACK_M + CROSSING_WIDTH_M):
+            centre = end - direction * back
+            new_way("pedestrian_marking", "", [centre - normal * half,
+                                               centre + normal * (width - half)])
     for node in net.getNodes():
         outline = np.asarray(node.getShape())
         if len(outline) < 3:

@@ -18,6 +18,23 @@ FAMILIES = ("roundabout", "intersection", "merge")
 FAMILY_NAMES = {"roundabout": "Roundabout", "intersection": "Intersection", "merge": "Merging"}
 
 
+@dataclass(frozen=True)
+class DriverRanges:
+    """Uniform ranges (low, high) the drivers' parameters are drawn from, per family."""
+
+    car_follow_model: str = "IDM"
+    sigma: tuple[float, float] = (0.05, 0.3)  # Krauss driver imperfection (IDM ignores it)
+    accel_mps2: tuple[float, float] = (1.0, 2.2)
+    decel_mps2: tuple[float, float] = (1.8, 3.2)
+    tau_s: tuple[float, float] = (0.9, 1.8)
+    min_gap_m: tuple[float, float] = (1.2, 3.0)
+    timegap_minor_s: tuple[float, float] = (0.8, 2.0)
+    stop_sign_wait_s: tuple[float, float] = (0.8, 2.5)
+    rolling_stop_share: float = 0.5  # drivers who barely halt at a stop sign (wait 0-0.2 s)
+    impatience: tuple[float, float] = (0.0, 0.6)
+    speed_factor_sd: float = 0.1
+
+
 @dataclass
 class PlainNetwork:
     nodes: list[dict] = field(default_factory=list)
@@ -29,6 +46,12 @@ class PlainNetwork:
     connections: list[tuple[str, int, str, int]] = field(default_factory=list)
     netconvert_options: list[str] = field(default_factory=list)
     min_headway_s: dict[str, float] = field(default_factory=dict)  # per entry edge, default 1.2 s
+    drivers: DriverRanges = field(default_factory=DriverRanges)
+    crossings: list[str] = field(default_factory=list)  # edges with a pedestrian crossing
+    double_centre_line: bool = False  # solid_solid between opposite directions
+    # what the demand is calibrated to: ("stopped_share" | "neighbours", low, high); one target
+    # is drawn per scene from [low, high]; None keeps the demand as drawn
+    calibration: tuple[str, float, float] | None = None
     description: str = ""
 
     def node(self, node_id: str, x: float, y: float, **attrs) -> None:
@@ -65,61 +88,92 @@ class PlainNetwork:
                 for a, i, b, j in self.connections) + "</connections>\n")
 
 
-def _arm_angles(rng: np.random.Generator, jitter_deg: float) -> np.ndarray:
-    base = np.deg2rad([0.0, 90.0, 180.0, 270.0]) + rng.uniform(0, 2 * np.pi)
-    return base + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg, 4))
+def _arm_angles(rng: np.random.Generator, count: int, jitter_deg: float) -> np.ndarray:
+    base = np.deg2rad(np.arange(count) * 360.0 / count) + rng.uniform(0, 2 * np.pi)
+    return np.sort(base + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg, count)))
 
 
 def roundabout(rng: np.random.Generator) -> PlainNetwork:
-    """Single-lane four-arm roundabout; circulating traffic has right of way."""
+    """
+    Three to five arm roundabout, one or two circulating lanes; circulating traffic has priority.
+
+    Ranges follow the real INTERACTION roundabouts: ring radius 12-30 m, 4.5-7 m/s on the ring,
+    approaches at urban speeds, demand near capacity so that entries queue and yield.
+    """
     net = PlainNetwork()
-    radius = rng.uniform(14.0, 22.0)
-    width = rng.uniform(3.5, 4.5)
-    arm_length = rng.uniform(55.0, 80.0)
-    angles = np.sort(_arm_angles(rng, 18.0))
-    ring_speed = rng.uniform(6.5, 8.0)
-    arms = (np.rad2deg(angles) % 360).round(0).tolist()
-    net.description = f"radius {radius:.1f} m, lane width {width:.2f} m, arms {arms} deg"
-    ring = [f"r{i}" for i in range(4)]
+    arms = int(rng.choice([3, 4, 4, 4, 5]))
+    lanes = 2 if rng.uniform() < 0.35 else 1
+    radius = rng.uniform(12.0, 20.0) if lanes == 1 else rng.uniform(18.0, 30.0)
+    width = rng.uniform(3.3, 4.2)
+    arm_length = rng.uniform(40.0, 60.0)
+    angles = _arm_angles(rng, arms, 60.0 / arms)
+    ring_speed = rng.uniform(3.5, 5.5)
+    approach_speed = rng.uniform(6.0, 8.5)
+    degrees = (np.rad2deg(angles) % 360).round(0).tolist()
+    net.description = (f"radius {radius:.1f} m, {lanes} lane(s), lane width {width:.2f} m, "
+                       f"ring {ring_speed:.1f} m/s, arms {degrees} deg")
+    ring = [f"r{i}" for i in range(arms)]
     for i, a in enumerate(angles):
         net.node(ring[i], radius * math.cos(a), radius * math.sin(a), type="priority")
         net.node(f"a{i}", (radius + arm_length) * math.cos(a), (radius + arm_length) * math.sin(a),
                  type="dead_end")
-    for i in range(4):
-        a0, a1 = angles[i], angles[(i + 1) % 4]
+    for i in range(arms):
+        a0, a1 = angles[i], angles[(i + 1) % arms]
         if a1 <= a0:
             a1 += 2 * np.pi
         arc = [(radius * math.cos(t), radius * math.sin(t)) for t in np.linspace(a0, a1, 16)]
-        net.edge(f"ring{i}", ring[i], ring[(i + 1) % 4], 1, ring_speed, width, 3, shape=arc)
-        speed = rng.uniform(11.0, 14.0)
-        net.edge(f"in{i}", f"a{i}", ring[i], 1, speed, width - 0.3, 2)
-        net.edge(f"out{i}", ring[i], f"a{i}", 1, speed, width - 0.3, 2)
-        net.demand_veh_per_h[f"in{i}"] = rng.uniform(380.0, 620.0)
+        net.edge(f"ring{i}", ring[i], ring[(i + 1) % arms], lanes, ring_speed, width, 3, shape=arc)
+        speed = approach_speed * rng.uniform(0.9, 1.1)
+        net.edge(f"in{i}", f"a{i}", ring[i], lanes, speed, width - 0.2, 2)
+        net.edge(f"out{i}", ring[i], f"a{i}", lanes, speed, width - 0.2, 2)
+        net.demand_veh_per_h[f"in{i}"] = rng.uniform(340.0, 480.0) * 4 / arms * (1.0 if lanes == 1 else 0.8)
+        if rng.uniform() < 0.9:
+            net.crossings.append(f"in{i}")
     net.roundabout = ring
-    net.routes = [(f"in{i}", f"out{j}") for i in range(4) for j in range(4) if i != j]
+    net.routes = [(f"in{i}", f"out{j}") for i in range(arms) for j in range(arms) if i != j]
+    net.drivers = DriverRanges(timegap_minor_s=(0.5, 1.4), impatience=(0.2, 0.9))
+    net.calibration = ("stopped_share", 0.13, 0.24)
+    net.double_centre_line = rng.uniform() < 0.4
     return net
 
 
 def intersection(rng: np.random.Generator) -> PlainNetwork:
-    """Unsignalized four-way intersection, all-way stop or priority, with every turn allowed."""
+    """
+    Unsignalized three or four arm intersection: all-way stop, or stop signs on the minor road.
+
+    Like the real INTERACTION intersections: urban speeds, every approach stops or yields,
+    crossings at most arms, every turn allowed.
+    """
     net = PlainNetwork()
-    kind = "allway_stop" if rng.uniform() < 0.5 else "priority"
-    width = rng.uniform(3.2, 3.8)
-    angles = _arm_angles(rng, 14.0)
-    lengths = rng.uniform(60.0, 90.0, 4)
-    arms = (np.rad2deg(angles) % 360).round(0).tolist()
-    net.description = f"{kind}, lane width {width:.2f} m, arms {arms} deg"
+    arms = 4 if rng.uniform() < 0.8 else 3
+    kind = "allway_stop"
+    width = rng.uniform(3.0, 3.8)
+    angles = _arm_angles(rng, arms, 12.0)
+    lengths = rng.uniform(35.0, 55.0, arms)
+    degrees = (np.rad2deg(angles) % 360).round(0).tolist()
+    net.description = f"{kind}, lane width {width:.2f} m, arms {degrees} deg"
     net.node("c", 0.0, 0.0, type=kind)
+    major_speed = rng.uniform(6.5, 9.5)
+    major_lanes = 2 if rng.uniform() < 0.25 else 1
     for i, (a, length) in enumerate(zip(angles, lengths)):
         net.node(f"a{i}", length * math.cos(a), length * math.sin(a), type="dead_end")
         major = i % 2 == 0
-        speed = rng.uniform(12.0, 15.0) if major else rng.uniform(10.0, 13.0)
+        speed = major_speed if major else major_speed * rng.uniform(0.7, 0.9)
         priority = 3 if major else 2
-        net.edge(f"in{i}", f"a{i}", "c", 1, speed, width, priority)
-        net.edge(f"out{i}", "c", f"a{i}", 1, speed, width, priority)
-        low, high = (300.0, 480.0) if major else (180.0, 320.0)
-        net.demand_veh_per_h[f"in{i}"] = rng.uniform(low, high)
-    net.routes = [(f"in{i}", f"out{j}") for i in range(4) for j in range(4) if i != j]
+        lanes = major_lanes if major else 1
+        net.edge(f"in{i}", f"a{i}", "c", lanes, speed, width, priority)
+        net.edge(f"out{i}", "c", f"a{i}", lanes, speed, width, priority)
+        low, high = (150.0, 220.0) if major else (160.0, 230.0)
+        net.demand_veh_per_h[f"in{i}"] = rng.uniform(low, high) * 4 / arms * lanes
+        if rng.uniform() < 0.95:
+            net.crossings.append(f"in{i}")
+    net.netconvert_options = ["--default.junctions.radius", f"{rng.uniform(5.0, 9.0):.1f}"]
+    net.routes = [(f"in{i}", f"out{j}") for i in range(arms) for j in range(arms) if i != j]
+    net.drivers = DriverRanges(car_follow_model="Krauss", timegap_minor_s=(0.5, 1.4),
+                               impatience=(0.3, 1.0), rolling_stop_share=0.85,
+                               stop_sign_wait_s=(2.5, 7.0))
+    net.calibration = ("neighbours", 2.2, 3.2)
+    net.double_centre_line = rng.uniform() < 0.5
     return net
 
 

@@ -19,7 +19,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from .networks import PlainNetwork
+from .networks import DriverRanges, PlainNetwork
 from ..interaction.tracks import CAR, Tracks, tracks_from_arrays
 from ...common.errors import RecogError
 from ...common.frames import STEP_S
@@ -28,6 +28,7 @@ WARMUP_S = 60.0
 # odd; tracks lose SMOOTH_FRAMES // 2 frames at each end, where the filter is short
 SMOOTH_FRAMES = 7
 MIN_TRACK_FRAMES = 10
+DRIFT_TIME_S = 0.6
 
 
 def sumo_binary(name: str) -> str:
@@ -68,37 +69,52 @@ def build_network(net: PlainNetwork, workdir: Path) -> Path:
     return out
 
 
-def vehicle_types(rng: np.random.Generator, count: int) -> list[dict]:
-    """One vType per vehicle, so that every driver has parameters of their own."""
+def vehicle_types(rng: np.random.Generator, count: int, driver: "DriverRanges") -> list[dict]:
+    """
+    One vType per vehicle, so that every driver has parameters of their own.
+
+    Car following is SUMO's IDM (smooth accelerations, as people drive at junctions; Krauss with
+    imperfection brakes in jolts); the junction model's gap acceptance, impatience and stop-sign
+    wait are drawn per driver so that some accept short gaps and some wait.
+    """
     types = []
     for i in range(count):
         length = float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
+        speed_factor = float(np.clip(rng.normal(1.0, driver.speed_factor_sd), 0.7, 1.3))
+        rolling = rng.uniform() < driver.rolling_stop_share
+        stop_wait = rng.uniform(0.0, 0.2) if rolling else rng.uniform(*driver.stop_sign_wait_s)
         types.append({
-            "id": f"t{i}", "length": f"{length:.2f}",
+            "id": f"t{i}", "carFollowModel": driver.car_follow_model, "length": f"{length:.2f}",
             "width": f"{float(np.clip(rng.normal(1.85, 0.08), 1.6, 2.1)):.2f}",
-            "minGap": f"{rng.uniform(1.5, 3.0):.2f}", "accel": f"{rng.uniform(1.6, 3.0):.2f}",
-            "decel": f"{rng.uniform(3.0, 4.5):.2f}", "emergencyDecel": "7.0",
-            "apparentDecel": "4.5",
-            "tau": f"{rng.uniform(0.8, 1.6):.2f}", "sigma": f"{rng.uniform(0.1, 0.5):.2f}",
-            "speedFactor": f"{float(np.clip(rng.normal(1.0, 0.08), 0.8, 1.2)):.3f}",
-            "speedDev": "0", "lcCooperative": f"{rng.uniform(0.6, 1.0):.2f}",
+            "minGap": f"{rng.uniform(*driver.min_gap_m):.2f}",
+            "accel": f"{rng.uniform(*driver.accel_mps2):.2f}",
+            "decel": f"{rng.uniform(*driver.decel_mps2):.2f}", "emergencyDecel": "7.0",
+            "apparentDecel": "4.0", "delta": "4",
+            "tau": f"{rng.uniform(*driver.tau_s):.2f}",
+            "speedFactor": f"{speed_factor:.3f}", "speedDev": "0",
+            "lcCooperative": f"{rng.uniform(0.6, 1.0):.2f}",
             "lcAssertive": f"{rng.uniform(1.0, 2.0):.2f}",
-            "jmTimegapMinor": f"{rng.uniform(0.8, 1.6):.2f}",
-            "impatience": f"{rng.uniform(0.0, 0.4):.2f}",
+            "jmTimegapMinor": f"{rng.uniform(*driver.timegap_minor_s):.2f}",
+            "jmStopSignWait": f"{stop_wait:.2f}", "jmAllwayStopWait": f"{stop_wait:.2f}",
+            "impatience": f"{rng.uniform(*driver.impatience):.2f}",
         })
+        if driver.car_follow_model == "Krauss":
+            types[-1]["sigma"] = f"{rng.uniform(*driver.sigma):.2f}"
     return types
 
 
-def write_demand(net: PlainNetwork, rng: np.random.Generator, seconds: float, path: Path) -> int:
+def write_demand(net: PlainNetwork, rng: np.random.Generator, seconds: float, path: Path,
+                 scale: float = 1.0) -> int:
     arrivals = []
     for entry, per_hour in sorted(net.demand_veh_per_h.items()):
+        per_hour *= scale
         t = rng.exponential(3600.0 / per_hour)
         exits = [to for frm, to in net.routes if frm == entry]
         while t < seconds:
             arrivals.append((round(t, 1), entry, exits[rng.integers(len(exits))]))
             t += max(rng.exponential(3600.0 / per_hour), net.min_headway_s.get(entry, 1.2))
     arrivals.sort()
-    types = vehicle_types(rng, len(arrivals))
+    types = vehicle_types(rng, len(arrivals), net.drivers)
     with path.open("w") as handle:
         handle.write("<routes>\n")
         for vtype in types:
@@ -150,8 +166,30 @@ def _smooth(values: np.ndarray, frames: int) -> np.ndarray:
     return (cumulative[hi] - cumulative[lo]) / (hi - lo)
 
 
-def fcd_to_tracks(fcd: dict[str, np.ndarray], types: list[dict], warmup_s: float, source: str
-                  ) -> Tracks:
+def _drift(rng: np.random.Generator, sigma: float, new: np.ndarray) -> np.ndarray:
+    """Slowly varying box error: AR(1) with DRIFT_TIME_S correlation, restarted at each track."""
+    if sigma <= 0:
+        return np.zeros(new.size)
+    keep = math.exp(-STEP_S / DRIFT_TIME_S)
+    shocks = rng.normal(0.0, sigma * math.sqrt(1 - keep ** 2), new.size)
+    shocks[new] = rng.normal(0.0, sigma, int(new.sum()))
+    out = np.empty(new.size)
+    value = 0.0
+    for i in range(new.size):  # offline export, once per scene
+        value = shocks[i] if new[i] else keep * value + shocks[i]
+        out[i] = value
+    return out
+
+
+def fcd_to_tracks(fcd: dict[str, np.ndarray], types: list[dict], warmup_s: float, source: str,
+                  noise_m: float = 0.0, drift_m: float = 0.0,
+                  rng: np.random.Generator | None = None) -> Tracks:
+    """
+    INTERACTION tracks from SUMO's exact positions, as the dataset's pipeline would record them.
+
+    ``noise_m`` is the standard deviation of the detector's position error per frame (the
+    dataset's boxes come from drone video); the same smoother then runs over the noisy centres.
+    """
     keep = fcd["time"] >= warmup_s - 1e-6
     fcd = {k: v[keep] for k, v in fcd.items()}
     order = np.lexsort((fcd["time"], fcd["vehicle"]))
@@ -168,6 +206,11 @@ def fcd_to_tracks(fcd: dict[str, np.ndarray], types: list[dict], warmup_s: float
     allowed = np.maximum(fcd["speed"][1:], fcd["speed"][:-1]) * STEP_S + 0.5
     new = np.ones(frame.size, bool)
     new[1:] = (np.diff(fcd["vehicle"]) != 0) | (np.diff(frame) != 1) | (step > allowed)
+    if noise_m > 0 or drift_m > 0:
+        rng = rng if rng is not None else np.random.default_rng(0)
+        along = _drift(rng, drift_m, new)  # box length error: along the vehicle's heading
+        cx = cx + rng.normal(0.0, noise_m, cx.size) + along * np.cos(heading)
+        cy = cy + rng.normal(0.0, noise_m, cy.size) + along * np.sin(heading)
     starts = np.flatnonzero(new)
     ends = np.append(starts[1:], frame.size)
     columns = {k: [] for k in ("track_id", "frame_id", "x", "y", "vx", "vy", "psi", "length",
