@@ -50,5 +50,6 @@ model: setup
 	$(BIN)/recog train --data data/train_th30_tf50 --variant GR $(TRAIN_FLAGS) --out out/models/GR.pt
 	$(BIN)/recog train --data data/train_th30_tf50 --variant R $(TRAIN_FLAGS) --out out/models/R.pt
 	cp out/models/GH.pt recog_ros/model/packaged/recog_gh_gru_gat_d4_th30_tf50.pt
+	cp out/models/GR.pt recog_ros/model/packaged/recog_gr_gru_gat_d4_th30_tf50.pt
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt out/models/GR.pt out/models/R.pt \
 	    --out out/eval/ablation --json out/eval/ablation.json

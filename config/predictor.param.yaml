@@ -5,6 +5,7 @@
 /**:
   ros__parameters:
     checkpoint: ""                  # model checkpoint file; empty = the packaged GH model (read-only)
+    no_map_checkpoint: ""           # model used while no map is loaded (a GR or R checkpoint); empty = the packaged GR model; 'none' = the main model on an empty map (read-only)
     rate_hz: 10.0                   # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
     neighbour_radius_m: 20.0        # neighbours within this distance join a target's graph [1.0, 100.0]
     history_timeout_s: 1.0          # forget objects unseen for this long, by message stamps [0.1, 30.0]
@@ -20,4 +21,7 @@
     future_tolerance_s: 0.5         # stamps further ahead of the node clock are dropped [0.0, 60.0]
     max_abs_position_m: 10000000.0  # positions beyond +- this in map are dropped [1.0, 1000000000.0]
     max_speed_mps: 100.0            # speeds above this are dropped [1.0, 1000.0]
+    model_guard: true               # publish constant velocity while the model's realized ADE is worse than constant velocity's by guard_margin (the model runs on in the shadow)
+    guard_margin: 0.1               # how much worse (a fraction of constant velocity's ADE) engages the guard; it releases once the model is better again [0.0, 10.0]
+    score_window: 500               # scored predictions in the rolling realized ADE of diagnostics and of the model guard [10, 100000]
     max_map_cells: 50000000         # maps with more cells are refused (a float32 raster of this many cells is 200 MB) [1, 1000000000]

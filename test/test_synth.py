@@ -1,6 +1,8 @@
 """SUMO scenes: determinism, physical plausibility, lanes, interaction, the readers and bags."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from recog_ros.data.bag import read_bag, write_scene_bag
@@ -84,3 +86,40 @@ def test_scene_rasterizes_and_converts_to_a_bag(synth_root, family, tmp_path):
     write_scene_bag(tracks, raster, tmp_path / "bag", duration_s=10.0)
     back, _ = read_bag(tmp_path / "bag")
     assert len(back) == int((tracks.timestamp_ms < tracks.timestamp_ms.min() + 10000).sum())
+
+
+REALISM = Path(__file__).resolve().parents[1] / "tools" / "realism"
+
+
+def test_a_generated_scene_has_the_traffic_statistics_of_real_recordings(tmp_path):
+    """
+    Roundabout and intersection traffic within every band of the real INTERACTION figures.
+
+    ``tools/realism`` is a copy of the project's shared realism check (stats.py and the figures
+    measured on real recordings in real.json).
+    """
+    import subprocess
+    import sys
+    for family in ("roundabout", "intersection"):
+        generate_scene(family, 7013, 3.0, tmp_path)
+    run = subprocess.run([sys.executable, str(REALISM / "stats.py"), str(tmp_path), "--compare",
+                          str(REALISM / "real.json")], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout
+    assert "0 statistic(s) out of band" in run.stdout
+
+
+def test_generated_maps_carry_the_markings_of_real_maps(synth_root):
+    interaction = InteractionRoot(synth_root)
+    for family in ("roundabout", "intersection"):
+        lanelet_map = read_lanelet_map(interaction.map_path(scenario_name(family, 7)))
+        length = {}
+        for way in lanelet_map.ways:
+            run = float(np.linalg.norm(np.diff(way.points, axis=0), axis=1).sum())
+            length[way.type] = length.get(way.type, 0.0) + run
+        total = sum(length.values())
+        share = {kind: value / total for kind, value in length.items()}
+        assert 0.2 <= share["curbstone"] <= 0.55, share
+        assert 0.1 <= share["virtual"] <= 0.6, share
+        assert 0.1 <= share["line_thin"] <= 0.35, share
+        assert 0.01 <= share.get("pedestrian_marking", 0.0) <= 0.15, share
+        assert share["stop_line"] > 0, share

@@ -17,6 +17,8 @@ FORMAT = "recog_ros-checkpoint"
 VERSION = 1
 PACKAGED_DIR = Path(__file__).parent / "packaged"
 PACKAGED = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
+# the vehicle-graph model the node predicts with while it has no map
+PACKAGED_NO_MAP = PACKAGED_DIR / "recog_gr_gru_gat_d4_th30_tf50.pt"
 
 
 def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,

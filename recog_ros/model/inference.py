@@ -102,9 +102,9 @@ class InferenceModel:
                 map_features = (self._encode_map(graph.patches) if self.folded_map
                                 else model.map_encoder(graph.patches))
             decoder_input = model.interact(graph, features, map_features)
-            if self.gru_kernels:
-                return self._decode(decoder_input)
-            return model.decode(decoder_input)
+            decoded = (self._decode(decoder_input) if self.gru_kernels
+                       else model.decode(decoder_input))
+            return model.paths(graph, decoded)
 
     # ------------------------------------------------------------------ history encoder
     def _encoder_weights(self) -> dict:

@@ -17,12 +17,18 @@ import torch
 from torch import nn
 from torch_geometric.data import Batch
 
+from ..common.frames import STEP_S
+
 INPUT_DIMS = {"d2": 2, "d4": 4, "d5": 5}
 # fixed unit scales: inputs enter in tens of metres (and m/s), outputs leave in metres; this keeps
 # the linear layers near unit gain so Adam at 1e-3 converges within the paper's 10 epochs
 INPUT_SCALE = 0.1
 OUTPUT_SCALE = 10.0
 VARIANTS = ("R", "GR", "GH")
+# what FC4's numbers mean: the path itself, or the path's offset from constant velocity (the
+# target keeps its last velocity); the offset form predicts standing for a standing vehicle
+# whatever the network has seen, which keeps it physical on traffic slower than its training
+OUTPUTS = ("positions", "cv_offset")
 LEAKY_SLOPE = 0.1  # the paper's only activation: LeakyReLU(0.1)
 
 
@@ -39,10 +45,12 @@ class ModelConfig:
     dec_hidden: int = 128
     feature: int = 64
     gat_heads: int = 1
+    output: str = "positions"
 
     def __post_init__(self):
         checks = {"variant": (self.variant, VARIANTS), "rnn": (self.rnn, ("gru", "lstm")),
-                  "gnn": (self.gnn, ("gat", "gcn")), "inputs": (self.inputs, tuple(INPUT_DIMS))}
+                  "gnn": (self.gnn, ("gat", "gcn")), "inputs": (self.inputs, tuple(INPUT_DIMS)),
+                  "output": (self.output, OUTPUTS)}
         for name, (value, allowed) in checks.items():
             if value not in allowed:
                 raise ValueError(f"model config: {name} must be one of {allowed}, got {value!r}")
@@ -146,11 +154,29 @@ class ReCoG(nn.Module):
         states, _ = self.decoder(decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1))
         return self.positions(states)
 
+    def paths(self, graph: Batch, decoded: torch.Tensor) -> torch.Tensor:
+        """The decoder's (B, Tf, 2) as paths: itself, or its offset from constant velocity."""
+        if self.config.output == "positions":
+            return decoded
+        return decoded + constant_velocity(graph.histories[graph.target_vehicle], self.config.tf)
+
     def forward(self, graph: Batch) -> torch.Tensor:
         """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
         map_features = self.map_encoder(graph.patches) if self.config.variant == "GH" else None
-        return self.decode(self.interact(graph, self.encode_histories(graph.histories),
-                                         map_features))
+        return self.paths(graph, self.decode(self.interact(
+            graph, self.encode_histories(graph.histories), map_features)))
+
+
+def constant_velocity(histories: torch.Tensor, tf: int) -> torch.Tensor:
+    """(B, Th, F) target histories -> (B, Tf, 2): the last velocity held from the last position."""
+    last = histories[:, -1]
+    if histories.shape[-1] >= 4:
+        velocity = last[:, 2:4]
+    else:  # positions only: the last step's displacement
+        velocity = (last[:, :2] - histories[:, -2, :2]) / STEP_S if histories.shape[1] > 1 \
+            else torch.zeros_like(last[:, :2])
+    steps = torch.arange(1, tf + 1, dtype=histories.dtype, device=histories.device) * STEP_S
+    return last[:, None, :2] + velocity[:, None, :] * steps[None, :, None]
 
 
 def ade_loss(prediction: torch.Tensor, future: torch.Tensor) -> torch.Tensor:

@@ -26,6 +26,7 @@ from .history import HistoryBuffers, trailing_true
 from .kinematics import constant_velocity_paths, fill_back, path_kinematics
 from .parameters import Settings
 from .rejections import Rejections
+from .guard import ModelGuard
 from .scoring import OnlineScore
 from .updates import Update, UpdateTracker
 from ..common.errors import RecogError
@@ -36,8 +37,8 @@ from ..model.network import ReCoG
 
 JUMP_BACK_NS = 1_000_000_000  # stamps or clock this far back: the source restarted (bag loop)
 # why a target is not predicted by the model; index = TickResult.reason
-REASONS = ("model", "short_history", "other_type", "over_max_targets", "non_finite")
-MODEL, SHORT_HISTORY, OTHER_TYPE, OVER_MAX_TARGETS, NON_FINITE = range(len(REASONS))
+REASONS = ("model", "short_history", "other_type", "over_max_targets", "non_finite", "guard")
+MODEL, SHORT_HISTORY, OTHER_TYPE, OVER_MAX_TARGETS, NON_FINITE, GUARD = range(len(REASONS))
 # agent types a tracker may send; another one is predicted by constant velocity and logged once
 KNOWN_AGENT_TYPES = ("car", "truck", "bus", "van", "trailer", "motorcycle", "bicycle",
                      "pedestrian", "pedestrian/bicycle", "animal", "unknown")
@@ -98,7 +99,8 @@ class Predictor:
 
     def __init__(self, model: ReCoG, raster: MapRaster | None = None,
                  settings: Settings | None = None,
-                 reference: bool = False, threads: int | None = None, **overrides):
+                 reference: bool = False, threads: int | None = None,
+                 no_map_model: ReCoG | None = None, **overrides):
         """
         Set up the tick for ``model``.
 
@@ -106,7 +108,9 @@ class Predictor:
         give the node's parameters. ``threads`` is the number of inference threads as
         ``runtime.configure_inference_threads`` resolved it (default: ``inference_threads``, 0 =
         1). ``reference`` runs the network's own modules instead of the prepared inference paths
-        (what ``recog bench --compare-reference`` times).
+        (what ``recog bench --compare-reference`` times). ``no_map_model`` (a GR or R model of
+        the same Th and Tf) predicts while ``raster`` is None, instead of the map model on an
+        empty map, which it was never trained on.
         """
         self.settings = settings if settings is not None else Settings()
         for name, value in overrides.items():
@@ -120,11 +124,23 @@ class Predictor:
                              "fallback")
         runner = ReferenceModel(model) if reference else InferenceModel(model)
         self.forward = ShardedForward(runner, s.device, threads or s.inference_threads or 1)
+        self.no_map_runner = None
+        if no_map_model is not None and model.config.variant == "GH":
+            other = no_map_model.config
+            if other.variant == "GH" or (other.th, other.tf) != (self.config.th, self.config.tf):
+                raise RecogError(f"the no-map model must be GR or R with Th={self.config.th} and "
+                                 f"Tf={self.config.tf}, got {other.variant} Th={other.th} "
+                                 f"Tf={other.tf}")
+            no_map_model = no_map_model.to(s.device).eval()
+            self.no_map_runner = (ReferenceModel(no_map_model) if reference
+                                  else InferenceModel(no_map_model))
         self.raster = raster
         self.buffers = HistoryBuffers(capacity=self.config.th + self.config.tf + 20,
                                       timeout_s=s.history_timeout_s)
         self.updates = UpdateTracker(STEP_NS)
-        self.score = OnlineScore(self.config.tf)
+        self.score = OnlineScore(self.config.tf, s.score_window)
+        self.guard = ModelGuard(s.model_guard, s.guard_margin)
+        self.guard_change: str | None = None  # the last tick's guard decision change, if any
         self.resets = 0
         self.rejections = Rejections()
         self.unknown_types: set[str] = set()
@@ -135,8 +151,21 @@ class Predictor:
     def describe(self) -> str:
         """One line for the log: the model and the inference paths it takes."""
         c = self.config
-        return (f"model {c.variant}/{c.rnn}/{c.gnn}/{c.inputs} Th={c.th} Tf={c.tf}; "
+        no_map = ""
+        if self.no_map_runner is not None:
+            no_map = f"; without a map: {self.no_map_runner.config.variant}"
+        return (f"model {c.variant}/{c.rnn}/{c.gnn}/{c.inputs} Th={c.th} Tf={c.tf}{no_map}; "
                 f"{self.forward.runner.describe()}")
+
+    @property
+    def active_variant(self) -> str:
+        """The variant predicting now: the no-map model's while a map model has no map."""
+        return self._runner().config.variant
+
+    def _runner(self):
+        if self.raster is None and self.no_map_runner is not None:
+            return self.no_map_runner
+        return self.forward.runner
 
     def update(self, name: str, value) -> None:
         """Apply a changed parameter at run time (the node's post-set callback)."""
@@ -146,6 +175,12 @@ class Predictor:
         setattr(self.settings, name, value)
         if name == "history_timeout_s":
             self.buffers.timeout_ns = int(self.settings.history_timeout_s * 1e9)
+        elif name == "model_guard":
+            self.guard.enabled = value
+        elif name == "guard_margin":
+            self.guard.margin = value
+        elif name == "score_window":
+            self.score.resize(value)
 
     def warm_up(self) -> None:
         """
@@ -158,8 +193,10 @@ class Predictor:
         patches = None
         if c.variant == "GH":
             patches = np.zeros((targets, PATCH_PX, PATCH_PX), np.float32)
-        self.forward(np.zeros((targets, c.th, 5), np.float32),
-                     np.zeros((targets, c.th, 5), np.float32), np.ones(targets, np.int64), patches)
+        zeros = np.zeros((targets, c.th, 5), np.float32)
+        self.forward(zeros, zeros, np.ones(targets, np.int64), patches)
+        if self.no_map_runner is not None:
+            self.forward(zeros, zeros, np.ones(targets, np.int64), None, self.no_map_runner)
 
     def close(self) -> None:
         """Stop the inference threads (the node calls this when it is destroyed)."""
@@ -363,16 +400,17 @@ class Predictor:
                                     target_heading_)
             neighbour_local = to_local(history[flat], origin[owner], target_heading_[owner])
             neighbour_local[~valid[flat]] = 0.0
+        runner = self._runner()
         with timer.stage("map"):
             patches = None
-            if self.config.variant == "GH":
+            if runner.config.variant == "GH":
                 patches = (self.raster.crops(origin[:, 0], origin[:, 1], target_heading_)
                            if self.raster is not None
                            else np.zeros((targets.size, PATCH_PX, PATCH_PX), np.float32))
         with timer.stage("forward"):
             return self.forward(target_local.astype(np.float32),
                                 neighbour_local.astype(np.float32),
-                                counts, patches).astype(np.float64)
+                                counts, patches, runner).astype(np.float64)
 
     def _result(self, stamp_ns: int, labels: np.ndarray, current: np.ndarray, heading: np.ndarray,
                 targets: np.ndarray, reason: np.ndarray, local_paths: np.ndarray) -> TickResult:
@@ -386,11 +424,16 @@ class Predictor:
         chosen = np.concatenate([targets, others])
         origin = current[chosen, :2]
         cv = constant_velocity_paths(origin, current[chosen, 2:4], self.config.tf)
-        future = np.concatenate([model, cv[targets.size:]])
+        guarded = self.guard.engaged  # the model runs in the shadow; constant velocity goes out
+        future = cv if guarded else np.concatenate([model, cv[targets.size:]])
         paths = np.concatenate([origin[:, None, :], future], axis=1)
         yaws, velocities = path_kinematics(paths, current[chosen, 4], current[chosen, 2:4])
+        published_reason = reason[chosen]
+        if guarded:
+            published_reason[:targets.size] = GUARD
         result = TickResult(stamp_ns, labels[chosen].tolist(), paths, yaws, velocities,
-                            reason[chosen], tracks_held=len(self.buffers))
+                            published_reason, tracks_held=len(self.buffers))
         self.score.add(stamp_ns, result.labels[:targets.size], model, cv[:targets.size])
         self.score.score(stamp_ns, self.buffers)
+        self.guard_change = self.guard.update(self.score)
         return result

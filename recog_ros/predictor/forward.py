@@ -38,7 +38,10 @@ class ShardedForward:
             self.threads = 1
 
     def __call__(self, target_hist: np.ndarray, neighbour_hist: np.ndarray, counts: np.ndarray,
-                 patches: np.ndarray | None) -> np.ndarray:
+                 patches: np.ndarray | None, runner=None) -> np.ndarray:
+        """Run ``runner`` (default: this one's) over the targets, shard by shard."""
+        runner = runner if runner is not None else self.runner
+        config = runner.config
         b = len(counts)
         shards = max(1, min(self.threads, b // MIN_TARGETS_PER_SHARD))
         bounds = np.linspace(0, b, shards + 1).round().astype(np.int64)
@@ -47,11 +50,11 @@ class ShardedForward:
 
         def forward(k: int) -> np.ndarray:
             lo, hi = bounds[k], bounds[k + 1]
-            graph = build_graph_batch(self.config, target_hist[lo:hi],
+            graph = build_graph_batch(config, target_hist[lo:hi],
                                       neighbour_hist[rows[k]:rows[k + 1]],
                                       counts[lo:hi], None if patches is None else patches[lo:hi],
                                       self.device)
-            return self.runner(graph).cpu().numpy()
+            return runner(graph).cpu().numpy()
 
         if shards == 1:
             return forward(0)

@@ -31,6 +31,9 @@ class Parameter:
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("checkpoint", "", "model checkpoint file; empty = the packaged GH model",
               read_only=True),
+    Parameter("no_map_checkpoint", "", "model used while no map is loaded (a GR or R "
+              "checkpoint); empty = the packaged GR model; 'none' = the main model on an empty "
+              "map", read_only=True),
     Parameter("rate_hz", 10.0, "ticks per second (sim time when use_sim_time is true)",
               (0.5, 50.0), read_only=True),
     Parameter("neighbour_radius_m", 20.0, "neighbours within this distance join a target's graph",
@@ -58,6 +61,13 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("max_abs_position_m", 1.0e7, "positions beyond +- this in map are dropped",
               (1.0, 1.0e9)),
     Parameter("max_speed_mps", 100.0, "speeds above this are dropped", (1.0, 1000.0)),
+    Parameter("model_guard", True, "publish constant velocity while the model's realized ADE "
+              "is worse than constant velocity's by guard_margin (the model runs on in the "
+              "shadow)"),
+    Parameter("guard_margin", 0.1, "how much worse (a fraction of constant velocity's ADE) "
+              "engages the guard; it releases once the model is better again", (0.0, 10.0)),
+    Parameter("score_window", 500, "scored predictions in the rolling realized ADE of "
+              "diagnostics and of the model guard", (10, 100000)),
     Parameter("max_map_cells", 50_000_000, "maps with more cells are refused (a float32 raster of "
               "this many cells is 200 MB)", (1, 1_000_000_000)),
 )
@@ -112,6 +122,8 @@ class Settings:
 
 
 def _yaml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
     if isinstance(value, str):
         return f'"{value}"' if value == "" else value
     if isinstance(value, list):

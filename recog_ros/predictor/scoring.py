@@ -43,11 +43,19 @@ class RollingAccuracy:
 class OnlineScore:
     """Pending predictions of the model and of constant velocity, scored once the future is in."""
 
-    def __init__(self, tf: int):
+    def __init__(self, tf: int, window: int = 500):
         self.tf = tf
+        self.window = window
         self.pending: deque[tuple[int, list[str], np.ndarray, np.ndarray]] = deque()
-        self.model = RollingAccuracy()
-        self.constant_velocity = RollingAccuracy()
+        self.model = RollingAccuracy(window)
+        self.constant_velocity = RollingAccuracy(window)
+
+    def resize(self, window: int) -> None:
+        """Change the rolling window, keeping the newest scores."""
+        self.window = window
+        for store in (self.model, self.constant_velocity):
+            store.ade = deque(store.ade, maxlen=window)
+            store.fde = deque(store.fde, maxlen=window)
 
     def clear_pending(self) -> None:
         """Forget unscored predictions (their future can never be observed after a reset)."""

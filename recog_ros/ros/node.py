@@ -46,7 +46,7 @@ from visualization_msgs.msg import MarkerArray
 
 from .process import tune_allocator
 from ..common.errors import RecogError
-from ..model.checkpoint import load_checkpoint
+from ..model.checkpoint import load_checkpoint, PACKAGED_NO_MAP
 from ..predictor import parameters
 from ..predictor.core import Predictor, REASONS, RejectedObservation, TickResult
 from ..predictor.runtime import configure_inference_threads
@@ -89,6 +89,10 @@ class PredictorNode(Node):
         settings = parameters.Settings(**{spec.name: self.get_parameter(spec.name).value
                                           for spec in parameters.PARAMETERS})
         model, _ = load_checkpoint(settings.checkpoint or None, settings.device)
+        no_map_model = None
+        if model.config.variant == "GH" and settings.no_map_checkpoint != "none":
+            no_map_model, _ = load_checkpoint(settings.no_map_checkpoint or PACKAGED_NO_MAP,
+                                              settings.device)
         self.frame = settings.map_frame
         raster = None
         if settings.map_file:
@@ -98,11 +102,15 @@ class PredictorNode(Node):
         threads, threads_line = (configure_inference_threads(settings.inference_threads)
                                  if settings.device == "cpu"
                                  else (1, "inference: one forward pass per tick on cuda"))
-        self.core = Predictor(model, raster, settings, threads=threads)
+        self.core = Predictor(model, raster, settings, threads=threads,
+                              no_map_model=no_map_model)
         self.core.warm_up()  # the first forward pass allocates; keep that out of the first tick
         self.get_logger().info(f"{self.core.describe()}; from "
                                f"{settings.checkpoint or 'the packaged checkpoint'}; "
                                f"map: {'map_file' if raster else 'waiting for /map'}")
+        if raster is None and no_map_model is not None:
+            self.get_logger().info(f"no map yet: predicting with the {no_map_model.config.variant}"
+                                   " model (no map node) until a map arrives")
         self.get_logger().info(threads_line)
         self._period_s = 1.0 / settings.rate_hz
         self._inbox: deque = deque()
@@ -308,6 +316,10 @@ class PredictorNode(Node):
                 return None
             if result is None:
                 break
+            if self.core.guard_change is not None:
+                engaged = self.core.guard.engaged
+                (self.get_logger().warning if engaged else self.get_logger().info)(
+                    self.core.guard_change)
             self._publish(result, started)
             results.append(result)
             # input may have waited while this tick ran: the next one cannot call it quiet
@@ -396,7 +408,12 @@ class PredictorNode(Node):
         if self._last_map_error is not None:
             problems.append((WARN, f"last /map rejected: {self._last_map_error}"))
         if core.raster is None and core.config.variant == "GH":
-            problems.append((WARN, "no map: map node empty"))
+            problems.append((WARN, f"no map: predicting with {core.active_variant}"
+                             if core.no_map_runner is not None
+                             else "no map: map node empty"))
+        if core.guard.engaged:
+            problems.append((WARN, "model guard: publishing constant velocity, "
+                             + core.guard.state.describe()))
         level = max((p[0] for p in problems), default=OK)
         message = "; ".join(text for _, text in sorted(problems, key=lambda p: -p[0][0])) or "ok"
         score = core.score
@@ -424,7 +441,10 @@ class PredictorNode(Node):
             "input_queue": len(self._inbox), "history_resets": core.resets,
             "rejected_inputs": core.rejections.total, "rejected_detail": core.rejections.summary(),
             "unknown_agent_types": ", ".join(sorted(core.unknown_types)),
-            "map": self._map_status,
+            "map": self._map_status, "model_variant": core.active_variant,
+            "model_guard": ("engaged" if core.guard.engaged
+                            else "on" if core.guard.enabled else "off"),
+            "guard_switches": core.guard.state.switches,
             "realized_ade_m": f"{ade:.3f}", "realized_fde_m": f"{fde:.3f}", "realized_samples": n,
             "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}",
             "cumulative_ade_m": f"{total_ade:.3f}", "cumulative_fde_m": f"{total_fde:.3f}",

@@ -148,7 +148,7 @@ def _cmd_train(args) -> int:
     th = args.th or SampleSet.load(args.data).th
     tf = SampleSet.load(args.data).tf
     config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs,
-                         th=th, tf=tf)
+                         th=th, tf=tf, output=args.output)
     result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed,
                    args.device, max_samples=args.max_samples)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
@@ -165,6 +165,8 @@ def _add_train(sub):
     p.add_argument("--gnn", default="gat", choices=("gat", "gcn"))
     p.add_argument("--inputs", default="d4", choices=("d2", "d4", "d5"))
     p.add_argument("--th", type=int, help="history frames used (default: the cache's Th)")
+    p.add_argument("--output", default="cv_offset", choices=("positions", "cv_offset"),
+                   help="what the decoder emits: the path, or its offset from constant velocity")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--max-samples", type=int, help="train on a random subset of this size")

@@ -1,0 +1,60 @@
+"""
+The model guard: constant velocity goes out while the model does worse than it, measured live.
+
+The node scores every model prediction and the constant-velocity path of the same object once
+their future has been observed (``scoring``). Over that rolling window the guard compares the
+two realized ADEs: when the model's exceeds constant velocity's by more than ``margin`` (a
+fraction), every target is published by constant velocity, flagged ``guard``; the model keeps
+running in the shadow and keeps being scored, and once its ADE is below constant velocity's again
+its paths go out again. The gap between the two thresholds (the margin) is the hysteresis that
+keeps the guard from flapping on noise. It engages only on a half-full window, so a few early
+predictions never decide.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+from .scoring import OnlineScore
+
+
+@dataclass
+class GuardState:
+    engaged: bool = False
+    model_ade: float = math.nan
+    cv_ade: float = math.nan
+    samples: int = 0
+    switches: int = 0
+
+    def describe(self) -> str:
+        return (f"realized ADE model {self.model_ade:.2f} m vs constant velocity "
+                f"{self.cv_ade:.2f} m over the last {self.samples} scored predictions")
+
+
+class ModelGuard:
+    """Decides, after each scoring, whether the model's paths or constant velocity go out."""
+
+    def __init__(self, enabled: bool = True, margin: float = 0.1):
+        self.enabled = enabled
+        self.margin = margin
+        self.state = GuardState()
+
+    @property
+    def engaged(self) -> bool:
+        return self.enabled and self.state.engaged
+
+    def update(self, score: OnlineScore) -> str | None:
+        """Re-decide from the score's window; return a log line when the decision changed."""
+        model_ade, _, samples = score.model.summary()
+        cv_ade, _, _ = score.constant_velocity.summary()
+        state = self.state
+        state.model_ade, state.cv_ade, state.samples = model_ade, cv_ade, samples
+        if not self.enabled or samples < score.window // 2 or not math.isfinite(cv_ade):
+            return None
+        if not state.engaged and model_ade > cv_ade * (1.0 + self.margin):
+            state.engaged, state.switches = True, state.switches + 1
+            return f"model guard engaged, publishing constant velocity: {state.describe()}"
+        if state.engaged and model_ade < cv_ade:
+            state.engaged, state.switches = False, state.switches + 1
+            return f"model guard released, publishing the model again: {state.describe()}"
+        return None

@@ -1,0 +1,162 @@
+"""
+The packaged models on constructed traffic, the no-map path and the model guard.
+
+Kinematic sanity: whatever the training scenes held, a standing car stays, a car cruising on a
+straight lane keeps its speed and lane, and slow traffic is not predicted at free-flow speed.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from recog_ros.common.frames import STEP_NS
+from recog_ros.data.interaction.lanelet_map import LaneletMap, MapWay
+from recog_ros.data.raster import MapRaster
+from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_NO_MAP
+from recog_ros.model.network import ModelConfig, ReCoG
+from recog_ros.predictor.core import GUARD, MODEL, Predictor
+from recog_ros.predictor.guard import ModelGuard
+from recog_ros.predictor.scoring import OnlineScore
+
+packaged = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_NO_MAP.is_file()),
+                              reason="packaged models not built yet")
+TH, TF = 30, 50
+
+
+def straight_road_raster() -> MapRaster:
+    """Two lanes of 3.5 m along +x, curbs outside, a dashed line between, 400 m long."""
+    x = np.array([-200.0, 200.0])
+    ways = [MapWay(1, "curbstone", "high", np.stack([x, [-3.5, -3.5]], 1)),
+            MapWay(2, "line_thin", "dashed", np.stack([x, [0.0, 0.0]], 1)),
+            MapWay(3, "curbstone", "high", np.stack([x, [3.5, 3.5]], 1))]
+    return MapRaster.from_lanelet_map(LaneletMap("straight road", ways))
+
+
+def predict_once(predictor: Predictor, cars: dict[str, tuple[float, float, float]]):
+    """Feed Th steps of cars driving along +x: label -> (start x, y, speed); return the tick."""
+    for k in range(TH + 1):
+        for label, (x0, y, speed) in cars.items():
+            predictor.observe(label, "car", k * STEP_NS, x0 + speed * k * 0.1, y, speed, 0.0,
+                              0.0)
+    result = None
+    while (newer := predictor.tick()) is not None:
+        result = newer
+    assert result is not None and (result.reason == MODEL).all()
+    return result
+
+
+def packaged_predictors():
+    gh, _ = load_checkpoint(PACKAGED)
+    gr, _ = load_checkpoint(PACKAGED_NO_MAP)
+    with_map = Predictor(gh, straight_road_raster(), model_guard=False)
+    without_map = Predictor(gh, None, no_map_model=gr, model_guard=False)
+    assert (with_map.active_variant, without_map.active_variant) == ("GH", "GR")
+    return {"GH with a map": with_map, "GR without a map": without_map}
+
+
+@packaged
+def test_a_car_that_stood_still_alone_stays_within_one_metre():
+    for name, predictor in packaged_predictors().items():
+        result = predict_once(predictor, {"car/1": (0.0, -1.75, 0.0)})
+        moved = np.linalg.norm(result.paths[0] - result.paths[0, 0], axis=1).max()
+        assert moved < 1.0, f"{name}: a standing car moved {moved:.2f} m in 5 s"
+
+
+@packaged
+@pytest.mark.parametrize("speed", [6.0, 10.0, 14.0])
+def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(speed):
+    for name, predictor in packaged_predictors().items():
+        result = predict_once(predictor, {"car/1": (-40.0, -1.75, speed)})
+        path = result.paths[0]
+        final_speed = np.linalg.norm(path[TF] - path[TF - 10])  # over the last second
+        assert abs(final_speed - speed) <= 0.1 * speed, \
+            f"{name}: {speed} m/s became {final_speed:.2f} m/s at 5 s"
+        sideways = np.abs(path[:, 1] - path[0, 1]).max()
+        assert sideways < 1.75, f"{name}: drifted {sideways:.2f} m sideways at {speed} m/s"
+
+
+@packaged
+def test_slow_traffic_is_not_predicted_at_free_flow_speed():
+    # a queue creeping at 2-4 m/s, 8 m apart, in one lane
+    cars = {f"car/{i}": (-60.0 + 8.0 * i, -1.75, speed)
+            for i, speed in enumerate([2.0, 2.5, 3.0, 3.5, 4.0, 3.0])}
+    for name, predictor in packaged_predictors().items():
+        result = predict_once(predictor, cars)
+        for label, path in zip(result.labels, result.paths):
+            mean_speed = np.linalg.norm(path[TF] - path[0]) / (TF * 0.1)
+            assert mean_speed < 6.0, f"{name}: {label} at {cars[label][2]} m/s predicted to " \
+                                     f"average {mean_speed:.2f} m/s over 5 s"
+
+
+def test_no_map_predictions_are_the_no_map_model_s_and_a_map_switches_back():
+    gh, gr = ReCoG(ModelConfig(th=10, tf=12)), ReCoG(ModelConfig(variant="GR", th=10, tf=12))
+    switching = Predictor(gh, None, no_map_model=gr, min_history_steps=10)
+    alone = Predictor(gr, None, min_history_steps=10)
+    cars = {f"car/{i}": (10.0 * i, 0.0, 8.0) for i in range(3)}
+    for predictor in (switching, alone):
+        for k in range(11):
+            for label, (x0, y, speed) in cars.items():
+                predictor.observe(label, "car", k * STEP_NS, x0 + speed * k * 0.1, y, speed,
+                                  0.0, 0.0)
+    assert switching.active_variant == "GR" and "without a map: GR" in switching.describe()
+    np.testing.assert_allclose(switching.tick().paths, alone.tick().paths, atol=1e-6)
+    switching.raster = straight_road_raster()
+    assert switching.active_variant == "GH"
+    with pytest.raises(Exception, match="no-map model must be GR or R"):
+        Predictor(gh, None, no_map_model=ReCoG(ModelConfig(variant="GR", th=10, tf=20)))
+
+
+class _Scores:
+    """An OnlineScore whose windowed ADEs the test sets."""
+
+    def __init__(self, window=100):
+        self.score = OnlineScore(5, window)
+
+    def set(self, model_ade: float, cv_ade: float, n: int = 100) -> OnlineScore:
+        for store, ade in ((self.score.model, model_ade), (self.score.constant_velocity, cv_ade)):
+            store.add(np.full(n, ade), np.full(n, ade))
+        return self.score
+
+
+def test_the_guard_engages_beyond_the_margin_and_releases_only_when_the_model_is_better():
+    scores, guard = _Scores(), ModelGuard(enabled=True, margin=0.2)
+    assert guard.update(scores.set(1.1, 1.0, n=40)) is None   # window under half full
+    assert guard.update(scores.set(1.1, 1.0)) is None         # worse, within the margin
+    assert not guard.engaged
+    line = guard.update(scores.set(1.5, 1.0))
+    assert guard.engaged and "engaged" in line and "1.50 m" in line and "1.00 m" in line
+    assert guard.update(scores.set(1.1, 1.0)) is None and guard.engaged  # hysteresis
+    assert "released" in guard.update(scores.set(0.8, 1.0)) and not guard.engaged
+    assert guard.state.switches == 2
+    guard.enabled = False
+    guard.update(scores.set(5.0, 1.0))
+    assert not guard.engaged
+
+
+def test_a_model_of_random_weights_is_guarded_and_runs_on_in_the_shadow():
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(3)
+    model = ReCoG(ModelConfig(variant="R", th=10, tf=10))
+    for p in model.parameters():  # random and large: far from any road
+        p.data.normal_(0.0, 0.5)
+    predictor = Predictor(model, None, min_history_steps=10, score_window=20)
+    cars = {f"car/{i}": (12.0 * i, 3.5 * (i % 2), 9.0) for i in range(4)}
+    reasons, changes = [], []
+    for k in range(60):
+        for label, (x0, y, speed) in cars.items():
+            predictor.observe(label, "car", k * STEP_NS, x0 + speed * k * 0.1, y, speed, 0.0, 0.0)
+        while True:
+            guarded = predictor.guard.engaged  # decided by the scores before this tick
+            if (result := predictor.tick()) is None:
+                break
+            reasons.append(result.reason.copy())
+            if predictor.guard_change:
+                changes.append(predictor.guard_change)
+            if guarded:
+                # what goes out is constant velocity, exact on this road
+                np.testing.assert_allclose(result.paths[:, -1, 0] - result.paths[:, 0, 0],
+                                           9.0, atol=1e-6)
+    assert predictor.guard.engaged and len(changes) == 1 and "engaged" in changes[0]
+    assert (reasons[-1] == GUARD).all() and any((r == MODEL).all() for r in reasons)
+    model_ade, _, n = predictor.score.model.summary()
+    cv_ade, _, _ = predictor.score.constant_velocity.summary()
+    assert n == 20 and model_ade > 1.0 and cv_ade < 1e-6  # the shadow model is still scored
