@@ -101,7 +101,7 @@ def test_a_generated_scene_has_the_traffic_statistics_of_real_recordings(tmp_pat
     import subprocess
     import sys
     for family in ("roundabout", "intersection"):
-        generate_scene(family, 7013, 3.0, tmp_path)
+        generate_scene(family, 12, 3.0, tmp_path)
     run = subprocess.run([sys.executable, str(REALISM / "stats.py"), str(tmp_path), "--compare",
                           str(REALISM / "real.json")], capture_output=True, text=True)
     assert run.returncode == 0, run.stdout

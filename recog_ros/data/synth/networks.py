@@ -131,8 +131,8 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
             net.crossings.append(f"in{i}")
     net.roundabout = ring
     net.routes = [(f"in{i}", f"out{j}") for i in range(arms) for j in range(arms) if i != j]
-    net.drivers = DriverRanges(timegap_minor_s=(0.5, 1.4), impatience=(0.2, 0.9))
-    net.calibration = ("stopped_share", 0.13, 0.24)
+    net.drivers = DriverRanges(timegap_minor_s=(0.4, 1.1), impatience=(0.3, 1.0))
+    net.calibration = ("stopped_share", 0.10, 0.18)
     net.double_centre_line = rng.uniform() < 0.4
     return net
 
@@ -171,8 +171,8 @@ def intersection(rng: np.random.Generator) -> PlainNetwork:
     net.routes = [(f"in{i}", f"out{j}") for i in range(arms) for j in range(arms) if i != j]
     net.drivers = DriverRanges(car_follow_model="Krauss", timegap_minor_s=(0.5, 1.4),
                                impatience=(0.3, 1.0), rolling_stop_share=0.85,
-                               stop_sign_wait_s=(2.5, 7.0))
-    net.calibration = ("neighbours", 2.2, 3.2)
+                               stop_sign_wait_s=(4.0, 10.0))
+    net.calibration = ("neighbours", 1.9, 2.8)
     net.double_centre_line = rng.uniform() < 0.5
     return net
 
