@@ -9,7 +9,8 @@ from recog_ros.data.bag import read_bag, write_scene_bag
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
 from recog_ros.data.raster import MapRaster
 from recog_ros.data.synth import FAMILIES, generate_scene, scenario_name
-from recog_ros.data.synth.checks import interaction_report, physics_report, share_outside_lanes
+from recog_ros.data.synth.checks import (interaction_report, marking_shares, physics_report,
+                                         share_outside_lanes)
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +102,7 @@ def test_a_generated_scene_has_the_traffic_statistics_of_real_recordings(tmp_pat
     import subprocess
     import sys
     for family in ("roundabout", "intersection"):
-        generate_scene(family, 12, 3.0, tmp_path)
+        generate_scene(family, 16, 3.0, tmp_path)
     run = subprocess.run([sys.executable, str(REALISM / "stats.py"), str(tmp_path), "--compare",
                           str(REALISM / "real.json")], capture_output=True, text=True)
     assert run.returncode == 0, run.stdout
@@ -111,15 +112,10 @@ def test_a_generated_scene_has_the_traffic_statistics_of_real_recordings(tmp_pat
 def test_generated_maps_carry_the_markings_of_real_maps(synth_root):
     interaction = InteractionRoot(synth_root)
     for family in ("roundabout", "intersection"):
-        lanelet_map = read_lanelet_map(interaction.map_path(scenario_name(family, 7)))
-        length = {}
-        for way in lanelet_map.ways:
-            run = float(np.linalg.norm(np.diff(way.points, axis=0), axis=1).sum())
-            length[way.type] = length.get(way.type, 0.0) + run
-        total = sum(length.values())
-        share = {kind: value / total for kind, value in length.items()}
+        share = marking_shares(read_lanelet_map(interaction.map_path(scenario_name(family, 7))))
+        lines = sum(v for k, v in share.items() if k.startswith("line_thin"))
         assert 0.2 <= share["curbstone"] <= 0.55, share
         assert 0.1 <= share["virtual"] <= 0.6, share
-        assert 0.1 <= share["line_thin"] <= 0.35, share
+        assert 0.1 <= lines <= 0.35, share
         assert 0.01 <= share.get("pedestrian_marking", 0.0) <= 0.15, share
         assert share["stop_line"] > 0, share

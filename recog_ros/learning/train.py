@@ -24,10 +24,29 @@ from ..model.network import ade_loss, ModelConfig, ReCoG
 MILESTONES = (1, 2, 4, 6)
 
 
-def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, device="cpu"):
-    """(graph batch, future tensor) of the chosen samples."""
+def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, device="cpu",
+               map_dropout: float = 0.0, rng: np.random.Generator | None = None,
+               neighbour_dropout: float = 0.0):
+    """
+    (graph batch, future tensor) of the chosen samples.
+
+    Two augmentations, for training only. ``map_dropout`` blanks that share of the map patches:
+    the map node then carries no road, so the model learns to predict from the vehicles alone
+    where the map says little, instead of reading roads into an empty or unfamiliar patch.
+    ``neighbour_dropout`` removes every neighbour of that share of the targets: a vehicle alone
+    (or one whose neighbours the tracker missed) is rare in the scenes, and without it the model
+    has next to no examples of how a lone car moves.
+    """
     hist, _, counts = samples.neighbours_of(index)
+    if neighbour_dropout > 0 and counts.size:
+        rng = rng if rng is not None else np.random.default_rng()
+        alone = rng.uniform(size=counts.size) < neighbour_dropout
+        hist = hist[~np.repeat(alone, counts)]
+        counts = np.where(alone, 0, counts)
     patches = samples.map_crops(index) if config.variant == "GH" else None
+    if patches is not None and map_dropout > 0:
+        rng = rng if rng is not None else np.random.default_rng()
+        patches[rng.uniform(size=len(index)) < map_dropout] = 0.0
     graph = build_graph_batch(config, samples.target_hist[index], hist, counts, patches, device)
     return graph, torch.from_numpy(samples.future[index]).to(device)
 
@@ -63,7 +82,8 @@ def _distributed() -> tuple[int, int]:
 
 def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_size: int = 64,
           val: Path | None = None, seed: int = 0, device: str = "cpu", progress: bool = True,
-          max_samples: int | None = None) -> dict:
+          max_samples: int | None = None, map_dropout: float = 0.0,
+          neighbour_dropout: float = 0.0) -> dict:
     from tqdm import tqdm
 
     rank, world = _distributed()
@@ -109,7 +129,8 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
             index = order[step * batch_size:(step + 1) * batch_size]
             if index.size == 0:
                 index = order[:batch_size]
-            graph, future = make_batch(samples, index, config, device)
+            graph, future = make_batch(samples, index, config, device, map_dropout, rng,
+                                       neighbour_dropout)
             loss = ade_loss(wrapped(graph), future)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -130,6 +151,8 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
                            "scenarios": samples.scenarios,
                            "stride_s": samples.meta.get("stride_s"),
                            "epochs": epochs, "batch_size": batch_size, "seed": seed,
+                           "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
+                           "output": config.output,
                            "world_size": world}
                 save_checkpoint(out, model, summary, {"best_val_ade": best, "history": history})
     if world > 1:

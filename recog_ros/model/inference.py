@@ -68,6 +68,7 @@ def _kernel_array(tensor: torch.Tensor) -> np.ndarray:
 
 
 class InferenceModel:
+    engine = "torch"
     """``model`` in eval mode with its inference weight layouts built once (see the module)."""
 
     def __init__(self, model: ReCoG):
@@ -88,8 +89,7 @@ class InferenceModel:
         """One line for logs: which paths this model takes."""
         gru = gru_kernels.describe() if self.gru_kernels else "GRU loops: torch's nn modules"
         cnn = "BatchNorm folded" if self.folded_map else "torch's nn modules"
-        parts = [gru, f"map encoder: {cnn}"]
-        return "; ".join(parts)
+        return f"engine torch: {gru}; map encoder: {cnn}"
 
     def __call__(self, graph: Batch) -> torch.Tensor:
         """(B, Tf, 2) paths in each target's frame, the numbers of ``ReCoG.forward``."""
@@ -170,12 +170,14 @@ class ReferenceModel:
     What :class:`InferenceModel` is checked and timed against (``--compare-reference``).
     """
 
+    engine = "reference"
+
     def __init__(self, model: ReCoG):
         self.model = model.eval()
         self.config = model.config
 
     def describe(self) -> str:
-        return "reference: torch's nn modules"
+        return "engine reference: torch's nn modules"
 
     def __call__(self, graph: Batch) -> torch.Tensor:
         with torch.inference_mode():

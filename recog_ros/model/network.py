@@ -155,7 +155,7 @@ class ReCoG(nn.Module):
         return self.positions(states)
 
     def paths(self, graph: Batch, decoded: torch.Tensor) -> torch.Tensor:
-        """The decoder's (B, Tf, 2) as paths: itself, or its offset from constant velocity."""
+        """Turn the decoder output (B, Tf, 2) into paths: itself, or an offset from CV."""
         if self.config.output == "positions":
             return decoded
         return decoded + constant_velocity(graph.histories[graph.target_vehicle], self.config.tf)

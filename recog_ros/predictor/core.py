@@ -20,19 +20,20 @@ import math
 import time
 
 import numpy as np
+import torch
 
 from .forward import MIN_TARGETS_PER_SHARD, ShardedForward
+from .guard import ModelGuard
 from .history import HistoryBuffers, trailing_true
 from .kinematics import constant_velocity_paths, fill_back, path_kinematics
 from .parameters import Settings
 from .rejections import Rejections
-from .guard import ModelGuard
 from .scoring import OnlineScore
 from .updates import Update, UpdateTracker
 from ..common.errors import RecogError
 from ..common.frames import local_to_map, neighbours, PATCH_PX, STEP_NS, target_heading, to_local
 from ..data.raster import MapRaster
-from ..model.inference import InferenceModel, ReferenceModel
+from ..model.engines import runner_with_fallback
 from ..model.network import ReCoG
 
 JUMP_BACK_NS = 1_000_000_000  # stamps or clock this far back: the source restarted (bag loop)
@@ -122,8 +123,12 @@ class Predictor:
             raise RecogError(f"min_history_steps is {s.min_history_steps}, more than the "
                              f"checkpoint's Th = {self.config.th}: every target would get the "
                              "fallback")
-        runner = ReferenceModel(model) if reference else InferenceModel(model)
-        self.forward = ShardedForward(runner, s.device, threads or s.inference_threads or 1)
+        shards = threads or s.inference_threads or 1
+        engine = "reference" if reference else s.engine
+        # each shard's engine call gets the cores the shards leave it (torch's intra-op count)
+        engine_threads = torch.get_num_threads() if shards > 1 else 0
+        runner, self.engine_note = runner_with_fallback(model, engine, engine_threads)
+        self.forward = ShardedForward(runner, s.device, shards)
         self.no_map_runner = None
         if no_map_model is not None and model.config.variant == "GH":
             other = no_map_model.config
@@ -132,8 +137,7 @@ class Predictor:
                                  f"Tf={self.config.tf}, got {other.variant} Th={other.th} "
                                  f"Tf={other.tf}")
             no_map_model = no_map_model.to(s.device).eval()
-            self.no_map_runner = (ReferenceModel(no_map_model) if reference
-                                  else InferenceModel(no_map_model))
+            self.no_map_runner, _ = runner_with_fallback(no_map_model, engine, engine_threads)
         self.raster = raster
         self.buffers = HistoryBuffers(capacity=self.config.th + self.config.tf + 20,
                                       timeout_s=s.history_timeout_s)
@@ -159,7 +163,7 @@ class Predictor:
 
     @property
     def active_variant(self) -> str:
-        """The variant predicting now: the no-map model's while a map model has no map."""
+        """Name the variant predicting now: the no-map model's while a map model has no map."""
         return self._runner().config.variant
 
     def _runner(self):

@@ -13,6 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 import math
 
+from ..model.engines import NODE_ENGINES
+
 
 @dataclass(frozen=True)
 class Parameter:
@@ -45,6 +47,9 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("fallback", "constant_velocity", "for targets the model does not cover",
               choices=("constant_velocity", "none")),
     Parameter("device", "cpu", "torch device", choices=("cpu", "cuda"), read_only=True),
+    Parameter("engine", "auto", "inference engine of the model's encoders and decoder; auto = "
+              "the fastest measured that is installed (docs/benchmarks.md); one that cannot run "
+              "here falls back to torch", choices=NODE_ENGINES, read_only=True),
     Parameter("max_targets", 0, "model targets per tick, most recently updated first; 0 = all",
               (0, 10000)),
     Parameter("target_agent_types", ["car"], "agent types that are predicted (the part of "

@@ -89,10 +89,7 @@ class PredictorNode(Node):
         settings = parameters.Settings(**{spec.name: self.get_parameter(spec.name).value
                                           for spec in parameters.PARAMETERS})
         model, _ = load_checkpoint(settings.checkpoint or None, settings.device)
-        no_map_model = None
-        if model.config.variant == "GH" and settings.no_map_checkpoint != "none":
-            no_map_model, _ = load_checkpoint(settings.no_map_checkpoint or PACKAGED_NO_MAP,
-                                              settings.device)
+        no_map_model, no_map_line = self._no_map_model(model, settings)
         self.frame = settings.map_frame
         raster = None
         if settings.map_file:
@@ -108,10 +105,14 @@ class PredictorNode(Node):
         self.get_logger().info(f"{self.core.describe()}; from "
                                f"{settings.checkpoint or 'the packaged checkpoint'}; "
                                f"map: {'map_file' if raster else 'waiting for /map'}")
+        if no_map_line is not None:
+            self.get_logger().warning(no_map_line)
         if raster is None and no_map_model is not None:
             self.get_logger().info(f"no map yet: predicting with the {no_map_model.config.variant}"
                                    " model (no map node) until a map arrives")
         self.get_logger().info(threads_line)
+        if self.core.engine_note:
+            self.get_logger().warning(self.core.engine_note)
         self._period_s = 1.0 / settings.rate_hz
         self._inbox: deque = deque()
         self._step_lock = threading.Lock()
@@ -386,6 +387,26 @@ class PredictorNode(Node):
         self.pub_time.publish(Float64(data=elapsed_ms))
 
     # ---------------------------------------------------------------- diagnostics
+    @staticmethod
+    def _no_map_model(model, settings) -> tuple[object, str | None]:
+        """
+        Load the model that predicts while there is no map, or say why there is none.
+
+        ``no_map_checkpoint`` empty means the packaged GR model where it fits the main model's
+        Th and Tf (a custom GH checkpoint of other sizes then runs on an empty map, logged).
+        """
+        if model.config.variant != "GH" or settings.no_map_checkpoint == "none":
+            return None, None
+        if settings.no_map_checkpoint:
+            return load_checkpoint(settings.no_map_checkpoint, settings.device)[0], None
+        packaged, _ = load_checkpoint(PACKAGED_NO_MAP, settings.device)
+        c, p = model.config, packaged.config
+        if (p.th, p.tf) != (c.th, c.tf):
+            return None, (f"the packaged no-map model (Th={p.th}, Tf={p.tf}) does not fit this "
+                          f"checkpoint (Th={c.th}, Tf={c.tf}): without a map the GH model runs "
+                          "on an empty map; set no_map_checkpoint")
+        return packaged, None
+
     def status(self) -> tuple[bytes, str, dict]:
         """(level, message, values) of ``/diagnostics``: the worst condition wins the level."""
         now_s = time.monotonic()
@@ -442,6 +463,7 @@ class PredictorNode(Node):
             "rejected_inputs": core.rejections.total, "rejected_detail": core.rejections.summary(),
             "unknown_agent_types": ", ".join(sorted(core.unknown_types)),
             "map": self._map_status, "model_variant": core.active_variant,
+            "engine": core.forward.runner.engine,
             "model_guard": ("engaged" if core.guard.engaged
                             else "on" if core.guard.enabled else "off"),
             "guard_switches": core.guard.state.switches,

@@ -100,13 +100,12 @@ class Variant:
     """
     One way of running the tick.
 
-    Inference threads, torch's intra-op threads, and whether the prepared inference model runs
-    (``model.inference``) or the network's own modules (the reference).
+    Inference threads, torch's intra-op threads, and the inference engine (``model.engines``).
     """
 
     inference_threads: int
     torch_threads: int
-    reference: bool = False
+    engine: str = "auto"
 
 
 def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str,
@@ -126,8 +125,9 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
         torch.set_num_threads(variant.torch_threads)
         predictors.append(Predictor(model, raster, min_history_steps=th, device=device,
                                     inference_threads=variant.inference_threads,
-                                    reference=variant.reference))
+                                    engine=variant.engine, model_guard=False))
         predictors[-1].warm_up()
+    last_paths = [None for _ in variants]
     latencies = [[] for _ in variants]
     parts = [[] for _ in variants]
     try:
@@ -150,6 +150,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                                        result.velocities)
                 message_ms = (time.perf_counter() - t1) * 1e3
                 latencies[i].append(result.timings_ms["total_ms"] + message_ms)
+                last_paths[i] = result.paths
                 timings = result.timings_ms
                 parts[i].append({"observe_ms": observe_ms,
                                  "buffers_ms": timings.get("buffers_ms", 0.0),
@@ -171,7 +172,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
     naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
     rows = []
     peak_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    for lat, part in zip(latencies, parts):
+    for lat, part, paths, predictor in zip(latencies, parts, last_paths, predictors):
         lat = np.array(lat[1:] if len(lat) > 1 else lat)  # the first tick warms caches
         steady = part[1:] or part
         p95 = float(np.percentile(lat, 95))
@@ -182,6 +183,8 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                      "naive_p95_ms": round(naive_p95, 2) if naive else None,
                      "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
                      "peak_rss_mb": round(peak_rss_kb / 1024, 1),
+                     "engine": predictor.forward.runner.engine,
+                     "max_deviation_m": round(float(np.abs(paths - last_paths[0]).max()), 4),
                      "breakdown_ms": {key: round(float(np.median([p[key] for p in steady])), 2)
                                       for key in part[0]}})
     return rows
@@ -199,19 +202,29 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
 def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None,
               naive_ticks: int = 3,
               json_path: Path | None = None, compare_reference: bool = False,
-              inference_threads: int = 0) -> dict:
+              inference_threads: int = 0, engine: str = "auto",
+              compare_engines: tuple[str, ...] = ()) -> dict:
+    """
+    Time the node's tick (``engine``) alone, then, with ``compare_engines``, engines side by side.
+
+    In the side-by-side pass the FP32 reference runs first and each engine's last paths are held
+    against it (``max_deviation_m``); the engines take turns tick by tick.
+    """
     allocator = tune_allocator()  # what the node does at start-up
     default_torch_threads = torch.get_num_threads()
     threads, threads_line = (configure_inference_threads(inference_threads) if device == "cpu"
                              else (1, "inference: one forward pass per tick on cuda"))
-    node = Variant(threads, torch.get_num_threads())
+    node = Variant(threads, torch.get_num_threads(), engine)
     variants = [node]
     # what the inference work changed: a second pass, the variants taking turns
     if compare_reference:
         variants.append(Variant(threads, node.torch_threads,
-                                reference=True))  # nn.GRU / BatchNorm2d
+                                "reference"))  # nn.GRU / BatchNorm2d
         if threads > 1:  # one forward pass of all targets at torch's default thread count
-            variants.append(Variant(1, default_torch_threads))
+            variants.append(Variant(1, default_torch_threads, engine))
+    side_by_side = [Variant(threads, node.torch_threads, "reference")] + [
+        Variant(threads, node.torch_threads, name) for name in compare_engines
+        if name != "reference"]
     try:
         model, _ = load_checkpoint(checkpoint, device)
         tracks, lanelet_map = _scene()
@@ -223,6 +236,15 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                 for name, other in zip(("interleaved", "reference", "one_forward"), compared):
                     row[name] = {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
                                  "forward_ms": other["breakdown_ms"]["forward_ms"]}
+            if compare_engines:
+                compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0,
+                                       side_by_side)
+                row["engines"] = {
+                    variant.engine: {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms",
+                                                              "max_deviation_m")},
+                                     "ran": other["engine"],
+                                     "forward_ms": other["breakdown_ms"]["forward_ms"]}
+                    for variant, other in zip(side_by_side, compared)}
             rows.append(row)
         # offline evaluation: one big batch at a time, every core
         torch.set_num_threads(default_torch_threads)
@@ -234,6 +256,7 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                               "eval_torch_threads": default_torch_threads,
                               "inference_threads": threads,
                               "torch": torch.__version__, "device": device, "allocator": allocator,
+                              "engine": rows[0]["engine"] if rows else engine,
                               "gru_kernels": InferenceModel(model).describe(),
                               "inference": threads_line,
                               "compared": ("interleaved tick by tick" if len(variants) > 1
@@ -270,9 +293,18 @@ def format_table(result: dict) -> str:
                          f"{one.get('p95_ms', '-')} | {ref['p50_ms']} | {ref['p95_ms']} | "
                          f"{node['forward_ms']} | {one.get('forward_ms', '-')} | "
                          f"{ref['forward_ms']} |")
+    if any("engines" in r for r in result["ticks"]):
+        lines += ["", "| vehicles | engine | p50 ms | p95 ms | p99 ms | forward ms | "
+                  "max deviation from FP32 reference (m) |", "|" + "---|" * 7]
+        for r in (r for r in result["ticks"] if "engines" in r):
+            for name, e in r["engines"].items():
+                ran = name if e["ran"] == name else f"{name} (ran {e['ran']})"
+                lines.append(f"| {r['vehicles']} | {ran} | {e['p50_ms']} | {e['p95_ms']} | "
+                             f"{e['p99_ms']} | {e['forward_ms']} | {e['max_deviation_m']} |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
                  f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
     machine = result["machine"]
+    lines.append(f"engine of the main table: {machine.get('engine', '?')}")
     lines.append(f"{machine['cpu']}, torch {machine['torch']} on {machine['device']}; "
                  f"{machine.get('inference', '')}; {machine['allocator']}; "
                  f"{machine.get('gru_kernels', '')}")

@@ -150,7 +150,8 @@ def _cmd_train(args) -> int:
     config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs,
                          th=th, tf=tf, output=args.output)
     result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed,
-                   args.device, max_samples=args.max_samples)
+                   args.device, max_samples=args.max_samples, map_dropout=args.map_dropout,
+                   neighbour_dropout=args.neighbour_dropout)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
@@ -167,6 +168,10 @@ def _add_train(sub):
     p.add_argument("--th", type=int, help="history frames used (default: the cache's Th)")
     p.add_argument("--output", default="cv_offset", choices=("positions", "cv_offset"),
                    help="what the decoder emits: the path, or its offset from constant velocity")
+    p.add_argument("--map-dropout", type=float, default=0.15,
+                   help="share of training map patches blanked (GH)")
+    p.add_argument("--neighbour-dropout", type=float, default=0.1,
+                   help="share of training targets whose neighbours are all removed")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--max-samples", type=int, help="train on a random subset of this size")
@@ -233,12 +238,14 @@ def _cmd_bench(args) -> int:
     from .bench import format_table, run_bench
     counts = [int(v) for v in args.vehicles.split(",")]
     result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks,
-                       args.json, args.compare_reference, args.inference_threads)
+                       args.json, args.compare_reference, args.inference_threads, args.engine,
+                       tuple(e for e in args.compare_engines.split(",") if e))
     print(format_table(result))
     return 0
 
 
 def _add_bench(sub):
+    from ..model.engines import ENGINES
     p = sub.add_parser("bench",
                        help="tick latency under load (batched vs per-target) and eval throughput")
     p.add_argument("--vehicles", default="10,50,100,200", help="comma-separated vehicle counts")
@@ -252,6 +259,11 @@ def _add_bench(sub):
                    help="threads running the model, one shard of the targets each (the node's "
                         "parameter); "
                         "0 = one per core, at most 4")
+    p.add_argument("--engine", default="auto", choices=ENGINES + ("auto",),
+                   help="the main table's engine (the node's parameter)")
+    p.add_argument("--compare-engines", default="",
+                   help="comma-separated engines timed side by side, tick by tick, against the "
+                        "FP32 reference, e.g. " + ",".join(ENGINES))
     p.add_argument("--compare-reference", action="store_true",
                    help="also time the same ticks with the plain nn.GRU / BatchNorm forward (no "
                         "inference paths) "

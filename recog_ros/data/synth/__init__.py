@@ -15,7 +15,8 @@ import numpy as np
 
 from .lanelets import net_to_lanelet_map
 from .networks import BUILDERS, FAMILIES, FAMILY_NAMES
-from .simulate import build_network, fcd_to_tracks, read_fcd, run_sumo, WARMUP_S, write_demand
+from .simulate import (build_network, fcd_to_tracks, read_fcd, run_sumo, WARMUP_S, write_demand,
+                       write_parking)
 from ..interaction.lanelet_map import write_lanelet_map
 from ..interaction.tracks import write_track_csv
 from ...common.frames import NEIGHBOUR_RADIUS_M
@@ -44,6 +45,8 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
     net = BUILDERS[family](rng)
     workdir = root / "sumo" / scenario
     net_file = build_network(net, workdir)
+    parking_file = workdir / "parking.add.xml"
+    spots = write_parking(net, net_file, parking_file)
     seconds = WARMUP_S + minutes * 60.0
     source = str(root / "recorded_trackfiles" / scenario / "vehicle_tracks_000.csv")
 
@@ -53,9 +56,11 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
 
     def simulate(scale: float):
         vehicles = demand(scale)
-        fcd = run_sumo(net_file, workdir / "demand.rou.xml", seed, seconds, workdir)
+        fcd = run_sumo(net_file, workdir / "demand.rou.xml", seed, seconds, workdir,
+                       parking_file)
         tracks = fcd_to_tracks(read_fcd(fcd), _read_vtypes(workdir / "demand.rou.xml"),
-                               WARMUP_S, source, noise_m=DETECTOR_NOISE_M, drift_m=DETECTOR_DRIFT_M,
+                               WARMUP_S, source, noise_m=DETECTOR_NOISE_M,
+                               drift_m=DETECTOR_DRIFT_M,
                                rng=np.random.default_rng([seed, FAMILIES.index(family), 2]))
         fcd.unlink()  # large and derivable: rerun SUMO from the kept inputs
         return vehicles, tracks
@@ -68,7 +73,7 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
                                              tracks)
         demand(scale)  # the kept SUMO inputs are those of the scene written
     lanelet_map = net_to_lanelet_map(net_file, "road_border" if family == "merge" else "curbstone",
-                                     net.crossings, net.double_centre_line)
+                                     net.crossings, net.double_centre_line, spots)
     write_lanelet_map(lanelet_map, root / "maps" / f"{scenario}.osm")
     write_track_csv(tracks, tracks.source)
     info = {"scenario": scenario, "family": family, "seed": seed, "minutes": minutes,
@@ -85,7 +90,7 @@ def stopped_share(tracks) -> float:
 
 
 def neighbours_mean(tracks) -> float:
-    """Mean count of other vehicles within 20 m, sampled once a second (density near the junction)."""
+    """Mean count of other vehicles within 20 m, sampled once a second (density)."""
     counts = []
     sampled = tracks.frame_id % 10 == 0
     frames, xs, ys = tracks.frame_id[sampled], tracks.x[sampled], tracks.y[sampled]

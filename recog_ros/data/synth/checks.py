@@ -88,3 +88,33 @@ def interaction_report(tracks: Tracks, radius: float = 20.0) -> dict[str, float]
     return {"share_with_neighbour": with_neighbour / max(len(tracks), 1),
             "tracks": int(np.unique(tracks.track_id).size),
             "slowdowns": slowdowns, "slowdowns_behind_leader": following}
+
+
+def marking_shares(lanelet_map: LaneletMap) -> dict[str, float]:
+    """Share of the map's line length per way type (``line_thin`` split by solid / dashed)."""
+    length: dict[str, float] = {}
+    for way in lanelet_map.ways:
+        key = way.type + (f"/{way.subtype}" if way.type == "line_thin" and way.subtype else "")
+        run = float(np.linalg.norm(np.diff(way.points, axis=0), axis=1).sum())
+        length[key] = length.get(key, 0.0) + run
+    total = sum(length.values()) or 1.0
+    return {key: value / total for key, value in sorted(length.items())}
+
+
+def main(argv=None) -> int:
+    """``python -m recog_ros.data.synth.checks ROOT``: the marking shares of every map."""
+    import sys
+    from pathlib import Path
+    from ..interaction import read_lanelet_map
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m recog_ros.data.synth.checks ROOT", file=sys.stderr)
+        return 2
+    for path in sorted(Path(args[0], "maps").glob("*.osm")):
+        shares = marking_shares(read_lanelet_map(path))
+        print(path.stem, " ".join(f"{k}={v:.2f}" for k, v in shares.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

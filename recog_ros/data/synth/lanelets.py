@@ -16,6 +16,7 @@ from ..interaction.lanelet_map import Lanelet, LaneletMap, MapWay
 YIELDING_LINK_STATES = {"m", "s", "w", "Z"}  # minor, stop, all-way stop, zipper
 CROSSING_SETBACK_M = 1.5   # from the lane's end at the junction to the crossing's near edge
 CROSSING_WIDTH_M = 3.0
+PARKING_WIDTH_M = 2.8
 
 
 def offset_polyline(points: np.ndarray, distance: float) -> np.ndarray:
@@ -34,13 +35,15 @@ def offset_polyline(points: np.ndarray, distance: float) -> np.ndarray:
 
 
 def net_to_lanelet_map(net_file, outer_type: str = "curbstone", crossings=(),
-                       double_centre_line: bool = False) -> LaneletMap:
+                       double_centre_line: bool = False, parking=()) -> LaneletMap:
     """
     Lanelets and line ways of a SUMO network, with the markings real INTERACTION maps carry.
 
     ``crossings`` names the entry edges that get a pedestrian crossing (two ``pedestrian_marking``
     lines across the whole road, a few metres before the junction); ``double_centre_line`` draws
-    the line between opposite directions as ``solid_solid``.
+    the line between opposite directions as ``solid_solid``; ``parking`` (lane id, start,
+    end) adds a kerb-side parking lanelet beside that stretch of the lane, where SUMO puts the cars
+    parked there.
     """
     import sumolib
 
@@ -119,6 +122,18 @@ def net_to_lanelet_map(net_file, outer_type: str = "curbstone", crossings=(),
             centre = end - direction * back
             new_way("pedestrian_marking", "", [centre - normal * half,
                                                centre + normal * (width - half)])
+    for lane_id, start, end in parking:
+        lane = net.getLane(lane_id)
+        shape = np.asarray(lane.getShape())
+        along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(shape, axis=0), axis=1))])
+        stretch = np.stack([np.interp(np.linspace(start, end, 8), along, shape[:, k])
+                            for k in range(2)], 1)
+        half = lane.getWidth() / 2
+        inner = new_way("virtual", "", offset_polyline(stretch, -half))
+        outer = new_way(outer_type, "high" if outer_type == "curbstone" else "",
+                        offset_polyline(stretch, -half - PARKING_WIDTH_M))
+        next_id[0] += 1
+        lanelets.append(Lanelet(next_id[0], inner, outer, subtype="parking"))
     for node in net.getNodes():
         outline = np.asarray(node.getShape())
         if len(outline) < 3:

@@ -52,6 +52,8 @@ class PlainNetwork:
     # what the demand is calibrated to: ("stopped_share" | "neighbours", low, high); one target
     # is drawn per scene from [low, high]; None keeps the demand as drawn
     calibration: tuple[str, float, float] | None = None
+    # parked cars: (entry edge, where along it as a fraction of its length), one car each
+    parking: list[tuple[str, float]] = field(default_factory=list)
     description: str = ""
 
     def node(self, node_id: str, x: float, y: float, **attrs) -> None:
@@ -93,6 +95,18 @@ def _arm_angles(rng: np.random.Generator, count: int, jitter_deg: float) -> np.n
     return np.sort(base + np.deg2rad(rng.uniform(-jitter_deg, jitter_deg, count)))
 
 
+# parked cars per scene, drawn uniformly from (low, high): real recordings track the cars parked at
+# the kerb within the drone's view, standing for minutes (docs/scenes.md)
+PARKED_CARS = {"roundabout": (0, 1), "intersection": (0, 2)}
+
+
+def _parking(rng: np.random.Generator, arms: int, count: tuple[int, int]):
+    """Kerb spots for parked cars on distinct approaches, 20-60 % along each."""
+    n = int(rng.integers(count[0], count[1] + 1))
+    chosen = rng.choice(arms, size=min(n, arms), replace=False)
+    return [(f"in{int(i)}", float(rng.uniform(0.2, 0.6))) for i in chosen]
+
+
 def roundabout(rng: np.random.Generator) -> PlainNetwork:
     """
     Three to five arm roundabout, one or two circulating lanes; circulating traffic has priority.
@@ -126,7 +140,8 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
         speed = approach_speed * rng.uniform(0.9, 1.1)
         net.edge(f"in{i}", f"a{i}", ring[i], lanes, speed, width - 0.2, 2)
         net.edge(f"out{i}", ring[i], f"a{i}", lanes, speed, width - 0.2, 2)
-        net.demand_veh_per_h[f"in{i}"] = rng.uniform(340.0, 480.0) * 4 / arms * (1.0 if lanes == 1 else 0.8)
+        per_lane = 1.0 if lanes == 1 else 0.8  # two-lane rings serve less per lane in SUMO
+        net.demand_veh_per_h[f"in{i}"] = rng.uniform(340.0, 480.0) * 4 / arms * per_lane
         if rng.uniform() < 0.9:
             net.crossings.append(f"in{i}")
     net.roundabout = ring
@@ -134,6 +149,7 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
     net.drivers = DriverRanges(timegap_minor_s=(0.4, 1.1), impatience=(0.3, 1.0))
     net.calibration = ("stopped_share", 0.10, 0.18)
     net.double_centre_line = rng.uniform() < 0.4
+    net.parking = _parking(rng, arms, PARKED_CARS["roundabout"])
     return net
 
 
@@ -174,6 +190,7 @@ def intersection(rng: np.random.Generator) -> PlainNetwork:
                                stop_sign_wait_s=(4.0, 10.0))
     net.calibration = ("neighbours", 1.9, 2.8)
     net.double_centre_line = rng.uniform() < 0.5
+    net.parking = _parking(rng, arms, PARKED_CARS["intersection"])
     return net
 
 

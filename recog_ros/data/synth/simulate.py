@@ -114,7 +114,12 @@ def write_demand(net: PlainNetwork, rng: np.random.Generator, seconds: float, pa
             arrivals.append((round(t, 1), entry, exits[rng.integers(len(exits))]))
             t += max(rng.exponential(3600.0 / per_hour), net.min_headway_s.get(entry, 1.2))
     arrivals.sort()
-    types = vehicle_types(rng, len(arrivals), net.drivers)
+    # parked cars drive to their kerb spot at the start of the warm-up and stand there for a
+    # drawn time (some leave during the recording)
+    parked = [(3.0 * k, entry, next(to for frm, to in net.routes if frm == entry),
+               f"park{k}", float(rng.uniform(60.0, 2.0 * seconds)))
+              for k, (entry, _) in enumerate(net.parking)]
+    types = vehicle_types(rng, len(arrivals) + len(parked), net.drivers)
     with path.open("w") as handle:
         handle.write("<routes>\n")
         for vtype in types:
@@ -122,13 +127,41 @@ def write_demand(net: PlainNetwork, rng: np.random.Generator, seconds: float, pa
         for i, (depart, entry, exit_) in enumerate(arrivals):
             handle.write(f'  <trip id="v{i}" type="t{i}" depart="{depart:.1f}" from="{entry}" '
                          f'to="{exit_}" departLane="best" departSpeed="desired"/>\n')
+        for i, (depart, entry, exit_, spot, duration) in enumerate(parked, len(arrivals)):
+            handle.write(f'  <trip id="v{i}" type="t{i}" depart="{depart:.1f}" from="{entry}" '
+                         f'to="{exit_}" departLane="0" departSpeed="0">'
+                         f'<stop parkingArea="{spot}" duration="{duration:.0f}"/></trip>\n')
         handle.write("</routes>\n")
-    return len(arrivals)
+    return len(arrivals) + len(parked)
 
 
-def run_sumo(net_file: Path, routes: Path, seed: int, seconds: float, workdir: Path) -> Path:
+PARKING_SPOT_M = 7.0   # kerb length of one parking spot
+
+
+def write_parking(net: PlainNetwork, net_file: Path, path: Path) -> list[tuple[str, float, float]]:
+    """SUMO parking areas of the network's kerb spots; (lane, start, end) of each, for the map."""
+    import sumolib
+    spots = []
+    if net.parking:
+        sumo_net = sumolib.net.readNet(str(net_file))
+        for edge, where in net.parking:
+            lane = sumo_net.getEdge(edge).getLanes()[0]
+            start = where * lane.getLength()
+            spots.append((lane.getID(), start, min(start + PARKING_SPOT_M, lane.getLength())))
+    with path.open("w") as handle:
+        handle.write("<additional>\n")
+        for k, (lane, start, end) in enumerate(spots):
+            handle.write(f'  <parkingArea id="park{k}" lane="{lane}" startPos="{start:.2f}" '
+                         f'endPos="{end:.2f}" roadsideCapacity="1"/>\n')
+        handle.write("</additional>\n")
+    return spots
+
+
+def run_sumo(net_file: Path, routes: Path, seed: int, seconds: float, workdir: Path,
+             additional: Path | None = None) -> Path:
     fcd = workdir / "fcd.xml"
-    _run([sumo_binary("sumo"), "--net-file", net_file.name, "--route-files", routes.name,
+    extra = ["--additional-files", additional.name] if additional is not None else []
+    _run([sumo_binary("sumo"), "--net-file", net_file.name, "--route-files", routes.name, *extra,
           "--step-length", f"{STEP_S}", "--begin", "0", "--end", f"{seconds:.1f}",
           "--seed", str(seed), "--fcd-output", fcd.name, "--lanechange.duration", "2.5",
           "--time-to-teleport", "90", "--collision.action", "warn", "--no-step-log", "true",
