@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test clean bags scenes model
+.PHONY: setup demo test clean bags scenes model output-ab
 
 setup: $(STAMP)
 
@@ -53,3 +53,11 @@ model: setup
 	cp out/models/GR.pt recog_ros/model/packaged/recog_gr_gru_gat_d4_th30_tf50.pt
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt out/models/GR.pt out/models/R.pt \
 	    --out out/eval/ablation --json out/eval/ablation.json
+
+# The A/B of the decoder output (docs/model.md): GH trained on the paper's plain positions against
+# the packaged offset-from-constant-velocity form, same data, schedule and augmentations.
+output-ab: setup
+	$(BIN)/recog train --data data/train_th30_tf50 --variant GH --output positions $(TRAIN_FLAGS) \
+	    --out out/models/GH_positions.pt
+	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt \
+	    out/models/GH_positions.pt --out out/eval/output_ab --json out/eval/output_ab.json
