@@ -56,6 +56,22 @@ def test_engine_paths_stay_within_the_bound_of_the_fp32_reference(engine, checkp
     assert worst <= CLOSENESS_M, f"{engine}: {worst:.4f} m from the FP32 reference"
 
 
+@pytest.mark.parametrize("engine", ["openvino_bf16", "torch_bf16", "torch_int8"])
+def test_reduced_precision_engines_exceed_the_bound_so_the_node_does_not_offer_them(
+        engine, scene_samples):
+    model, _ = load_checkpoint(PACKAGED)
+    try:
+        runner = make_runner(model, engine, threads=2)
+    except EngineUnavailable as error:
+        pytest.skip(str(error))
+    samples = scene_samples[0]
+    graph, _ = make_batch(samples, np.arange(min(256, len(samples))), model.config)
+    with torch.inference_mode():
+        worst = float(torch.linalg.vector_norm(runner(graph) - ReferenceModel(model)(graph),
+                                               dim=-1).max())
+    assert worst > CLOSENESS_M and engine not in NODE_ENGINES, f"{engine}: {worst:.4f} m"
+
+
 def test_an_engine_that_cannot_run_falls_back_to_torch_with_a_reason(monkeypatch):
     import builtins
     real_import = builtins.__import__

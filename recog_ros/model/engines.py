@@ -40,7 +40,7 @@ ENGINES = ("torch", "reference", "openvino", "openvino_bf16", "onnxruntime", "to
 # what the node may be asked for: "auto" or an engine whose paths pass the closeness test on the
 # packaged models; bf16 and int8 do not (docs/benchmarks.md) and are measured by the bench only
 NODE_ENGINES = ("auto", "torch", "reference", "openvino", "onnxruntime", "torch_compile")
-AUTO_ORDER = ("openvino", "torch")
+AUTO_ORDER = ("torch",)
 CLOSENESS_M = 0.05  # every engine's paths stay this close to the FP32 reference, at every point
 
 

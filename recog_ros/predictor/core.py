@@ -114,6 +114,8 @@ class Predictor:
         empty map, which it was never trained on.
         """
         self.settings = settings if settings is not None else Settings()
+        # any engine of model.engines, also those the node does not offer (the bench times them)
+        engine = overrides.pop("engine", None)
         for name, value in overrides.items():
             setattr(self.settings, name, value)
         s = self.settings
@@ -124,9 +126,9 @@ class Predictor:
                              f"checkpoint's Th = {self.config.th}: every target would get the "
                              "fallback")
         shards = threads or s.inference_threads or 1
-        engine = "reference" if reference else s.engine
+        engine = "reference" if reference else (engine or s.engine)
         # each shard's engine call gets the cores the shards leave it (torch's intra-op count)
-        engine_threads = torch.get_num_threads() if shards > 1 else 0
+        engine_threads = torch.get_num_threads()
         runner, self.engine_note = runner_with_fallback(model, engine, engine_threads)
         self.forward = ShardedForward(runner, s.device, shards)
         self.no_map_runner = None

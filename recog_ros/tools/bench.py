@@ -127,7 +127,6 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                                     inference_threads=variant.inference_threads,
                                     engine=variant.engine, model_guard=False))
         predictors[-1].warm_up()
-    last_paths = [None for _ in variants]
     latencies = [[] for _ in variants]
     parts = [[] for _ in variants]
     try:
@@ -141,16 +140,16 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                     predictor.observe(label, "car", stamp, *states[k, v])
                 observe_ms = (time.perf_counter() - t0) * 1e3
                 # this frame's update, after any the warm-up left waiting (the node ticks all)
+                result = None
                 while (newest := predictor.tick(stamp)) is not None:
                     result = newest
-                if k < th - 1:
+                if k < th - 1 or result is None:
                     continue
                 t1 = time.perf_counter()
                 encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws,
                                        result.velocities)
                 message_ms = (time.perf_counter() - t1) * 1e3
                 latencies[i].append(result.timings_ms["total_ms"] + message_ms)
-                last_paths[i] = result.paths
                 timings = result.timings_ms
                 parts[i].append({"observe_ms": observe_ms,
                                  "buffers_ms": timings.get("buffers_ms", 0.0),
@@ -172,7 +171,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
     naive_p95 = float(np.percentile(naive, 95)) if naive else float("nan")
     rows = []
     peak_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    for lat, part, paths, predictor in zip(latencies, parts, last_paths, predictors):
+    for lat, part, predictor in zip(latencies, parts, predictors):
         lat = np.array(lat[1:] if len(lat) > 1 else lat)  # the first tick warms caches
         steady = part[1:] or part
         p95 = float(np.percentile(lat, 95))
@@ -184,7 +183,6 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                      "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
                      "peak_rss_mb": round(peak_rss_kb / 1024, 1),
                      "engine": predictor.forward.runner.engine,
-                     "max_deviation_m": round(float(np.abs(paths - last_paths[0]).max()), 4),
                      "breakdown_ms": {key: round(float(np.median([p[key] for p in steady])), 2)
                                       for key in part[0]}})
     return rows
@@ -207,8 +205,8 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
     """
     Time the node's tick (``engine``) alone, then, with ``compare_engines``, engines side by side.
 
-    In the side-by-side pass the FP32 reference runs first and each engine's last paths are held
-    against it (``max_deviation_m``); the engines take turns tick by tick.
+    In the side-by-side pass the FP32 reference runs first; the engines take turns tick by tick.
+    How close each engine's paths are to the reference is ``test/test_engines.py``'s check.
     """
     allocator = tune_allocator()  # what the node does at start-up
     default_torch_threads = torch.get_num_threads()
@@ -240,8 +238,7 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                 compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0,
                                        side_by_side)
                 row["engines"] = {
-                    variant.engine: {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms",
-                                                              "max_deviation_m")},
+                    variant.engine: {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
                                      "ran": other["engine"],
                                      "forward_ms": other["breakdown_ms"]["forward_ms"]}
                     for variant, other in zip(side_by_side, compared)}
@@ -294,13 +291,13 @@ def format_table(result: dict) -> str:
                          f"{node['forward_ms']} | {one.get('forward_ms', '-')} | "
                          f"{ref['forward_ms']} |")
     if any("engines" in r for r in result["ticks"]):
-        lines += ["", "| vehicles | engine | p50 ms | p95 ms | p99 ms | forward ms | "
-                  "max deviation from FP32 reference (m) |", "|" + "---|" * 7]
+        lines += ["", "| vehicles | engine | p50 ms | p95 ms | p99 ms | forward ms |",
+                  "|" + "---|" * 6]
         for r in (r for r in result["ticks"] if "engines" in r):
             for name, e in r["engines"].items():
                 ran = name if e["ran"] == name else f"{name} (ran {e['ran']})"
                 lines.append(f"| {r['vehicles']} | {ran} | {e['p50_ms']} | {e['p95_ms']} | "
-                             f"{e['p99_ms']} | {e['forward_ms']} | {e['max_deviation_m']} |")
+                             f"{e['p99_ms']} | {e['forward_ms']} |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
                  f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
     machine = result["machine"]
