@@ -354,3 +354,28 @@ def test_unreadable_odometry_bytes_are_an_adapter_error():
     for broken in (raw[:30], raw[:8], b"\x00\x00" + raw[2:]):
         with pytest.raises(AdapterError, match="Odometry"):
             odometry_cdr_to_state(broken)
+
+
+def test_a_slow_tick_does_not_make_the_objects_look_unheard_of():
+    """A tick longer than history_timeout_s (a first forward pass compiling) keeps the history."""
+    import time
+    predictor = Predictor(ReCoG(ModelConfig(variant="R", th=5, tf=5)), None,
+                          min_history_steps=5, history_timeout_s=0.2)
+    runner = predictor.forward.runner
+
+    class SlowRunner:
+        config, engine = runner.config, runner.engine
+
+        def __call__(self, graph):
+            time.sleep(0.3)
+            return runner(graph)
+
+    predictor.forward.runner = SlowRunner()
+    feed_straight_road(predictor, steps=8)
+    results = []
+    while (result := predictor.tick()) is not None:  # the caller drains, as the node does
+        results.append(result)
+    assert len(results) >= 2 and len(predictor.buffers) == 5
+    predictor.forward.runner = runner
+    feed_straight_road(predictor, steps=1, start=8)
+    assert newest_tick(predictor).reason.tolist() == [0, 0, 0, 0, 2]  # the cars by the model

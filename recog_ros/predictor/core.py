@@ -153,6 +153,8 @@ class Predictor:
         self._newest_ns: int | None = None      # newest accepted stamp of any object
         self._clock_high_ns: int | None = None  # newest node clock seen
         self._jump_run: list[tuple] = []        # observations far behind _newest_ns, in a row
+        # steady time of the newest stored input or the end of the last tick, whichever is later
+        self._active_since_s: float | None = None
 
     def describe(self) -> str:
         """One line for the log: the model and the inference paths it takes."""
@@ -314,6 +316,7 @@ class Predictor:
         self._newest_ns = stamp_ns if self._newest_ns is None else max(self._newest_ns, stamp_ns)
         if outcome == "ok":
             self.updates.observe(label, stamp_ns, received_s)
+            self._active_since_s = max(self._active_since_s or received_s, received_s)
         return outcome
 
     # ------------------------------------------------------------------ the tick
@@ -329,6 +332,12 @@ class Predictor:
         seen for ``history_timeout_s`` are forgotten first (see the code for what counts).
         """
         timer = _StageTimer()
+        if now_s is None and last_input_s is None and self._active_since_s is not None:
+            # a caller on steady time that does not say when input last came: input counts as
+            # quiet from its newest arrival or from the end of the previous tick, whichever is
+            # later, so that a slow tick (the first forward pass compiling its kernels) does not
+            # make every object look unheard of (the node passes last_input_s the same way)
+            last_input_s = self._active_since_s
         now_s = time.monotonic() if now_s is None else now_s
         # forgotten: objects whose newest stamp is older than the newest stamp of any object by
         # history_timeout_s, and, once no input at all has arrived for that long, every object
@@ -357,6 +366,8 @@ class Predictor:
             result = self._result(update.newest_ns, labels, current, heading, targets, reasons,
                                   local_paths)
         result.timings_ms = timer.finish()
+        if self._active_since_s is not None:
+            self._active_since_s = max(self._active_since_s, time.monotonic())
         return result
 
     def _histories(self, slots: np.ndarray, update: Update) -> tuple[np.ndarray, np.ndarray]:
