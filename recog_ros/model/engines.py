@@ -18,8 +18,8 @@ Engines (``ENGINES``):
 - ``torch_int8``: dynamic int8 quantization of the Linear and GRU layers (torch.ao).
 - ``torch_compile``: the dense stages through ``torch.compile``.
 
-``auto`` picks the engine ``docs/benchmarks.md`` measured fastest among those within the
-closeness bound (``CLOSENESS_M``) of the FP32 reference: ``AUTO_ORDER``, first one installed.
+``auto`` is ``AUTO_ENGINE``, the engine ``docs/benchmarks.md`` measured fastest among those
+within the closeness bound (``CLOSENESS_M``) of the FP32 reference.
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ ENGINES = ("torch", "reference", "openvino", "openvino_bf16", "onnxruntime", "to
 # what the node may be asked for: "auto" or an engine whose paths pass the closeness test on the
 # packaged models; bf16 and int8 do not (docs/benchmarks.md) and are measured by the bench only
 NODE_ENGINES = ("auto", "torch", "reference", "openvino", "onnxruntime", "torch_compile")
-AUTO_ORDER = ("torch",)
+AUTO_ENGINE = "torch"
 CLOSENESS_M = 0.05  # every engine's paths stay this close to the FP32 reference, at every point
 
 
@@ -48,30 +48,25 @@ class EngineUnavailable(RuntimeError):
     """The engine's package is not installed or cannot run here."""
 
 
-class _HistoryEncoder(nn.Module):
-    def __init__(self, model: ReCoG):
+class _Stage(nn.Module):
+    """One of the network's stage methods (``encode_histories``, ``decode``) as a module."""
+
+    def __init__(self, model: ReCoG, method: str):
         super().__init__()
         self.model = model
+        self.method = method
 
-    def forward(self, histories: torch.Tensor) -> torch.Tensor:
-        return self.model.encode_histories(histories)
-
-
-class _Decoder(nn.Module):
-    def __init__(self, model: ReCoG):
-        super().__init__()
-        self.model = model
-
-    def forward(self, decoder_input: torch.Tensor) -> torch.Tensor:
-        return self.model.decode(decoder_input)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return getattr(self.model, self.method)(x)
 
 
 def _stages(model: ReCoG) -> dict[str, tuple[nn.Module, torch.Tensor]]:
     """Return the exported stages with example inputs (batch 8): name -> (module, example)."""
     c = model.config
     decoder_in = model.decoder.input_size
-    stages = {"encoder": (_HistoryEncoder(model), torch.zeros(8, c.th, INPUT_DIMS[c.inputs])),
-              "decoder": (_Decoder(model), torch.zeros(8, decoder_in))}
+    stages = {"encoder": (_Stage(model, "encode_histories"),
+                          torch.zeros(8, c.th, INPUT_DIMS[c.inputs])),
+              "decoder": (_Stage(model, "decode"), torch.zeros(8, decoder_in))}
     if c.variant == "GH":
         stages["map"] = (model.map_encoder, torch.zeros(8, PATCH_PX, PATCH_PX))
     return stages
@@ -200,10 +195,10 @@ def make_runner(model: ReCoG, engine: str = "torch", threads: int = 1):
     ``threads`` is the engine's own thread count per call (OpenVINO, ONNX Runtime).
     """
     if engine == "auto":
-        return make_runner(model, auto_engine(), threads)
+        return make_runner(model, AUTO_ENGINE, threads)
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}, expected one of {ENGINES}")
-    if engine in ("openvino", "openvino_bf16") or engine == "onnxruntime":
+    if engine in ("openvino", "openvino_bf16", "onnxruntime"):
         if next(model.parameters()).device.type != "cpu":
             raise EngineUnavailable(f"{engine} runs on the CPU; the model is on "
                                     f"{next(model.parameters()).device}")
@@ -218,18 +213,6 @@ def make_runner(model: ReCoG, engine: str = "torch", threads: int = 1):
     if engine == "onnxruntime":
         return OnnxRuntimeModel(model, threads=threads)
     return TorchOptionModel(model, engine.split("_", 1)[1])
-
-
-def auto_engine() -> str:
-    """Return the first engine of ``AUTO_ORDER`` whose package is installed."""
-    for engine in AUTO_ORDER:
-        if engine.startswith("openvino"):
-            try:
-                import openvino  # noqa: F401
-            except ImportError:
-                continue
-        return engine
-    return "torch"
 
 
 def runner_with_fallback(model: ReCoG, engine: str, threads: int = 1):

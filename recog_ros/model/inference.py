@@ -68,8 +68,9 @@ def _kernel_array(tensor: torch.Tensor) -> np.ndarray:
 
 
 class InferenceModel:
-    engine = "torch"
     """``model`` in eval mode with its inference weight layouts built once (see the module)."""
+
+    engine = "torch"
 
     def __init__(self, model: ReCoG):
         self.model = model.eval()

@@ -100,22 +100,21 @@ class Predictor:
 
     def __init__(self, model: ReCoG, raster: MapRaster | None = None,
                  settings: Settings | None = None,
-                 reference: bool = False, threads: int | None = None,
-                 no_map_model: ReCoG | None = None, **overrides):
+                 threads: int | None = None, no_map_model: ReCoG | None = None,
+                 engine: str | None = None, **overrides):
         """
         Set up the tick for ``model``.
 
         ``settings`` (or keyword ``overrides`` of single parameters, see ``predictor.parameters``)
         give the node's parameters. ``threads`` is the number of inference threads as
         ``runtime.configure_inference_threads`` resolved it (default: ``inference_threads``, 0 =
-        1). ``reference`` runs the network's own modules instead of the prepared inference paths
-        (what ``recog bench --compare-reference`` times). ``no_map_model`` (a GR or R model of
-        the same Th and Tf) predicts while ``raster`` is None, instead of the map model on an
-        empty map, which it was never trained on.
+        1). ``engine`` (default: the ``engine`` parameter) may be any of ``model.engines.ENGINES``,
+        also those the node does not offer (the bench times them; ``reference`` is the network's
+        own modules, what ``recog bench --compare-reference`` times). ``no_map_model`` (a GR or R
+        model of the same Th and Tf) predicts while ``raster`` is None, instead of the map model on
+        an empty map, which it was never trained on.
         """
         self.settings = settings if settings is not None else Settings()
-        # any engine of model.engines, also those the node does not offer (the bench times them)
-        engine = overrides.pop("engine", None)
         for name, value in overrides.items():
             setattr(self.settings, name, value)
         s = self.settings
@@ -126,7 +125,7 @@ class Predictor:
                              f"checkpoint's Th = {self.config.th}: every target would get the "
                              "fallback")
         shards = threads or s.inference_threads or 1
-        engine = "reference" if reference else (engine or s.engine)
+        engine = engine or s.engine
         # each shard's engine call gets the cores the shards leave it (torch's intra-op count)
         engine_threads = torch.get_num_threads()
         runner, self.engine_note = runner_with_fallback(model, engine, engine_threads)

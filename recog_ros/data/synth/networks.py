@@ -111,8 +111,8 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
     """
     Three to five arm roundabout, one or two circulating lanes; circulating traffic has priority.
 
-    Ranges follow the real INTERACTION roundabouts: ring radius 12-30 m, 4.5-7 m/s on the ring,
-    approaches at urban speeds, demand near capacity so that entries queue and yield.
+    Ranges follow the real INTERACTION roundabouts: ring radius 12-30 m, 3.5-5.5 m/s on the ring,
+    approaches at urban speeds; the demand is calibrated so that entries queue and yield.
     """
     net = PlainNetwork()
     arms = int(rng.choice([3, 4, 4, 4, 5]))
@@ -127,6 +127,7 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
     net.description = (f"radius {radius:.1f} m, {lanes} lane(s), lane width {width:.2f} m, "
                        f"ring {ring_speed:.1f} m/s, arms {degrees} deg")
     ring = [f"r{i}" for i in range(arms)]
+    per_lane = 1.0 if lanes == 1 else 0.8  # two-lane rings serve less per lane in SUMO
     for i, a in enumerate(angles):
         net.node(ring[i], radius * math.cos(a), radius * math.sin(a), type="priority")
         net.node(f"a{i}", (radius + arm_length) * math.cos(a), (radius + arm_length) * math.sin(a),
@@ -140,7 +141,6 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
         speed = approach_speed * rng.uniform(0.9, 1.1)
         net.edge(f"in{i}", f"a{i}", ring[i], lanes, speed, width - 0.2, 2)
         net.edge(f"out{i}", ring[i], f"a{i}", lanes, speed, width - 0.2, 2)
-        per_lane = 1.0 if lanes == 1 else 0.8  # two-lane rings serve less per lane in SUMO
         net.demand_veh_per_h[f"in{i}"] = rng.uniform(340.0, 480.0) * 4 / arms * per_lane
         if rng.uniform() < 0.9:
             net.crossings.append(f"in{i}")
@@ -155,9 +155,9 @@ def roundabout(rng: np.random.Generator) -> PlainNetwork:
 
 def intersection(rng: np.random.Generator) -> PlainNetwork:
     """
-    Unsignalized three or four arm intersection: all-way stop, or stop signs on the minor road.
+    Unsignalized three or four arm intersection with an all-way stop.
 
-    Like the real INTERACTION intersections: urban speeds, every approach stops or yields,
+    Like the real INTERACTION intersections: urban speeds, most drivers rolling through the stop,
     crossings at most arms, every turn allowed.
     """
     net = PlainNetwork()

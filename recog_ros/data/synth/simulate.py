@@ -73,9 +73,10 @@ def vehicle_types(rng: np.random.Generator, count: int, driver: "DriverRanges") 
     """
     One vType per vehicle, so that every driver has parameters of their own.
 
-    Car following is SUMO's IDM (smooth accelerations, as people drive at junctions; Krauss with
-    imperfection brakes in jolts); the junction model's gap acceptance, impatience and stop-sign
-    wait are drawn per driver so that some accept short gaps and some wait.
+    Car following is the family's model (IDM: smooth accelerations; Krauss, with its drawn
+    imperfection, at all-way stops, where its late, firm braking gives short rolling stops); the
+    junction model's gap acceptance, impatience and stop-sign wait are drawn per driver so that
+    some accept short gaps and some wait.
     """
     types = []
     for i in range(count):
