@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test clean bags scenes model output-ab
+.PHONY: setup demo test clean bags scenes model output-ab standing-ab
 
 setup: $(STAMP)
 
@@ -35,9 +35,9 @@ bags: setup
 	      --duration 90 --out bags/sumo_$${lower}_s100 || exit 1; done
 
 # The packaged model and the ablation table (docs/model.md): scenes -> samples -> train -> eval.
-TRAIN_SEEDS := 1 2 3 4 5 6
+TRAIN_SEEDS := 1 2 3 4 5 6 7 8 9 10 11 12
 EVAL_SEEDS := 101 102
-TRAIN_FLAGS := --epochs 10 --seed 0
+TRAIN_FLAGS := --epochs 8 --seed 0
 scenes: setup
 	for family in roundabout intersection merge; do \
 	  $(BIN)/recog synth --family $$family --seed $(TRAIN_SEEDS) --minutes 3 --out data/sumo_train || exit 1; \
@@ -61,3 +61,10 @@ output-ab: setup
 	    --out out/models/GH_positions.pt
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt \
 	    out/models/GH_positions.pt --out out/eval/output_ab --json out/eval/output_ab.json
+
+# The A/B of the standing-car augmentation (docs/model.md): GH trained without it, same else.
+standing-ab: setup
+	$(BIN)/recog train --data data/train_th30_tf50 --variant GH --standing-share 0 $(TRAIN_FLAGS) \
+	    --out out/models/GH_no_standing.pt
+	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt \
+	    out/models/GH_no_standing.pt --out out/eval/standing_ab --json out/eval/standing_ab.json

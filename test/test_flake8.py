@@ -5,11 +5,13 @@ from ament_flake8.main import main_with_errors
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# the project's shared realism check, kept byte for byte as it is shared
+VENDORED = ROOT / "recog_ros" / "data" / "synth" / "realism" / "stats.py"
 
 
 @pytest.mark.flake8
 @pytest.mark.linter
 def test_flake8():
     paths = [str(ROOT / name) for name in ("recog_ros", "msg_adapters", "test", "setup.py")]
-    rc, errors = main_with_errors(argv=paths)
+    rc, errors = main_with_errors(argv=paths + ["--exclude", str(VENDORED)])
     assert rc == 0, f"Found {len(errors)} code style errors / warnings:\n" + "\n".join(errors)

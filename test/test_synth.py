@@ -1,6 +1,7 @@
 """SUMO scenes: determinism, physical plausibility, lanes, interaction, the readers and bags."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ from recog_ros.data.bag import read_bag, write_scene_bag
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
 from recog_ros.data.raster import MapRaster
 from recog_ros.data.synth import FAMILIES, generate_scene, scenario_name
+from recog_ros.data.synth import realism
 from recog_ros.data.synth.checks import (interaction_report, marking_shares, physics_report,
                                          share_outside_lanes)
 
@@ -89,24 +91,52 @@ def test_scene_rasterizes_and_converts_to_a_bag(synth_root, family, tmp_path):
     assert len(back) == int((tracks.timestamp_ms < tracks.timestamp_ms.min() + 10000).sum())
 
 
-REALISM = Path(__file__).resolve().parents[1] / "tools" / "realism"
+REALISM = Path(realism.__file__).parent
 
 
-def test_a_generated_scene_has_the_traffic_statistics_of_real_recordings(tmp_path):
+@pytest.mark.parametrize("seed, minutes", [(16, 3.0), (7013, 4.0)])
+def test_a_generated_scene_has_the_traffic_statistics_of_real_recordings(tmp_path, seed,
+                                                                         minutes):
     """
     Roundabout and intersection traffic within every band of the real INTERACTION figures.
 
-    ``tools/realism`` is a copy of the project's shared realism check (stats.py and the figures
-    measured on real recordings in real.json).
+    ``recog_ros/data/synth/realism`` holds the project's shared realism check unchanged
+    (stats.py, and the figures measured on real recordings in real.json); it runs here as a
+    separate program on the written scene files.
     """
     import subprocess
     import sys
     for family in ("roundabout", "intersection"):
-        generate_scene(family, 16, 3.0, tmp_path)
+        generate_scene(family, seed, minutes, tmp_path)
     run = subprocess.run([sys.executable, str(REALISM / "stats.py"), str(tmp_path), "--compare",
                           str(REALISM / "real.json")], capture_output=True, text=True)
     assert run.returncode == 0, run.stdout
     assert "0 statistic(s) out of band" in run.stdout
+
+
+def test_the_calibration_measures_a_scene_as_the_realism_check_does(synth_root):
+    """In-memory statistics (what the calibration optimises) equal stats.py's on the file."""
+    for family in ("roundabout", "intersection"):
+        interaction, scenario, tracks = _scene(synth_root, family)
+        by_file = realism.stats.root_stats(synth_root)[realism.REAL_FAMILIES[family]]
+        mine = realism.scene_statistics(tracks)
+        for key, value in mine.items():
+            assert value == pytest.approx(by_file[key], rel=1e-9, nan_ok=True), key
+        info = json.loads((synth_root / "sumo" / scenario / "scene.json").read_text())
+        worst = max(realism.deviations(mine, realism.real_statistics(family)).values())
+        assert info["real_deviation"] == pytest.approx(worst, abs=1e-3)
+
+
+def test_a_deviation_is_one_at_the_edge_of_a_band_and_infinite_when_undefined():
+    real = realism.real_statistics("roundabout")
+    edge = dict(real, speed_p50=real["speed_p50"] * 1.5, stopped_fraction=real[
+        "stopped_fraction"] - 0.1, cv_ade_5s=real["cv_ade_5s"] * 0.67,
+        stop_duration_p50_s=float("nan"))
+    out = realism.deviations(edge, real)
+    assert out["speed_p50"] == pytest.approx(1.0) and out["stopped_fraction"] == pytest.approx(1.0)
+    assert out["cv_ade_5s"] == pytest.approx(1.0) and out["speed_p90"] == 0.0
+    assert out["stop_duration_p50_s"] == float("inf")
+    assert realism.real_statistics("merge") is None
 
 
 def test_generated_maps_carry_the_markings_of_real_maps(synth_root):

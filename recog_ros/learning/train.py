@@ -26,29 +26,40 @@ MILESTONES = (1, 2, 4, 6)
 
 def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, device="cpu",
                map_dropout: float = 0.0, rng: np.random.Generator | None = None,
-               neighbour_dropout: float = 0.0):
+               neighbour_dropout: float = 0.0, standing_share: float = 0.0):
     """
     (graph batch, future tensor) of the chosen samples.
 
-    Two augmentations, for training only. ``map_dropout`` blanks that share of the map patches:
-    the map node then carries no road, so the model learns to predict from the vehicles alone
-    where the map says little, instead of reading roads into an empty or unfamiliar patch.
+    Three augmentations, for training only. ``map_dropout`` blanks that share of the map
+    patches: the map node then carries no road, so the model learns to predict from the vehicles
+    alone where the map says little, instead of reading roads into an empty or unfamiliar patch.
     ``neighbour_dropout`` removes every neighbour of that share of the targets: a vehicle alone
     (or one whose neighbours the tracker missed) is rare in the scenes, and without it the model
-    has next to no examples of how a lone car moves.
+    has next to no examples of how a lone car moves. ``standing_share`` turns that share of the
+    targets into a car that stood where the target is for the whole history, alone, and stays:
+    in the scenes a lone standing car waits at a junction and then drives off, so without it the
+    model starts a car that stands on an open road with nothing to wait for.
     """
+    rng = rng if rng is not None else np.random.default_rng()
     hist, _, counts = samples.neighbours_of(index)
-    if neighbour_dropout > 0 and counts.size:
-        rng = rng if rng is not None else np.random.default_rng()
-        alone = rng.uniform(size=counts.size) < neighbour_dropout
+    target_hist, future = samples.target_hist[index], samples.future[index]
+    alone = np.zeros(len(index), bool)
+    if neighbour_dropout > 0:
+        alone |= rng.uniform(size=len(index)) < neighbour_dropout
+    if standing_share > 0:
+        standing = rng.uniform(size=len(index)) < standing_share
+        target_hist, future = target_hist.copy(), future.copy()
+        target_hist[standing] = 0.0  # the target's own frame: at the origin, at rest
+        future[standing] = 0.0
+        alone |= standing
+    if alone.any() and counts.size:
         hist = hist[~np.repeat(alone, counts)]
         counts = np.where(alone, 0, counts)
     patches = samples.map_crops(index) if config.variant == "GH" else None
     if patches is not None and map_dropout > 0:
-        rng = rng if rng is not None else np.random.default_rng()
         patches[rng.uniform(size=len(index)) < map_dropout] = 0.0
-    graph = build_graph_batch(config, samples.target_hist[index], hist, counts, patches, device)
-    return graph, torch.from_numpy(samples.future[index]).to(device)
+    graph = build_graph_batch(config, target_hist, hist, counts, patches, device)
+    return graph, torch.from_numpy(future).to(device)
 
 
 def predict(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu") -> np.ndarray:
@@ -83,7 +94,7 @@ def _distributed() -> tuple[int, int]:
 def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_size: int = 64,
           val: Path | None = None, seed: int = 0, device: str = "cpu", progress: bool = True,
           max_samples: int | None = None, map_dropout: float = 0.0,
-          neighbour_dropout: float = 0.0) -> dict:
+          neighbour_dropout: float = 0.0, standing_share: float = 0.0) -> dict:
     from tqdm import tqdm
 
     rank, world = _distributed()
@@ -130,7 +141,7 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
             if index.size == 0:
                 index = order[:batch_size]
             graph, future = make_batch(samples, index, config, device, map_dropout, rng,
-                                       neighbour_dropout)
+                                       neighbour_dropout, standing_share)
             loss = ade_loss(wrapped(graph), future)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -152,6 +163,7 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
                            "stride_s": samples.meta.get("stride_s"),
                            "epochs": epochs, "batch_size": batch_size, "seed": seed,
                            "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
+                           "standing_share": standing_share,
                            "output": config.output,
                            "world_size": world}
                 save_checkpoint(out, model, summary, {"best_val_ade": best, "history": history})

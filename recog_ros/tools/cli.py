@@ -151,7 +151,8 @@ def _cmd_train(args) -> int:
                          th=th, tf=tf, output=args.output)
     result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed,
                    args.device, max_samples=args.max_samples, map_dropout=args.map_dropout,
-                   neighbour_dropout=args.neighbour_dropout)
+                   neighbour_dropout=args.neighbour_dropout,
+                   standing_share=args.standing_share)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
@@ -172,6 +173,8 @@ def _add_train(sub):
                    help="share of training map patches blanked (GH)")
     p.add_argument("--neighbour-dropout", type=float, default=0.1,
                    help="share of training targets whose neighbours are all removed")
+    p.add_argument("--standing-share", type=float, default=0.02,
+                   help="share of training targets made a lone car that stood and stays")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--max-samples", type=int, help="train on a random subset of this size")

@@ -8,13 +8,15 @@ inputs under ``ROOT/sumo/<scenario>/`` so a scene can be inspected or re-run.
 """
 from __future__ import annotations
 
+from dataclasses import replace
 import json
 from pathlib import Path
 
 import numpy as np
 
 from .lanelets import net_to_lanelet_map
-from .networks import BUILDERS, FAMILIES, FAMILY_NAMES
+from .networks import BUILDERS, DriverRanges, FAMILIES, FAMILY_NAMES
+from .realism import deviations, real_statistics, scene_statistics
 from .simulate import (build_network, fcd_to_tracks, read_fcd, run_sumo, WARMUP_S, write_demand,
                        write_parking)
 from ..interaction.lanelet_map import write_lanelet_map
@@ -29,6 +31,14 @@ DETECTOR_DRIFT_M = 0.08
 CALIBRATION_SCALES = (0.3, 3.0)
 CALIBRATION_ROUNDS = 6
 CALIBRATION_TOLERANCE = 0.1  # relative
+# calibration against the real recordings' statistics: accept a scene whose worst statistic is
+# within this share of its band; otherwise try these (demand factor, driver assertiveness) pairs
+REAL_ACCEPT = 0.8
+REAL_CANDIDATES = ((1.0, 1.4), (1.0, 0.7), (0.8, 1.0), (1.25, 1.0), (0.8, 1.4), (1.25, 0.7),
+                   (0.67, 1.0), (1.5, 1.0), (0.67, 1.4), (1.5, 0.7))
+REAL_REFINE_ROUNDS = 2  # then steps of REAL_STEP in either knob around the best run
+REAL_STEP = 1.15
+REAL_SPEED_FACTORS = (0.9, 1.1, 0.8)  # tried last, only while a statistic is still out of band
 
 
 def scenario_name(family: str, seed: int) -> str:
@@ -50,12 +60,13 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
     seconds = WARMUP_S + minutes * 60.0
     source = str(root / "recorded_trackfiles" / scenario / "vehicle_tracks_000.csv")
 
-    def demand(scale: float) -> int:
+    def demand(scale: float, drivers: DriverRanges) -> int:
         demand_rng = np.random.default_rng([seed, FAMILIES.index(family), 1])
-        return write_demand(net, demand_rng, seconds, workdir / "demand.rou.xml", scale)
+        return write_demand(replace(net, drivers=drivers), demand_rng, seconds,
+                            workdir / "demand.rou.xml", scale)
 
-    def simulate(scale: float):
-        vehicles = demand(scale)
+    def simulate(scale: float, drivers: DriverRanges = net.drivers):
+        vehicles = demand(scale, drivers)
         fcd = run_sumo(net_file, workdir / "demand.rou.xml", seed, seconds, workdir,
                        parking_file)
         tracks = fcd_to_tracks(read_fcd(fcd), _read_vtypes(workdir / "demand.rou.xml"),
@@ -65,19 +76,25 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
         fcd.unlink()  # large and derivable: rerun SUMO from the kept inputs
         return vehicles, tracks
 
-    scale, (vehicles, tracks) = 1.0, simulate(1.0)
+    scale, drivers, (vehicles, tracks) = 1.0, net.drivers, simulate(1.0)
+    deviation = None
     if net.calibration is not None:
         name, low, high = net.calibration
         target = np.random.default_rng([seed, FAMILIES.index(family), 3]).uniform(low, high)
         scale, vehicles, tracks = _calibrate(simulate, CALIBRATED[name], target, vehicles,
                                              tracks)
-        demand(scale)  # the kept SUMO inputs are those of the scene written
+        real = real_statistics(family)
+        if real is not None:
+            scale, drivers, vehicles, tracks, deviation = _calibrate_to_real(
+                simulate, real, scale, net.drivers, vehicles, tracks)
+        demand(scale, drivers)  # the kept SUMO inputs are those of the scene written
     lanelet_map = net_to_lanelet_map(net_file, "road_border" if family == "merge" else "curbstone",
                                      net.crossings, net.double_centre_line, spots)
     write_lanelet_map(lanelet_map, root / "maps" / f"{scenario}.osm")
     write_track_csv(tracks, tracks.source)
     info = {"scenario": scenario, "family": family, "seed": seed, "minutes": minutes,
             "geometry": net.description, "demand_scale": round(scale, 3),
+            "drivers": drivers.description, "real_deviation": deviation,
             "vehicles_inserted": vehicles,
             "tracks": int(np.unique(tracks.track_id).size), "rows": len(tracks)}
     (workdir / "scene.json").write_text(json.dumps(info, indent=2) + "\n")
@@ -129,6 +146,60 @@ def _calibrate(simulate, measure, target: float, vehicles: int, tracks,
         best = min(best, (abs(value - target) / target, scale, vehicles, tracks),
                    key=lambda entry: entry[0])
     return best[1], best[2], best[3]
+
+
+def _calibrate_to_real(simulate, real: dict, scale: float, drivers: DriverRanges,
+                       vehicles: int, tracks):
+    """
+    Calibrate a scene against the traffic statistics of real recordings of its family.
+
+    The demand calibration sets one quantity; stop durations, how many stopped cars move off
+    within 5 s, speeds and density then still depend on how assertive the drawn drivers are at
+    that geometry. Like a traffic model calibrated to field data, this tries demand factors and
+    driver assertiveness levels around the first calibration (``REAL_CANDIDATES``), then a
+    pattern search around the best of them, and keeps the run whose worst statistic is nearest
+    the real figure, in units of the band the realism check allows (``realism.deviations``); it
+    stops at the first run within ``REAL_ACCEPT`` of every band.
+    Returns (scale, drivers, vehicles, tracks, worst deviation).
+    """
+    tried = set()
+    best = (max(deviations(scene_statistics(tracks), real).values()), (1.0, 1.0), vehicles, tracks)
+
+    def run(factor: float, level: float) -> None:
+        nonlocal best
+        key = (round(factor, 3), round(level, 3))
+        if best[0] <= REAL_ACCEPT or key in tried:
+            return
+        tried.add(key)
+        run_vehicles, run_tracks = simulate(scale * factor, drivers.assertive(level))
+        worst = max(deviations(scene_statistics(run_tracks), real).values())
+        if worst < best[0]:
+            best = (worst, (factor, level), run_vehicles, run_tracks)
+
+    tried.add((1.0, 1.0))
+    for factor, level in REAL_CANDIDATES:
+        run(factor, level)
+    for _ in range(REAL_REFINE_ROUNDS):
+        factor, level = best[1]
+        for f, a in ((factor * REAL_STEP, level), (factor / REAL_STEP, level),
+                     (factor, level * REAL_STEP), (factor, level / REAL_STEP)):
+            run(f, a)
+    if best[0] > 1.0:  # still out of band: drivers' speed against the limits as a third knob
+        factor, level = best[1]
+        for speed in REAL_SPEED_FACTORS:
+            if best[0] <= 1.0:
+                break
+            run_vehicles, run_tracks = simulate(scale * factor,
+                                                replace(drivers.assertive(level),
+                                                        speed_factor_mean=speed))
+            worst = max(deviations(scene_statistics(run_tracks), real).values())
+            if worst < best[0]:
+                best = (worst, (factor, level, speed), run_vehicles, run_tracks)
+    worst, (factor, level, *speed), vehicles, tracks = best
+    chosen = drivers.assertive(level)
+    if speed:
+        chosen = replace(chosen, speed_factor_mean=speed[0])
+    return scale * factor, chosen, vehicles, tracks, round(float(worst), 3)
 
 
 def _read_vtypes(routes: Path) -> list[dict]:

@@ -7,7 +7,7 @@ Coordinates are centred on CENTRE so map x/y look like real INTERACTION values.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 from xml.sax.saxutils import quoteattr
 
@@ -33,6 +33,30 @@ class DriverRanges:
     rolling_stop_share: float = 0.5  # drivers who barely halt at a stop sign (wait 0-0.2 s)
     impatience: tuple[float, float] = (0.0, 0.6)
     speed_factor_sd: float = 0.1
+    speed_factor_mean: float = 1.0  # drivers' speed against the limit; the calibration may turn it
+
+    def assertive(self, level: float) -> "DriverRanges":
+        """
+        Make these drivers more (level > 1) or less (< 1) assertive at junctions.
+
+        Shorter accepted gaps and stop-sign waits by the factor, impatience shifted with it: the
+        knob the calibration against real recordings turns besides demand.
+        """
+        if level == 1.0:
+            return self
+        shift = 0.5 * (level - 1.0)
+        return replace(self,
+                       timegap_minor_s=tuple(v / level for v in self.timegap_minor_s),
+                       stop_sign_wait_s=tuple(v / level for v in self.stop_sign_wait_s),
+                       impatience=tuple(float(np.clip(v + shift, 0.0, 1.0))
+                                        for v in self.impatience))
+
+    @property
+    def description(self) -> str:
+        return (f"{self.car_follow_model}, speed factor {self.speed_factor_mean:.2f}, accepted gap {self.timegap_minor_s[0]:.2f}-"
+                f"{self.timegap_minor_s[1]:.2f} s, stop-sign wait {self.stop_sign_wait_s[0]:.1f}-"
+                f"{self.stop_sign_wait_s[1]:.1f} s, impatience {self.impatience[0]:.2f}-"
+                f"{self.impatience[1]:.2f}")
 
 
 @dataclass
@@ -169,7 +193,7 @@ def intersection(rng: np.random.Generator) -> PlainNetwork:
     degrees = (np.rad2deg(angles) % 360).round(0).tolist()
     net.description = f"{kind}, lane width {width:.2f} m, arms {degrees} deg"
     net.node("c", 0.0, 0.0, type=kind)
-    major_speed = rng.uniform(6.5, 9.5)
+    major_speed = rng.uniform(7.5, 9.5)
     major_lanes = 2 if rng.uniform() < 0.25 else 1
     for i, (a, length) in enumerate(zip(angles, lengths)):
         net.node(f"a{i}", length * math.cos(a), length * math.sin(a), type="dead_end")
@@ -200,11 +224,13 @@ def merge(rng: np.random.Generator) -> PlainNetwork:
     width = rng.uniform(3.4, 3.8)
     merge_length = rng.uniform(50.0, 90.0)
     ramp_angle = np.deg2rad(rng.uniform(8.0, 16.0))
-    speed = rng.uniform(11.0, 15.0)  # congested like the real merging scenes
+    # from urban on-ramps (30 km/h) to congested highway (55 km/h), like the real merging scenes;
+    # the low end also gives straight roads on which cars cruise at urban speeds
+    speed = rng.uniform(8.0, 15.0)
     heading = rng.uniform(0, 2 * np.pi)
     c, s = math.cos(heading), math.sin(heading)
     rot = lambda x, y: (c * x - s * y, s * x + c * y)  # noqa: E731
-    net.description = (f"merge lane {merge_length:.0f} m, "
+    net.description = (f"merge lane {merge_length:.0f} m, limit {speed:.1f} m/s, "
                        f"ramp angle {np.rad2deg(ramp_angle):.0f} deg, lane width {width:.2f} m")
     net.node("h0", *rot(-110.0, 0.0), type="dead_end")
     net.node("m1", *rot(0.0, 0.0), type="priority")

@@ -81,7 +81,8 @@ def vehicle_types(rng: np.random.Generator, count: int, driver: "DriverRanges") 
     types = []
     for i in range(count):
         length = float(np.clip(rng.normal(4.6, 0.35), 3.6, 5.6))
-        speed_factor = float(np.clip(rng.normal(1.0, driver.speed_factor_sd), 0.7, 1.3))
+        speed_factor = float(np.clip(rng.normal(driver.speed_factor_mean,
+                                                driver.speed_factor_sd), 0.6, 1.4))
         rolling = rng.uniform() < driver.rolling_stop_share
         stop_wait = rng.uniform(0.0, 0.2) if rolling else rng.uniform(*driver.stop_sign_wait_s)
         types.append({
