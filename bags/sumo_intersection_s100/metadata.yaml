@@ -7,11 +7,11 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 89900000000
-    message_count: 9288
+    message_count: 9318
     path: sumo_intersection_s100.mcap
     starting_time:
       nanoseconds_since_epoch: 400000000
-  message_count: 9288
+  message_count: 9318
   relative_file_paths:
   - sumo_intersection_s100.mcap
   ros_distro: rosbags
@@ -41,7 +41,7 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/OccupancyGrid
       type_description_hash: 
         RIHS01_8d348150c12913a31ee0ec170fbf25089e4745d17035792a1ba94d6f0bc0cfc7
-  - message_count: 8387
+  - message_count: 8417
     topic_metadata:
       name: /tracking/objects
       offered_qos_profiles: "- avoid_ros_namespace_conventions: false\n  deadline:

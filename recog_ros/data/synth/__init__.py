@@ -159,47 +159,41 @@ def _calibrate_to_real(simulate, real: dict, scale: float, drivers: DriverRanges
     driver assertiveness levels around the first calibration (``REAL_CANDIDATES``), then a
     pattern search around the best of them, and keeps the run whose worst statistic is nearest
     the real figure, in units of the band the realism check allows (``realism.deviations``); it
-    stops at the first run within ``REAL_ACCEPT`` of every band.
+    stops at the first run within ``REAL_ACCEPT`` of every band. While a statistic is still out
+    of band after that, the drivers' mean speed factor is the last knob.
     Returns (scale, drivers, vehicles, tracks, worst deviation).
     """
-    tried = set()
-    best = (max(deviations(scene_statistics(tracks), real).values()), (1.0, 1.0), vehicles, tracks)
+    def with_speed(level: float, speed: float) -> DriverRanges:
+        chosen = drivers.assertive(level)
+        return chosen if speed == 1.0 else replace(chosen, speed_factor_mean=speed)
 
-    def run(factor: float, level: float) -> None:
+    best = (max(deviations(scene_statistics(tracks), real).values()), (1.0, 1.0, 1.0), vehicles,
+            tracks)
+    tried = {best[1]}
+
+    def run(factor: float, level: float, speed: float = 1.0, accept: float = REAL_ACCEPT):
         nonlocal best
-        key = (round(factor, 3), round(level, 3))
-        if best[0] <= REAL_ACCEPT or key in tried:
+        key = (round(factor, 3), round(level, 3), speed)
+        if best[0] <= accept or key in tried:
             return
         tried.add(key)
-        run_vehicles, run_tracks = simulate(scale * factor, drivers.assertive(level))
+        run_vehicles, run_tracks = simulate(scale * factor, with_speed(level, speed))
         worst = max(deviations(scene_statistics(run_tracks), real).values())
         if worst < best[0]:
-            best = (worst, (factor, level), run_vehicles, run_tracks)
+            best = (worst, (factor, level, speed), run_vehicles, run_tracks)
 
-    tried.add((1.0, 1.0))
     for factor, level in REAL_CANDIDATES:
         run(factor, level)
     for _ in range(REAL_REFINE_ROUNDS):
-        factor, level = best[1]
+        factor, level, _ = best[1]
         for f, a in ((factor * REAL_STEP, level), (factor / REAL_STEP, level),
                      (factor, level * REAL_STEP), (factor, level / REAL_STEP)):
             run(f, a)
-    if best[0] > 1.0:  # still out of band: drivers' speed against the limits as a third knob
-        factor, level = best[1]
-        for speed in REAL_SPEED_FACTORS:
-            if best[0] <= 1.0:
-                break
-            run_vehicles, run_tracks = simulate(scale * factor,
-                                                replace(drivers.assertive(level),
-                                                        speed_factor_mean=speed))
-            worst = max(deviations(scene_statistics(run_tracks), real).values())
-            if worst < best[0]:
-                best = (worst, (factor, level, speed), run_vehicles, run_tracks)
-    worst, (factor, level, *speed), vehicles, tracks = best
-    chosen = drivers.assertive(level)
-    if speed:
-        chosen = replace(chosen, speed_factor_mean=speed[0])
-    return scale * factor, chosen, vehicles, tracks, round(float(worst), 3)
+    factor, level, _ = best[1]
+    for speed in REAL_SPEED_FACTORS:  # only while a statistic is still out of band
+        run(factor, level, speed, accept=1.0)
+    worst, (factor, level, speed), vehicles, tracks = best
+    return scale * factor, with_speed(level, speed), vehicles, tracks, round(float(worst), 3)
 
 
 def _read_vtypes(routes: Path) -> list[dict]:
