@@ -3,7 +3,7 @@ The packaged models on constructed traffic, the no-map path and the model guard.
 
 Kinematic sanity: a standing car stays, a car cruising on a straight lane keeps its speed and
 lane, and slow traffic is not predicted at free-flow speed; with a map (GH on a straight road)
-and without (GR, the node's no-map path). Two known misses of GH are marked xfail (strict).
+and without (GR, the node's no-map path).
 """
 from __future__ import annotations
 
@@ -57,19 +57,12 @@ def packaged_predictor(with_map: bool) -> Predictor:
     return predictor
 
 
-# known misses of the packaged GH on a straight road with no junction in view (docs/model.md);
-# strict: the test fails once a model passes, so the mark is removed then
-GH_STANDS = pytest.mark.xfail(strict=True, reason="packaged GH moves a lone standing car about "
-                              "3 m on a straight road with no junction in view")
-GH_KEEPS_6 = pytest.mark.xfail(strict=True, reason="packaged GH speeds a lone car at 6 m/s up "
-                               "to about 7.7 m/s on a straight road")
 NO_MAP = pytest.param(False, id="no map (GR)")
 STRAIGHT_MAP = pytest.param(True, id="straight road (GH)")
 
 
 @packaged
-@pytest.mark.parametrize("with_map", [NO_MAP, pytest.param(True, id="straight road (GH)",
-                                                           marks=GH_STANDS)])
+@pytest.mark.parametrize("with_map", [NO_MAP, STRAIGHT_MAP])
 def test_a_car_that_stood_still_alone_stays_within_one_metre(with_map):
     result = predict_once(packaged_predictor(with_map), {"car/1": (0.0, -1.75, 0.0)})
     moved = np.linalg.norm(result.paths[0] - result.paths[0, 0], axis=1).max()
@@ -81,7 +74,7 @@ def test_a_car_that_stood_still_alone_stays_within_one_metre(with_map):
     pytest.param(False, 6.0, id="no map (GR), 6 m/s"),
     pytest.param(False, 10.0, id="no map (GR), 10 m/s"),
     pytest.param(False, 14.0, id="no map (GR), 14 m/s"),
-    pytest.param(True, 6.0, id="straight road (GH), 6 m/s", marks=GH_KEEPS_6),
+    pytest.param(True, 6.0, id="straight road (GH), 6 m/s"),
     pytest.param(True, 10.0, id="straight road (GH), 10 m/s"),
     pytest.param(True, 14.0, id="straight road (GH), 14 m/s")])
 def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(with_map, speed):

@@ -53,7 +53,8 @@ class DriverRanges:
 
     @property
     def description(self) -> str:
-        return (f"{self.car_follow_model}, speed factor {self.speed_factor_mean:.2f}, accepted gap {self.timegap_minor_s[0]:.2f}-"
+        return (f"{self.car_follow_model}, speed factor {self.speed_factor_mean:.2f}, "
+                f"accepted gap {self.timegap_minor_s[0]:.2f}-"
                 f"{self.timegap_minor_s[1]:.2f} s, stop-sign wait {self.stop_sign_wait_s[0]:.1f}-"
                 f"{self.stop_sign_wait_s[1]:.1f} s, impatience {self.impatience[0]:.2f}-"
                 f"{self.impatience[1]:.2f}")
