@@ -120,6 +120,25 @@ def test_tiny_dataset_is_overfit(toy_root, tmp_path):
     assert last < first / 10
 
 
+def test_training_augmentations_make_lone_and_standing_cars(toy_root):
+    from recog_ros.learning.train import make_batch
+    samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
+    config = ModelConfig(variant="GR", th=10, tf=10)
+    index = np.arange(len(samples))
+    rng = np.random.default_rng(0)
+    plain, plain_future = make_batch(samples, index, config)
+    standing, standing_future = make_batch(samples, index, config, rng=rng, standing_share=1.0)
+    assert samples.neighbours_of(index)[2].sum() > 0  # the toy scene has neighbours to remove
+    assert plain_future.abs().sum() > 0 and standing_future.abs().sum() == 0
+    # every target at rest at its own origin, and alone: one vehicle node per graph
+    assert standing.num_nodes < plain.num_nodes
+    assert standing.num_nodes == len(index)
+    _, half_future = make_batch(samples, index, config, rng=rng, standing_share=0.5)
+    still = (half_future.abs().sum(dim=(1, 2)) == 0).numpy()
+    assert 0 < still.sum() < len(index)
+    np.testing.assert_array_equal(half_future[~still].numpy(), plain_future[~still].numpy())
+
+
 def test_corrupt_missing_and_mismatched_checkpoints_fail_clearly(tmp_path):
     model = ReCoG(ModelConfig(variant="GR", th=4, tf=6))
     good = tmp_path / "good.pt"
