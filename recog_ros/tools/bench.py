@@ -197,6 +197,12 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
     return len(samples) / (time.perf_counter() - t0)
 
 
+def _latency_summary(row: dict) -> dict:
+    """The percentiles and forward time of one variant's row, as the compared tables show them."""
+    return {**{k: row[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
+            "forward_ms": row["breakdown_ms"]["forward_ms"]}
+
+
 def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None,
               naive_ticks: int = 3,
               json_path: Path | None = None, compare_reference: bool = False,
@@ -232,15 +238,12 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
             if len(variants) > 1:  # the node's way again, taking turns with the others
                 compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0, variants)
                 for name, other in zip(("interleaved", "reference", "one_forward"), compared):
-                    row[name] = {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
-                                 "forward_ms": other["breakdown_ms"]["forward_ms"]}
+                    row[name] = _latency_summary(other)
             if compare_engines:
                 compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0,
                                        side_by_side)
                 row["engines"] = {
-                    variant.engine: {**{k: other[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
-                                     "ran": other["engine"],
-                                     "forward_ms": other["breakdown_ms"]["forward_ms"]}
+                    variant.engine: {**_latency_summary(other), "ran": other["engine"]}
                     for variant, other in zip(side_by_side, compared)}
             rows.append(row)
         # offline evaluation: one big batch at a time, every core
