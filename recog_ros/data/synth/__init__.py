@@ -167,8 +167,10 @@ def _calibrate_to_real(simulate, real: dict, scale: float, drivers: DriverRanges
         chosen = drivers.assertive(level)
         return chosen if speed == 1.0 else replace(chosen, speed_factor_mean=speed)
 
-    best = (max(deviations(scene_statistics(tracks), real).values()), (1.0, 1.0, 1.0), vehicles,
-            tracks)
+    def worst(candidate) -> float:
+        return max(deviations(scene_statistics(candidate), real).values())
+
+    best = (worst(tracks), (1.0, 1.0, 1.0), vehicles, tracks)
     tried = {best[1]}
 
     def run(factor: float, level: float, speed: float = 1.0, accept: float = REAL_ACCEPT):
@@ -178,9 +180,9 @@ def _calibrate_to_real(simulate, real: dict, scale: float, drivers: DriverRanges
             return
         tried.add(key)
         run_vehicles, run_tracks = simulate(scale * factor, with_speed(level, speed))
-        worst = max(deviations(scene_statistics(run_tracks), real).values())
-        if worst < best[0]:
-            best = (worst, (factor, level, speed), run_vehicles, run_tracks)
+        deviation = worst(run_tracks)
+        if deviation < best[0]:
+            best = (deviation, (factor, level, speed), run_vehicles, run_tracks)
 
     for factor, level in REAL_CANDIDATES:
         run(factor, level)
@@ -192,8 +194,8 @@ def _calibrate_to_real(simulate, real: dict, scale: float, drivers: DriverRanges
     factor, level, _ = best[1]
     for speed in REAL_SPEED_FACTORS:  # only while a statistic is still out of band
         run(factor, level, speed, accept=1.0)
-    worst, (factor, level, speed), vehicles, tracks = best
-    return scale * factor, with_speed(level, speed), vehicles, tracks, round(float(worst), 3)
+    deviation, (factor, level, speed), vehicles, tracks = best
+    return scale * factor, with_speed(level, speed), vehicles, tracks, round(float(deviation), 3)
 
 
 def _read_vtypes(routes: Path) -> list[dict]:
