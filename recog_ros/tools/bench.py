@@ -198,7 +198,7 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
 
 
 def _latency_summary(row: dict) -> dict:
-    """The percentiles and forward time of one variant's row, as the compared tables show them."""
+    """Pick the percentiles and forward time of one variant's row, as the compared tables show."""
     return {**{k: row[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
             "forward_ms": row["breakdown_ms"]["forward_ms"]}
 
