@@ -94,15 +94,17 @@ def neighbours(positions: np.ndarray, targets: np.ndarray, radius: float = NEIGH
     Rows of ``positions`` within ``radius`` of each target row, the target itself excluded.
 
     Returns (rows, counts): the neighbours of target k are ``rows[sum(counts[:k]):][:counts[k]]``,
-    in ascending row order. A KD-tree, so the cost grows with the neighbours, not with all pairs.
+    in ascending row order. KD-trees, so the cost grows with the neighbours, not with all pairs.
     """
     targets = np.asarray(targets, np.int64)
     if targets.size == 0 or len(positions) == 0:
         return np.zeros(0, np.int64), np.zeros(targets.size, np.int64)
-    tree = cKDTree(positions)
-    hits = tree.query_ball_point(positions[targets], radius, return_sorted=True)
-    counts = np.fromiter((len(h) for h in hits), np.int64, len(hits))
-    rows = np.fromiter((j for h in hits for j in h), np.int64, int(counts.sum()))
-    owner = np.repeat(np.arange(targets.size), counts)
+    # every (target, object) pair within the radius, as arrays (no Python loop over the hits)
+    pairs = cKDTree(positions[targets]).sparse_distance_matrix(cKDTree(positions), radius,
+                                                               output_type="ndarray")
+    owner, rows = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
     keep = rows != targets[owner]
-    return rows[keep], np.bincount(owner[keep], minlength=targets.size)
+    owner, rows = owner[keep], rows[keep]
+    order = np.lexsort((rows, owner))
+    rows, owner = rows[order], owner[order]
+    return rows, np.bincount(owner, minlength=targets.size)

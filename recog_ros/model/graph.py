@@ -15,6 +15,25 @@ from .network import INPUT_DIMS, ModelConfig
 from ..common.lit_patches import LitPatches
 
 
+def interleave_vehicle_rows(target_hist: np.ndarray, neighbour_hist: np.ndarray,
+                            neighbour_counts: np.ndarray, dims: int) -> np.ndarray:
+    """
+    (B + sum(counts), Th, dims) float32 vehicle rows: [target_0, nbrs_0..., target_1, ...].
+
+    target_hist (B, Th, >= dims), neighbour_hist (sum(counts), Th, >= dims) grouped by target.
+    """
+    counts = np.asarray(neighbour_counts, np.int64)
+    vehicle_start = np.concatenate([[0], np.cumsum(1 + counts)[:-1]]).astype(np.int64)
+    histories = np.zeros((len(counts) + int(counts.sum()), target_hist.shape[1], dims),
+                         np.float32)
+    histories[vehicle_start] = target_hist[..., :dims]
+    if counts.sum():
+        first_row = vehicle_start + 1 - np.cumsum(counts) + counts
+        nbr_rows = np.repeat(first_row, counts) + np.arange(counts.sum())
+        histories[nbr_rows] = neighbour_hist[..., :dims]
+    return histories
+
+
 def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hist: np.ndarray,
                       neighbour_counts: np.ndarray, patches: np.ndarray | None,
                       device: str | torch.device = "cpu") -> Batch:
@@ -25,22 +44,30 @@ def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hi
     patches (B, PATCH_PX, PATCH_PX) for GH, or their ``LitPatches`` (kept as they are: only
     ``InferenceModel`` on the CPU reads them).
     """
-    dims = INPUT_DIMS[config.inputs]
     b = target_hist.shape[0]
     counts = (np.asarray(neighbour_counts, np.int64) if config.variant != "R"
               else np.zeros(b, np.int64))
+    histories = interleave_vehicle_rows(target_hist[:, -config.th:],
+                                        neighbour_hist[:, -config.th:], counts,
+                                        INPUT_DIMS[config.inputs])
+    return graph_batch(config, histories, counts, patches, device)
+
+
+def graph_batch(config: ModelConfig, histories: np.ndarray, neighbour_counts: np.ndarray,
+                patches: np.ndarray | None, device: str | torch.device = "cpu") -> Batch:
+    """
+    Build the Batch of ``build_graph_batch`` from its vehicle rows, already interleaved.
+
+    histories (B + sum(counts), Th, dims) float32 as ``interleave_vehicle_rows`` lays them out
+    (the node's shards make them so, ``predictor.vehicle_rows``); counts all zero for R.
+    """
+    counts = np.asarray(neighbour_counts, np.int64)
+    b = len(counts)
     has_map = config.variant == "GH"
     vehicles_per_graph = 1 + counts
     nodes_per_graph = vehicles_per_graph + int(has_map)
     node_start = np.concatenate([[0], np.cumsum(nodes_per_graph)[:-1]])
     vehicle_start = np.concatenate([[0], np.cumsum(vehicles_per_graph)[:-1]])
-    # vehicle rows: [target_0, nbrs_0..., target_1, nbrs_1...]
-    histories = np.zeros((int(vehicles_per_graph.sum()), config.th, dims), np.float32)
-    histories[vehicle_start] = target_hist[:, -config.th:, :dims]
-    if counts.sum():
-        first_row = vehicle_start + 1 - np.cumsum(counts) + counts
-        nbr_rows = np.repeat(first_row, counts) + np.arange(counts.sum())
-        histories[nbr_rows] = neighbour_hist[:, -config.th:, :dims]
     batch = Batch()
     batch.histories = torch.from_numpy(histories).to(device)
     batch.target_vehicle = torch.from_numpy(vehicle_start).to(device)

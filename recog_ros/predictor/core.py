@@ -25,14 +25,15 @@ import torch
 from .forward import MIN_TARGETS_PER_SHARD, PendingCrops, ShardedForward
 from .guard import ModelGuard
 from .history import HistoryBuffers, trailing_true
-from .kinematics import constant_velocity_paths, fill_back, path_kinematics
+from .kinematics import constant_velocity_paths, path_kinematics
 from .parameters import Settings
 from .rejections import Rejections
 from .scoring import OnlineScore
 from .updates import Update, UpdateTracker
+from .vehicle_rows import PendingHistories
 from ..common.errors import RecogError
 from ..common.frames import (local_to_map, neighbours, PATCH_PX, RESOLUTION_M, STEP_NS,
-                             target_heading, to_local)
+                             target_heading)
 from ..data.raster import MapRaster
 from ..model.engines import runner_with_fallback
 from ..model.network import ReCoG
@@ -201,20 +202,22 @@ class Predictor:
         """
         c = self.config
         targets = MIN_TARGETS_PER_SHARD * self.forward.threads
-        zeros = np.zeros((targets, c.th, 5), np.float32)
-        counts = np.ones(targets, np.int64)
+        rows = np.arange(targets)
+        histories = PendingHistories(np.zeros((targets, c.th, 5)), np.ones((targets, c.th), bool),
+                                     rows, rows, np.ones(targets, np.int64),
+                                     np.zeros((targets, 2)), np.zeros(targets))
         if c.variant == "GH":  # a raster with one lit row
             image = np.zeros((2 * PATCH_PX, 2 * PATCH_PX), np.float32)
             image[PATCH_PX] = 1.0
             raster = MapRaster(image, 0.0, 2 * PATCH_PX * RESOLUTION_M)
             centre = np.full(targets, PATCH_PX * RESOLUTION_M)
             matrices = raster.warp_matrices(centre, centre, 0.0 * centre)
-            self.forward(zeros, zeros, counts, PendingCrops(raster, matrices, self.forward.runner))
-            self.forward(zeros, zeros, counts, raster.warp(matrices))
+            self.forward(histories, PendingCrops(raster, matrices, self.forward.runner))
+            self.forward(histories, raster.warp(matrices))
         else:
-            self.forward(zeros, zeros, counts, None)
+            self.forward(histories, None)
         if self.no_map_runner is not None:
-            self.forward(zeros, zeros, counts, None, self.no_map_runner)
+            self.forward(histories, None, self.no_map_runner)
 
     def close(self) -> None:
         """Stop the inference threads (the node calls this when it is destroyed)."""
@@ -416,18 +419,14 @@ class Predictor:
         """(len(targets), Tf, 2) model paths in each target's frame."""
         if targets.size == 0:
             return np.zeros((0, self.config.tf, 2))
-        with timer.stage("graph"):
+        with timer.stage("graph"):  # the vehicle rows themselves are made in the shards
             present = np.flatnonzero(valid[:, -1])
             current = history[:, -1, :2]
             rows, counts = neighbours(current[present], np.searchsorted(present, targets),
                                       self.settings.neighbour_radius_m)
-            owner = np.repeat(np.arange(targets.size), counts)
-            flat = present[rows]
             origin, target_heading_ = current[targets], heading[targets]
-            target_local = to_local(fill_back(history[targets], valid[targets]), origin,
-                                    target_heading_)
-            neighbour_local = to_local(history[flat], origin[owner], target_heading_[owner])
-            neighbour_local[~valid[flat]] = 0.0
+            histories = PendingHistories(history, valid, targets, present[rows], counts, origin,
+                                         target_heading_)
         runner = self._runner()
         with timer.stage("map"):  # the crops themselves are made in the shards (forward)
             patches = None
@@ -437,9 +436,7 @@ class Predictor:
                            if self.raster is not None
                            else np.zeros((targets.size, PATCH_PX, PATCH_PX), np.float32))
         with timer.stage("forward"):
-            return self.forward(target_local.astype(np.float32),
-                                neighbour_local.astype(np.float32),
-                                counts, patches, runner).astype(np.float64)
+            return self.forward(histories, patches, runner).astype(np.float64)
 
     def _result(self, stamp_ns: int, labels: np.ndarray, current: np.ndarray, heading: np.ndarray,
                 targets: np.ndarray, reason: np.ndarray, local_paths: np.ndarray) -> TickResult:

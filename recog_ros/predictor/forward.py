@@ -5,9 +5,10 @@ Each target's graph holds its own neighbours and map node, so contiguous shards 
 are independent; on a multi-core CPU each shard runs in its own thread (``inference_threads``),
 shard 0 on the calling thread. CUDA runs one forward pass.
 
-The map patches may come as :class:`PendingCrops`: each shard then crops its own targets' patches
-in its thread, as lit-pixel lists where the runner reads those (``InferenceModel``) and the map
-is sparse enough, else as dense arrays.
+Each shard makes its own targets' inputs in its thread: their vehicle rows in the target frames
+(``vehicle_rows.PendingHistories``) and, when the map patches come as :class:`PendingCrops`, their
+crops, as lit-pixel lists where the runner reads those (``InferenceModel``) and the map is sparse
+enough, else as dense arrays.
 """
 from __future__ import annotations
 
@@ -16,10 +17,12 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import torch
 
+from .vehicle_rows import PendingHistories
 from ..common.lit_patches import LitPatches
 from ..data.raster import MapRaster
-from ..model.graph import build_graph_batch
+from ..model.graph import graph_batch
 from ..model.inference import InferenceModel, ReferenceModel
+from ..model.network import INPUT_DIMS
 
 MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than they save
 
@@ -65,23 +68,22 @@ class ShardedForward:
             self._pool = None
             self.threads = 1
 
-    def __call__(self, target_hist: np.ndarray, neighbour_hist: np.ndarray, counts: np.ndarray,
-                 patches: np.ndarray | PendingCrops | None, runner=None) -> np.ndarray:
+    def __call__(self, histories: PendingHistories, patches: np.ndarray | PendingCrops | None,
+                 runner=None) -> np.ndarray:
         """Run ``runner`` (default: this one's) over the targets, shard by shard."""
         runner = runner if runner is not None else self.runner
         config = runner.config
-        b = len(counts)
+        b = len(histories)
         shards = max(1, min(self.threads, b // MIN_TARGETS_PER_SHARD))
         bounds = np.linspace(0, b, shards + 1).round().astype(np.int64)
-        # neighbour rows are grouped by target
-        rows = np.concatenate([[0], np.cumsum(counts)])[bounds]
+        with_neighbours = config.variant != "R"
 
         def forward(k: int) -> np.ndarray:
             lo, hi = bounds[k], bounds[k + 1]
-            graph = build_graph_batch(config, target_hist[lo:hi],
-                                      neighbour_hist[rows[k]:rows[k + 1]],
-                                      counts[lo:hi], None if patches is None else patches[lo:hi],
-                                      self.device)
+            counts = histories.counts[lo:hi] if with_neighbours else np.zeros(hi - lo, np.int64)
+            rows = histories.rows(lo, hi, INPUT_DIMS[config.inputs], with_neighbours)
+            graph = graph_batch(config, rows, counts,
+                                None if patches is None else patches[lo:hi], self.device)
             return runner(graph).cpu().numpy()
 
         if shards == 1:
