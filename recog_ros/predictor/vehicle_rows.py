@@ -10,7 +10,7 @@ rows for the slice of targets a shard asks for, in the shard's own thread: with 
 compiled pass writes the float32 rows straight from the float64 histories (no per-neighbour
 copy of the history, no float64 rows, no second copy into the graph's layout); without it, the
 same functions as the training samples. Both give the same numbers
-(``test/test_vehicle_rows.py``): the compiled pass does the same float64 operations in the same
+(``test/test_tick_inputs.py``): the compiled pass does the same float64 operations in the same
 order, then rounds to float32.
 """
 from __future__ import annotations

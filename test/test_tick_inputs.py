@@ -1,10 +1,11 @@
-"""The shards' compiled vehicle rows equal the training samples' functions, bit for bit."""
+"""The tick's compiled input passes equal the array operations they replace, bit for bit."""
 import numpy as np
 import pytest
 
-from recog_ros.common.frames import NEIGHBOUR_RADIUS_M, neighbours
+from recog_ros.common.frames import NEIGHBOUR_RADIUS_M, neighbours, STEP_NS
 from recog_ros.model.graph import interleave_vehicle_rows
-from recog_ros.predictor import vehicle_rows
+from recog_ros.predictor import history, vehicle_rows
+from recog_ros.predictor.history import HistoryBuffers
 from recog_ros.predictor.vehicle_rows import PendingHistories
 
 
@@ -89,3 +90,32 @@ def test_neighbours_are_every_object_within_the_radius_in_row_order():
     assert {1, 2} <= set(rows[:counts[0]].tolist())
     empty_rows, empty_counts = neighbours(positions[:1], np.array([0]))
     assert empty_rows.size == 0 and empty_counts.tolist() == [0]
+
+
+@pytest.mark.skipif(not history.AVAILABLE, reason="numba is not installed")
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_compiled_resampling_equals_the_array_operations(seed):
+    """Wrapped rings, part-filled and empty slots, gaps, grids before, inside and after."""
+    rng = np.random.default_rng(seed)
+    buffers = HistoryBuffers(capacity=24)
+    for k in range(12):
+        stamp, observed = 1_700_000_000_000_000_000, 0
+        for _ in range(int(rng.integers(1, 60))):             # beyond capacity: wrapped
+            stamp += int(rng.choice([STEP_NS // 3, STEP_NS, 2 * STEP_NS, 7 * STEP_NS // 10]))
+            state = np.concatenate([rng.normal(0.0, 50.0, 4), rng.uniform(-4.0, 4.0, 1)])
+            observed += buffers.add(f"car/{k}", "car", stamp, state) == "ok"
+        assert observed
+    slots = np.array(list(buffers.slot_of.values()))
+    newest = int(buffers.stamps.max())
+    grids = [newest - np.arange(29, -1, -1) * STEP_NS,                   # the tick's history grid
+             newest + np.arange(1, 51) * STEP_NS // 2,                   # scoring's future times
+             np.array([newest - 10 ** 12, newest - 10 ** 7, newest + 10 ** 13])]  # far off
+    for times in grids:
+        for extrapolate in (0, STEP_NS):
+            got = buffers.resample(slots, times, extrapolate_ns=extrapolate, compiled=True)
+            want = buffers.resample(slots, times, extrapolate_ns=extrapolate, compiled=False)
+            np.testing.assert_array_equal(got[1], want[1])
+            np.testing.assert_array_equal(got[0], want[0])
+        assert want[1].any()
+    empty = buffers.resample(slots[:0], grids[0], compiled=True)
+    assert empty[0].shape == (0, 30, 5) and empty[1].shape == (0, 30)
