@@ -196,8 +196,8 @@ class Predictor:
         """
         Run throw-away forward passes in every inference thread.
 
-        Lazy allocations, per-thread start-up and Numba's compilation of the map kernels then
-        do not land on the first tick: the patches come both ways the ticks may take them (as
+        Lazy allocations, per-thread start-up and Numba's compilation of the map, vehicle-row and
+        resampling kernels then do not land on the first tick: the patches come both ways the ticks may take them (as
         lit-pixel lists, and dense when a map is too lit for those).
         """
         c = self.config
@@ -218,6 +218,9 @@ class Predictor:
             self.forward(histories, None)
         if self.no_map_runner is not None:
             self.forward(histories, None, self.no_map_runner)
+        # and the compiled resampling (history and scoring), on an empty history
+        HistoryBuffers(capacity=self.buffers.capacity).resample(
+            np.zeros(0, np.int64), np.zeros(1, np.int64), extrapolate_ns=STEP_NS)
 
     def close(self) -> None:
         """Stop the inference threads (the node calls this when it is destroyed)."""

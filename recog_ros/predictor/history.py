@@ -157,8 +157,8 @@ class HistoryBuffers:
         none of these covers a grid time (the states there are zero). ``compiled``: one Numba
         pass (the same numbers as the array operations, ``test/test_tick_inputs.py``).
         """
-        slots = np.asarray(slots, np.int64)
-        times_ns = np.asarray(times_ns, np.int64)
+        slots = np.ascontiguousarray(slots, np.int64)
+        times_ns = np.ascontiguousarray(times_ns, np.int64)
         if compiled and AVAILABLE:
             out = np.empty((len(slots), len(times_ns), STATE_DIM))
             covered = np.empty((len(slots), len(times_ns)), np.bool_)
