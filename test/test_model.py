@@ -228,6 +228,7 @@ def test_inference_paths_equal_the_training_modules(rng, lit):
                     reason="RECOG_ROS_GRAPH_LAYERS=pyg turns the star attention off")
 def test_star_attention_equals_the_two_gat_layers(rng, variant):
     """The inference model's graph part gives PyG's GATConv numbers on ReCoG's star graphs."""
+    from recog_ros.model import star_kernels
     from recog_ros.model.inference import star_attention, star_attention_applies
     config = ModelConfig(variant=variant, th=4, tf=3)
     model = ReCoG(config).eval()
@@ -252,6 +253,15 @@ def test_star_attention_equals_the_two_gat_layers(rng, variant):
         got = star_attention(model.gnn1, model.gnn2, graph, features, map_features, 0.1)
     assert star_attention_applies(model)
     torch.testing.assert_close(got, reference, rtol=1e-5, atol=1e-5)
+    if star_kernels.AVAILABLE:  # the whole graph part in one compiled call, FC3 and r1 included
+        compiled = star_kernels.graph_part(
+            star_kernels.prepare(model, 0.1), features.numpy(),
+            None if map_features is None else map_features.numpy(),
+            graph.target_vehicle.numpy(), graph.neighbour_counts.numpy())
+        with torch.no_grad():
+            torch.testing.assert_close(torch.from_numpy(compiled),
+                                       model.interact(graph, features, map_features),
+                                       rtol=1e-5, atol=1e-5)
     assert not star_attention_applies(ReCoG(ModelConfig(variant=variant, gnn="gcn")))
     assert not star_attention_applies(ReCoG(ModelConfig(variant=variant, gat_heads=2)))
 

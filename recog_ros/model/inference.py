@@ -8,7 +8,8 @@ them on the CPU:
 - the history encoder's and the decoder's GRU step loops run compiled (``gru_kernels``); the
   decoder's input is the same at every step, so layer 1's input product is computed once;
 - the two GAT layers run as the attention of ReCoG's star graph (``star_attention``): a dozen
-  dense tensor operations instead of PyG's message passing, in about half its time;
+  dense tensor operations instead of PyG's message passing; with Numba, that and FC3 are one
+  compiled call that releases the GIL (``star_kernels``);
 - each eval-mode BatchNorm of the map encoder is folded into the next layer's weights, and its
   first convolution runs over the patches' lit pixels only while few are lit (``map_kernels``);
   ``graph.patches`` may then be ``LitPatches``, the lit-pixel lists the node crops straight
@@ -29,7 +30,7 @@ import torch
 from torch.nn import functional as F
 from torch_geometric.data import Batch
 
-from . import gru_kernels, map_kernels
+from . import gru_kernels, map_kernels, star_kernels
 from .network import INPUT_SCALE, LEAKY_SLOPE, MapEncoder, ReCoG
 from ..common.lit_patches import LitPatches
 
@@ -76,12 +77,6 @@ def _kernel_array(tensor: torch.Tensor) -> np.ndarray:
     return gru_kernels.as_kernel_array(tensor.detach().numpy())
 
 
-def _gat_parts(conv) -> tuple:
-    """Return a one-head GATConv's weight (out, in), attention vectors, bias and slope."""
-    return (conv.lin.weight.detach(), conv.att_src.detach().reshape(-1),
-            conv.att_dst.detach().reshape(-1), conv.bias.detach(), conv.negative_slope)
-
-
 #: ``RECOG_ROS_GRAPH_LAYERS=pyg`` keeps PyG's layers (to compare the two in ``recog bench``)
 STAR_ATTENTION = os.environ.get("RECOG_ROS_GRAPH_LAYERS", "star") != "pyg"
 
@@ -106,8 +101,8 @@ def star_attention(gnn1, gnn2, graph: Batch, vehicle_features: torch.Tensor,
     the bias. Layer 2 is needed at the targets only, where every neighbour brings the same
     value: one term weighted by the neighbour count.
     """
-    w1, src1, dst1, b1, gat_slope1 = _gat_parts(gnn1)
-    w2, src2, dst2, b2, gat_slope2 = _gat_parts(gnn2)
+    w1, src1, dst1, b1, gat_slope1 = star_kernels.gat_parts(gnn1)
+    w2, src2, dst2, b2, gat_slope2 = star_kernels.gat_parts(gnn2)
     feature = vehicle_features.shape[1]
     owner = graph.vehicle_graph
     targets = graph.target_vehicle
@@ -174,6 +169,9 @@ class InferenceModel:
         self.folded_map = on_cpu and self.config.variant == "GH"
         self.star_attention = on_cpu and star_attention_applies(model)
         with torch.no_grad():
+            # the whole graph part as one compiled call (``star_kernels``)
+            self._graph_part = (star_kernels.prepare(model, LEAKY_SLOPE)
+                                if self.star_attention and star_kernels.AVAILABLE else None)
             if self.gru_kernels:
                 self._encoder = self._encoder_weights()
                 self._decoder = self._decoder_weights()
@@ -194,7 +192,8 @@ class InferenceModel:
                 f"over lit pixels (Numba; the node crops them as lit-pixel lists) while at "
                 f"most {map_kernels.MAX_LIT_FRACTION:.0%} are lit"
                 if self._sparse_first is not None else "dense")
-        graph = ("star attention" if self.star_attention
+        graph = ("star attention" + (", compiled" if self._graph_part is not None else "")
+                 if self.star_attention
                  else "torch_geometric" if self.config.variant != "R" else "none")
         return f"engine torch: {gru}; map encoder: {cnn}; graph layers: {graph}"
 
@@ -208,7 +207,13 @@ class InferenceModel:
             if self.config.variant == "GH":
                 map_features = (self._encode_map(graph.patches) if self.folded_map
                                 else model.map_encoder(graph.patches))
-            decoder_input = interact(model, graph, features, map_features)
+            if self._graph_part is not None:
+                decoder_input = torch.from_numpy(star_kernels.graph_part(
+                    self._graph_part, features.numpy(),
+                    None if map_features is None else map_features.numpy(),
+                    graph.target_vehicle.numpy(), graph.neighbour_counts.numpy()))
+            else:
+                decoder_input = interact(model, graph, features, map_features)
             decoded = (self._decode(decoder_input) if self.gru_kernels
                        else model.decode(decoder_input))
             return model.paths(graph, decoded)

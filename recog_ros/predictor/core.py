@@ -196,9 +196,10 @@ class Predictor:
         """
         Run throw-away forward passes in every inference thread.
 
-        Lazy allocations, per-thread start-up and Numba's compilation of the map, vehicle-row and
-        resampling kernels then do not land on the first tick: the patches come both ways the ticks may take them (as
-        lit-pixel lists, and dense when a map is too lit for those).
+        Lazy allocations, per-thread start-up and Numba's compilation of the kernels (vehicle
+        rows, map, graph part, resampling) then do not land on the first tick: the patches come
+        both ways the ticks may take them (as lit-pixel lists, and dense when a map is too lit
+        for those).
         """
         c = self.config
         targets = MIN_TARGETS_PER_SHARD * self.forward.threads

@@ -1,0 +1,165 @@
+"""
+ReCoG's graph part on the CPU as one compiled call (Numba): the star attention, then FC3.
+
+``inference.star_attention`` computes the two one-head GAT layers at each target from the star
+graph's shape with a dozen torch operations per layer; at the node's shard sizes (25-100 targets,
+a few neighbours each) every one of them costs more in dispatch than in arithmetic, and each holds
+the GIL that the other inference thread waits for. Here the same formulas run in one call that
+releases the GIL: the products over all rows are ``sgemm`` calls (``gru_kernels``), the softmax
+over each target's few in-edges a loop over the target's own rows. Float32 like torch; the sums
+run in another order, so the numbers agree to float32 rounding, not bit for bit
+(``test/test_model.py``).
+
+The vehicle rows of a graph are contiguous, target first: ``model.graph``'s layout.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import gru_kernels
+
+AVAILABLE = gru_kernels.AVAILABLE
+
+if AVAILABLE:
+    import numba
+
+    _matmul = gru_kernels._matmul
+    _jit = numba.njit(error_model="numpy", cache=False, nogil=True)
+
+    @numba.njit(inline="always")
+    def _leaky(x, slope):
+        return x if x >= 0 else x * slope
+
+    @numba.njit(inline="always")
+    def _dot(a, b):
+        total = np.float32(0.0)
+        for k in range(a.shape[0]):
+            total += a[k] * b[k]
+        return total
+
+    @_jit
+    def _graph_part(features, map_features, target_row, counts, w1t, w1_vehicle, w1_map, src1,
+                    dst1, b1, gat_slope1, w2t, src2, dst2, b2, gat_slope2, y_map, fc3t, fc3_b,
+                    slope, out):
+        b = target_row.shape[0]
+        f = w1t.shape[1]
+        has_map = map_features.shape[0] > 0
+        z = np.empty((features.shape[0], f), np.float32)
+        _matmul(features, w1t, z)
+        for r in range(z.shape[0]):
+            for k in range(f):
+                z[r, k] += w1_vehicle[k]
+        z_map = np.empty((map_features.shape[0], f), np.float32)
+        if has_map:
+            _matmul(map_features, w1t, z_map)
+        # layer 1 at the targets (self, neighbours, map node) and at the neighbours (their
+        # target only): rows 0..b-1 and b..2b-1 of h
+        h = np.empty((2 * b, f), np.float32)
+        summed = np.empty(f, np.float32)
+        for g in range(b):
+            first, rows = target_row[g], 1 + counts[g]
+            to_target = _dot(z[first], dst1)
+            peak = -np.inf
+            for r in range(first, first + rows):
+                peak = max(peak, _leaky(_dot(z[r], src1) + to_target, gat_slope1))
+            map_logit = np.float32(0.0)
+            if has_map:
+                for k in range(f):
+                    z_map[g, k] += w1_map[k]
+                map_logit = _leaky(_dot(z_map[g], src1) + to_target, gat_slope1)
+                peak = max(peak, map_logit)
+            summed[:] = 0.0
+            total = np.float32(0.0)
+            for r in range(first, first + rows):
+                weight = np.exp(_leaky(_dot(z[r], src1) + to_target, gat_slope1) - peak)
+                total += weight
+                for k in range(f):
+                    summed[k] += weight * z[r, k]
+            if has_map:
+                weight = np.exp(map_logit - peak)
+                total += weight
+                for k in range(f):
+                    summed[k] += weight * z_map[g, k]
+            for k in range(f):
+                h[g, k] = _leaky(summed[k] / total + b1[k], slope)
+                h[b + g, k] = _leaky(z[first, k] + b1[k], slope)
+        y = np.empty((2 * b, f), np.float32)
+        _matmul(h, w2t, y)
+        # layer 2 at the targets: self, the neighbours (one value, counted), the map node
+        g2 = np.empty((b, f), np.float32)
+        for g in range(b):
+            to_target = _dot(y[g], dst2)
+            own = _leaky(_dot(y[g], src2) + to_target, gat_slope2)
+            neighbour = _leaky(_dot(y[b + g], src2) + to_target, gat_slope2)
+            peak = own
+            if counts[g] > 0:
+                peak = max(peak, neighbour)
+            map_logit = np.float32(0.0)
+            if has_map:
+                map_logit = _leaky(_dot(y_map, src2) + to_target, gat_slope2)
+                peak = max(peak, map_logit)
+            w_own = np.exp(own - peak)
+            w_neighbour = counts[g] * np.exp(neighbour - peak) if counts[g] > 0 else 0.0
+            w_map = np.exp(map_logit - peak) if has_map else 0.0
+            total = w_own + w_neighbour + w_map
+            for k in range(f):
+                value = w_own * y[g, k] + w_neighbour * y[b + g, k]
+                if has_map:
+                    value += w_map * y_map[k]
+                g2[g, k] = _leaky(value / total + b2[k], slope)
+        fc3 = np.empty((b, f), np.float32)
+        _matmul(g2, fc3t, fc3)
+        width = features.shape[1]
+        for g in range(b):
+            for k in range(f):
+                out[g, k] = _leaky(fc3[g, k] + fc3_b[k], slope)
+            for k in range(width):
+                out[g, f + k] = features[target_row[g], k]
+
+
+def gat_parts(conv) -> tuple:
+    """Return a one-head GATConv's weight (out, in), attention vectors, bias and slope."""
+    return (conv.lin.weight.detach(), conv.att_src.detach().reshape(-1),
+            conv.att_dst.detach().reshape(-1), conv.bias.detach(), conv.negative_slope)
+
+
+def prepare(model, leaky_slope: float) -> dict:
+    """Build the weight layouts ``graph_part`` takes, once, from the model's GAT layers and FC3."""
+    w1, src1, dst1, b1, gat_slope1 = gat_parts(model.gnn1)
+    w2, src2, dst2, b2, gat_slope2 = gat_parts(model.gnn2)
+    feature = model.config.feature
+
+    def array(tensor):
+        return gru_kernels.as_kernel_array(tensor.detach().numpy())
+
+    b1_act = np.where(b1.numpy() >= 0, b1.numpy(), b1.numpy() * leaky_slope)
+    return {"w1t": array(w1[:, :feature].t()), "w1_vehicle": array(w1[:, feature + 1]),
+            "w1_map": array(w1[:, feature]), "src1": array(src1), "dst1": array(dst1),
+            "b1": array(b1), "gat_slope1": np.float32(gat_slope1), "w2t": array(w2.t()),
+            "src2": array(src2), "dst2": array(dst2), "b2": array(b2),
+            "gat_slope2": np.float32(gat_slope2),
+            # the map node's layer-2 value: it has no in-edge, so layer 1 leaves it the bias
+            "y_map": gru_kernels.as_kernel_array(b1_act.astype(np.float32) @ array(w2.t())),
+            "fc3t": array(model.fc3.weight.t()), "fc3_b": array(model.fc3.bias),
+            "slope": np.float32(leaky_slope)}
+
+
+def graph_part(weights: dict, features: np.ndarray, map_features: np.ndarray | None,
+               target_row: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """
+    (B, 2 feature) decoder inputs ``[act(FC3(g)) || r1]``, what ``inference.interact`` returns.
+
+    features (V, feature) of the vehicle rows, map_features (B, feature) or None (GR),
+    target_row (B,) each target's row, counts (B,) its neighbours (the rows after it).
+    """
+    f = weights["w1t"].shape[1]
+    out = np.empty((len(target_row), f + features.shape[1]), np.float32)
+    maps = (np.zeros((0, features.shape[1]), np.float32) if map_features is None
+            else gru_kernels.as_kernel_array(map_features))
+    w = weights
+    _graph_part(gru_kernels.as_kernel_array(features), maps,
+                np.ascontiguousarray(target_row, np.int64), np.ascontiguousarray(counts, np.int64),
+                w["w1t"], w["w1_vehicle"], w["w1_map"], w["src1"], w["dst1"], w["b1"],
+                w["gat_slope1"], w["w2t"], w["src2"], w["dst2"], w["b2"], w["gat_slope2"],
+                w["y_map"], w["fc3t"], w["fc3_b"], w["slope"], out)
+    return out
