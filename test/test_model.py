@@ -285,3 +285,22 @@ def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_pa
     summary = json.loads(line)
     _, payload = load_checkpoint(tmp_path / "ddp.pt")
     assert payload["data_summary"]["world_size"] == 2 and summary["best_val_ade"] < 10
+
+
+@pytest.mark.parametrize("variant", ["GR", "GH"])
+def test_the_star_graph_gives_the_batch_s_paths(rng, variant):
+    """Where the graph part runs compiled, the node's lean StarGraph gives the same paths."""
+    from recog_ros.model.graph import interleave_vehicle_rows, star_graph
+    config = ModelConfig(variant=variant, th=4, tf=3)
+    runner = InferenceModel(ReCoG(config).eval())
+    if not runner.reads_star_graph:
+        pytest.skip("the graph part does not run compiled here (no Numba)")
+    counts = np.array([0, 1, 5, 0, 12, 2])
+    target = rng.normal(size=(len(counts), config.th, 5)).astype(np.float32)
+    neighbours = rng.normal(size=(counts.sum(), config.th, 5)).astype(np.float32)
+    patches = (rng.uniform(size=(len(counts), 160, 160)) < 0.03).astype(np.float32)
+    patches = patches if variant == "GH" else None
+    batch = build_graph_batch(config, target, neighbours, counts, patches)
+    rows = interleave_vehicle_rows(target, neighbours, counts, 4)
+    torch.testing.assert_close(runner(star_graph(config, rows, counts, patches)), runner(batch),
+                               rtol=0, atol=0)

@@ -15,6 +15,18 @@ from .network import INPUT_DIMS, ModelConfig
 from ..common.lit_patches import LitPatches
 
 
+def _vehicle_start(counts: np.ndarray) -> np.ndarray:
+    """Each graph's first vehicle row (its target's): graphs of 1 + counts rows, in order."""
+    return np.concatenate([[0], np.cumsum(1 + counts)[:-1]]).astype(np.int64)
+
+
+def _patches(patches, device) -> torch.Tensor | LitPatches:
+    """Return the patches as the model reads them: a float32 tensor, or ``LitPatches`` as is."""
+    if isinstance(patches, LitPatches):
+        return patches
+    return torch.from_numpy(np.ascontiguousarray(patches, np.float32)).to(device)
+
+
 def interleave_vehicle_rows(target_hist: np.ndarray, neighbour_hist: np.ndarray,
                             neighbour_counts: np.ndarray, dims: int) -> np.ndarray:
     """
@@ -23,7 +35,7 @@ def interleave_vehicle_rows(target_hist: np.ndarray, neighbour_hist: np.ndarray,
     target_hist (B, Th, >= dims), neighbour_hist (sum(counts), Th, >= dims) grouped by target.
     """
     counts = np.asarray(neighbour_counts, np.int64)
-    vehicle_start = np.concatenate([[0], np.cumsum(1 + counts)[:-1]]).astype(np.int64)
+    vehicle_start = _vehicle_start(counts)
     histories = np.zeros((len(counts) + int(counts.sum()), target_hist.shape[1], dims),
                          np.float32)
     histories[vehicle_start] = target_hist[..., :dims]
@@ -53,6 +65,33 @@ def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hi
     return graph_batch(config, histories, counts, patches, device)
 
 
+class StarGraph:
+    """
+    What ``InferenceModel``'s compiled graph part reads of a batch (``star_kernels``).
+
+    The vehicle rows, each target's row and neighbour count, the patches: no edges, node
+    features or PyG storage, which cost more to build than that part takes to run.
+    """
+
+    def __init__(self, histories: torch.Tensor, target_vehicle: torch.Tensor,
+                 neighbour_counts: torch.Tensor, patches):
+        self.histories = histories
+        self.target_vehicle = target_vehicle
+        self.neighbour_counts = neighbour_counts
+        self.patches = patches
+        self.num_graphs = len(target_vehicle)
+
+
+def star_graph(config: ModelConfig, histories: np.ndarray, neighbour_counts: np.ndarray,
+               patches: np.ndarray | None, device: str | torch.device = "cpu") -> StarGraph:
+    """Build the :class:`StarGraph` of the batch ``graph_batch`` would build from these rows."""
+    counts = np.asarray(neighbour_counts, np.int64)
+    return StarGraph(torch.from_numpy(histories).to(device),
+                     torch.from_numpy(_vehicle_start(counts)).to(device),
+                     torch.from_numpy(counts).to(device),
+                     None if patches is None else _patches(patches, device))
+
+
 def graph_batch(config: ModelConfig, histories: np.ndarray, neighbour_counts: np.ndarray,
                 patches: np.ndarray | None, device: str | torch.device = "cpu") -> Batch:
     """
@@ -67,7 +106,7 @@ def graph_batch(config: ModelConfig, histories: np.ndarray, neighbour_counts: np
     vehicles_per_graph = 1 + counts
     nodes_per_graph = vehicles_per_graph + int(has_map)
     node_start = np.concatenate([[0], np.cumsum(nodes_per_graph)[:-1]])
-    vehicle_start = np.concatenate([[0], np.cumsum(vehicles_per_graph)[:-1]])
+    vehicle_start = _vehicle_start(counts)
     batch = Batch()
     batch.histories = torch.from_numpy(histories).to(device)
     batch.target_vehicle = torch.from_numpy(vehicle_start).to(device)
@@ -103,6 +142,5 @@ def graph_batch(config: ModelConfig, histories: np.ndarray, neighbour_counts: np
     batch.batch = torch.from_numpy(np.repeat(np.arange(b), nodes_per_graph)).to(device)
     if has_map:
         batch.map_node = torch.from_numpy(map_node).to(device)
-        batch.patches = (patches if isinstance(patches, LitPatches) else torch.from_numpy(
-            np.ascontiguousarray(patches, np.float32)).to(device))
+        batch.patches = _patches(patches, device)
     return batch

@@ -218,6 +218,11 @@ class InferenceModel:
                        else model.decode(decoder_input))
             return model.paths(graph, decoded)
 
+    @property
+    def reads_star_graph(self) -> bool:
+        """Whether ``graph`` may be a ``graph.StarGraph`` (the graph part runs compiled)."""
+        return self._graph_part is not None
+
     # ------------------------------------------------------------------ history encoder
     def _encoder_weights(self) -> dict:
         e, embed = self.model.encoder, self.model.embed

@@ -20,7 +20,7 @@ import torch
 from .vehicle_rows import PendingHistories
 from ..common.lit_patches import LitPatches
 from ..data.raster import MapRaster
-from ..model.graph import graph_batch
+from ..model.graph import graph_batch, star_graph
 from ..model.inference import InferenceModel, ReferenceModel
 from ..model.network import INPUT_DIMS
 
@@ -77,13 +77,15 @@ class ShardedForward:
         shards = max(1, min(self.threads, b // MIN_TARGETS_PER_SHARD))
         bounds = np.linspace(0, b, shards + 1).round().astype(np.int64)
         with_neighbours = config.variant != "R"
+        # the few parts the compiled graph part reads, or the whole PyG batch
+        build = star_graph if getattr(runner, "reads_star_graph", False) else graph_batch
 
         def forward(k: int) -> np.ndarray:
             lo, hi = bounds[k], bounds[k + 1]
             counts = histories.counts[lo:hi] if with_neighbours else np.zeros(hi - lo, np.int64)
             rows = histories.rows(lo, hi, INPUT_DIMS[config.inputs], with_neighbours)
-            graph = graph_batch(config, rows, counts,
-                                None if patches is None else patches[lo:hi], self.device)
+            graph = build(config, rows, counts, None if patches is None else patches[lo:hi],
+                          self.device)
             return runner(graph).cpu().numpy()
 
         if shards == 1:
