@@ -42,15 +42,16 @@ def test_compiled_rows_equal_the_samples_functions(seed, dims):
     plain = PendingHistories(*args, compiled=False)
     counts = args[4]
     for lo, hi in [(0, len(counts)), (0, 8), (8, len(counts)), (5, 6)]:
-        got = compiled.rows(lo, hi, dims)
+        got, got_counts = compiled.rows(lo, hi, dims)
         target, neighbour = plain.plain(lo, hi)
         want = interleave_vehicle_rows(target, neighbour, counts[lo:hi], dims)
         assert got.dtype == np.float32 and got.shape == want.shape
         assert np.isfinite(got).all()
         np.testing.assert_array_equal(got, want)
-        np.testing.assert_array_equal(plain.rows(lo, hi, dims), want)
+        np.testing.assert_array_equal(got_counts, counts[lo:hi])
+        np.testing.assert_array_equal(plain.rows(lo, hi, dims)[0], want)
         # without neighbours (R): the targets' rows alone
-        np.testing.assert_array_equal(compiled.rows(lo, hi, dims, with_neighbours=False),
+        np.testing.assert_array_equal(compiled.rows(lo, hi, dims, with_neighbours=False)[0],
                                       target[..., :dims].astype(np.float32))
 
 
@@ -65,7 +66,7 @@ def test_rows_are_in_the_target_frame_filled_back_and_zeroed():
     valid = np.isfinite(history[..., 0]) & np.isfinite(history[..., 1])
     heading = np.array([np.pi / 2])                 # target faces +y
     rows = PendingHistories(history, valid, np.array([0]), np.array([1]), np.array([1]),
-                            np.array([[13.0, 0.0]]), heading).rows(0, 1, 5)
+                            np.array([[13.0, 0.0]]), heading).rows(0, 1, 5)[0]
     # map +x is the target's right (-y local); fill-back: 10.0 m one step before 11.0 m
     np.testing.assert_allclose(rows[0, :, 1], [3.0, 2.0, 1.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(rows[0, :, 3], -10.0, atol=1e-5)

@@ -82,8 +82,7 @@ class ShardedForward:
 
         def forward(k: int) -> np.ndarray:
             lo, hi = bounds[k], bounds[k + 1]
-            counts = histories.counts[lo:hi] if with_neighbours else np.zeros(hi - lo, np.int64)
-            rows = histories.rows(lo, hi, INPUT_DIMS[config.inputs], with_neighbours)
+            rows, counts = histories.rows(lo, hi, INPUT_DIMS[config.inputs], with_neighbours)
             graph = build(config, rows, counts, None if patches is None else patches[lo:hi],
                           self.device)
             return runner(graph).cpu().numpy()

@@ -57,11 +57,13 @@ class PendingHistories:
     def __len__(self) -> int:
         return len(self.targets)
 
-    def rows(self, lo: int, hi: int, dims: int, with_neighbours: bool = True) -> np.ndarray:
+    def rows(self, lo: int, hi: int, dims: int, with_neighbours: bool = True
+             ) -> tuple[np.ndarray, np.ndarray]:
         """
         (V, Th, dims) float32 rows of targets lo..hi-1 and their neighbours, interleaved.
 
         ``dims``: the state columns the model reads; without neighbours (R) the targets alone.
+        Returns the rows and each target's neighbour count in them (all zero without).
         """
         counts = self.counts[lo:hi] if with_neighbours else np.zeros(hi - lo, np.int64)
         if self.compiled:
@@ -69,11 +71,11 @@ class PendingHistories:
             out = np.empty((int(hi - lo + counts.sum()), th, dims), np.float32)
             _rows(self.history, self.valid, self.targets, self.neighbour_rows, self.start,
                   self.origin, self.heading, self.cos, self.sin, lo, hi, with_neighbours, out)
-            return out
+            return out, counts
         target, neighbour = self.plain(lo, hi)
         if not with_neighbours:
             neighbour = neighbour[:0]
-        return interleave_vehicle_rows(target, neighbour, counts, dims)
+        return interleave_vehicle_rows(target, neighbour, counts, dims), counts
 
     def plain(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
         """(targets' rows, neighbours' rows) of lo..hi-1 in float64, by the samples' functions."""
