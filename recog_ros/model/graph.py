@@ -79,7 +79,6 @@ class StarGraph:
         self.target_vehicle = target_vehicle
         self.neighbour_counts = neighbour_counts
         self.patches = patches
-        self.num_graphs = len(target_vehicle)
 
 
 def star_graph(config: ModelConfig, histories: np.ndarray, neighbour_counts: np.ndarray,

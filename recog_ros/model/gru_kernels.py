@@ -199,3 +199,8 @@ def gru2_constant_input(gi0: np.ndarray, w_shared: np.ndarray, b_ih1: np.ndarray
 def as_kernel_array(array: np.ndarray) -> np.ndarray:
     """C-contiguous float32, what every kernel takes (no copy when it already is)."""
     return np.ascontiguousarray(array, dtype=np.float32)
+
+
+def tensor_kernel_array(tensor) -> np.ndarray:
+    """Return a torch tensor as the kernels take it: ``as_kernel_array`` of its data."""
+    return as_kernel_array(tensor.detach().numpy())

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
 import torch
 from torch.nn import functional as F
 from torch_geometric.data import Batch
@@ -73,9 +72,7 @@ def fold_batch_norm(encoder: MapEncoder):
     return convs, (fc.weight * a, fc.bias + fc.weight @ c)
 
 
-def _kernel_array(tensor: torch.Tensor) -> np.ndarray:
-    return gru_kernels.as_kernel_array(tensor.detach().numpy())
-
+_kernel_array = gru_kernels.tensor_kernel_array
 
 #: ``RECOG_ROS_GRAPH_LAYERS=pyg`` keeps PyG's layers (to compare the two in ``recog bench``)
 STAR_ATTENTION = os.environ.get("RECOG_ROS_GRAPH_LAYERS", "star") != "pyg"

@@ -15,6 +15,7 @@ The vehicle rows of a graph are contiguous, target first: ``model.graph``'s layo
 from __future__ import annotations
 
 import numpy as np
+from torch.nn import functional as F
 
 from . import gru_kernels
 
@@ -46,9 +47,11 @@ if AVAILABLE:
         has_map = map_features.shape[0] > 0
         z = np.empty((features.shape[0], f), np.float32)
         _matmul(features, w1t, z)
+        source = np.empty(z.shape[0], np.float32)  # each vehicle row's score as a source
         for r in range(z.shape[0]):
             for k in range(f):
                 z[r, k] += w1_vehicle[k]
+            source[r] = _dot(z[r], src1)
         z_map = np.empty((map_features.shape[0], f), np.float32)
         if has_map:
             _matmul(map_features, w1t, z_map)
@@ -61,7 +64,7 @@ if AVAILABLE:
             to_target = _dot(z[first], dst1)
             peak = -np.inf
             for r in range(first, first + rows):
-                peak = max(peak, _leaky(_dot(z[r], src1) + to_target, gat_slope1))
+                peak = max(peak, _leaky(source[r] + to_target, gat_slope1))
             map_logit = np.float32(0.0)
             if has_map:
                 for k in range(f):
@@ -71,7 +74,7 @@ if AVAILABLE:
             summed[:] = 0.0
             total = np.float32(0.0)
             for r in range(first, first + rows):
-                weight = np.exp(_leaky(_dot(z[r], src1) + to_target, gat_slope1) - peak)
+                weight = np.exp(_leaky(source[r] + to_target, gat_slope1) - peak)
                 total += weight
                 for k in range(f):
                     summed[k] += weight * z[r, k]
@@ -128,18 +131,14 @@ def prepare(model, leaky_slope: float) -> dict:
     w1, src1, dst1, b1, gat_slope1 = gat_parts(model.gnn1)
     w2, src2, dst2, b2, gat_slope2 = gat_parts(model.gnn2)
     feature = model.config.feature
-
-    def array(tensor):
-        return gru_kernels.as_kernel_array(tensor.detach().numpy())
-
-    b1_act = np.where(b1.numpy() >= 0, b1.numpy(), b1.numpy() * leaky_slope)
+    array = gru_kernels.tensor_kernel_array
     return {"w1t": array(w1[:, :feature].t()), "w1_vehicle": array(w1[:, feature + 1]),
             "w1_map": array(w1[:, feature]), "src1": array(src1), "dst1": array(dst1),
             "b1": array(b1), "gat_slope1": np.float32(gat_slope1), "w2t": array(w2.t()),
             "src2": array(src2), "dst2": array(dst2), "b2": array(b2),
             "gat_slope2": np.float32(gat_slope2),
             # the map node's layer-2 value: it has no in-edge, so layer 1 leaves it the bias
-            "y_map": gru_kernels.as_kernel_array(b1_act.astype(np.float32) @ array(w2.t())),
+            "y_map": array(F.leaky_relu(b1, leaky_slope) @ w2.t()),
             "fc3t": array(model.fc3.weight.t()), "fc3_b": array(model.fc3.bias),
             "slope": np.float32(leaky_slope)}
 

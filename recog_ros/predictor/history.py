@@ -17,6 +17,8 @@ except ImportError:  # resampling then runs as array operations alone
     numba = None
 
 AVAILABLE = numba is not None
+#: the stamp given to a ring's unused entries: before any grid time (and no overflow after it)
+_NO_STAMP = -(np.iinfo(np.int64).max // 4)
 
 
 class HistoryBuffers:
@@ -166,8 +168,7 @@ class HistoryBuffers:
                       int(tolerance_ns), int(extrapolate_ns), out, covered)
             return out, covered
         stamps, states, valid = self.ordered(slots)
-        big = np.iinfo(np.int64).max // 4
-        stamps = np.where(valid, stamps, -big)
+        stamps = np.where(valid, stamps, _NO_STAMP)
         after = last_at_or_before(stamps, times_ns)                             # (S, T)
         first_valid = self.capacity - self.count[slots]
         lo = np.clip(after, 0, self.capacity - 1)
@@ -208,14 +209,13 @@ if AVAILABLE:
     def _resample(stamps, states, count, head, slots, times_ns, tolerance_ns, extrapolate_ns,
                   out, covered):
         capacity = stamps.shape[1]
-        big = np.iinfo(np.int64).max // 4
         ordered = np.empty(capacity, np.int64)
         for i in range(len(slots)):
             slot = slots[i]
             first_valid = capacity - count[slot]
             for k in range(capacity):  # oldest first, right-aligned, as ``ordered`` has them
                 ordered[k] = (stamps[slot, (head[slot] + k) % capacity] if k >= first_valid
-                              else -big)
+                              else _NO_STAMP)
             for j in range(len(times_ns)):
                 t = times_ns[j]
                 after = np.searchsorted(ordered, t, side="right") - 1
