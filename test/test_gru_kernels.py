@@ -19,9 +19,9 @@ def test_last_state_equals_nn_gru(rows, steps, hidden):
     x = torch.randn(rows, steps, 5) * 3  # large inputs drive the gates into saturation too
     _, reference = gru(x)
     bias, b_hn = fold_hidden_bias(gru.bias_ih_l0, gru.bias_hh_l0)
-    projections = (x @ gru.weight_ih_l0.t() + bias).transpose(0, 1)
-    last = gru_kernels.gru_last_state(_numpy(projections), _numpy(gru.weight_hh_l0.t()),
-                                      _numpy(b_hn))
+    projections = (x @ gru.weight_ih_l0.t()).transpose(0, 1)
+    last = gru_kernels.gru_last_state(_numpy(projections), _numpy(bias),
+                                      _numpy(gru.weight_hh_l0.t()), _numpy(b_hn))
     np.testing.assert_allclose(last, _numpy(reference[0]), rtol=1e-5, atol=2e-6)
 
 
@@ -43,7 +43,7 @@ def test_two_layer_constant_input_equals_nn_gru(rows, steps, hidden):
 
 def test_empty_batches_give_empty_states():
     assert gru_kernels.gru_last_state(np.zeros((4, 0, 24), np.float32),
-                                      np.zeros((8, 24), np.float32),
+                                      np.zeros(24, np.float32), np.zeros((8, 24), np.float32),
                                       np.zeros(8, np.float32)).shape == (0, 8)
     assert gru_kernels.gru2_constant_input(np.zeros((0, 24), np.float32),
                                            np.zeros((8, 48), np.float32),
@@ -56,7 +56,8 @@ def test_a_nan_input_reaches_the_output_instead_of_being_clamped():
     """The fast-math flags keep NaN semantics: a NaN row stays visible, other rows unaffected."""
     steps = np.zeros((3, 2, 24), np.float32)
     steps[1, 0, 5] = np.nan
-    last = gru_kernels.gru_last_state(steps, np.full((8, 24), 0.1, np.float32),
+    last = gru_kernels.gru_last_state(steps, np.zeros(24, np.float32),
+                                      np.full((8, 24), 0.1, np.float32),
                                       np.zeros(8, np.float32))
     assert np.isnan(last[0]).any() and np.isfinite(last[1]).all()
 

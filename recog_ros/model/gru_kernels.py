@@ -120,17 +120,16 @@ if AVAILABLE:
                 out_row[j] = n + rz[hidden + j] * (h_row[j] - n)
 
     @_jit
-    def _gru_last_state(steps, w_hh, b_hn):
+    def _gru_last_state(steps, bias, w_hh, b_hn):
         th, rows, _ = steps.shape
         hidden = w_hh.shape[0]
         h = np.zeros((rows, hidden), np.float32)
         spare = np.empty((rows, hidden), np.float32)
         gh = np.zeros((rows, 3 * hidden), np.float32)       # W_hh h of the zero state
-        no_bias = np.zeros(3 * hidden, np.float32)
         for t in range(th):
             if t > 0:
                 _matmul(h, w_hh, gh)
-            _gates(steps[t], 0, no_bias, gh, b_hn, h, spare)
+            _gates(steps[t], 0, bias, gh, b_hn, h, spare)
             h, spare = spare, h
         return h
 
@@ -167,16 +166,19 @@ def describe() -> str:
     return f"GRU kernels: Numba {numba.__version__}, products through {BLAS}"
 
 
-def gru_last_state(steps: np.ndarray, w_hh: np.ndarray, b_hn: np.ndarray) -> np.ndarray:
+def gru_last_state(steps: np.ndarray, bias: np.ndarray, w_hh: np.ndarray,
+                   b_hn: np.ndarray) -> np.ndarray:
     """
     Last state of a 1-layer GRU from the zero state.
 
-    steps (Th, V, 3H): input projections W_ih x + b_ih, plus b_hh in the r and z columns;
+    steps (Th, V, 3H): input projections W_ih x, without bias; bias (3H,) = b_ih plus b_hh in
+    the r and z columns, added in the gate pass (a bias in the product of all Th V rows is one
+    more pass over an array that outgrows the caches: a quarter of that product's time);
     w_hh (H, 3H) = weight_hh.T; b_hn (H,) = the n part of b_hh. Returns (V, H).
     """
     if steps.shape[1] == 0:
         return np.zeros((0, w_hh.shape[0]), np.float32)
-    return _gru_last_state(as_kernel_array(steps), as_kernel_array(w_hh), as_kernel_array(b_hn))
+    return _gru_last_state(*(as_kernel_array(a) for a in (steps, bias, w_hh, b_hn)))
 
 
 def gru2_constant_input(gi0: np.ndarray, w_shared: np.ndarray, b_ih1: np.ndarray,

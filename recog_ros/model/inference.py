@@ -227,7 +227,7 @@ class InferenceModel:
         # Emb with the input scale folded into its weight
         return {"embed_w": (embed.weight * INPUT_SCALE).t().contiguous(),
                 "embed_b": embed.bias.detach().clone(),
-                "bias": bias.clone(), "w_ih": e.weight_ih_l0.detach().t().clone(),
+                "bias": _kernel_array(bias), "w_ih": e.weight_ih_l0.detach().t().clone(),
                 "w_hh": _kernel_array(e.weight_hh_l0.t()), "b_hn": _kernel_array(b_hn)}
 
     def _encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
@@ -235,16 +235,17 @@ class InferenceModel:
         Run the 1-layer GRU encoder with compiled steps.
 
         Emb and every step's input projection are one matrix product each over (Th V) rows (Emb's
-        activation in place: a fresh (Th V, embed) array per call cost more than the product);
-        the Th-step loop runs compiled and keeps only the last state (nn.GRU also stores every
-        step's output).
+        activation in place: a fresh (Th V, embed) array per call cost more than the product;
+        the projection's bias is added in the gate pass, see ``gru_last_state``); the Th-step
+        loop runs compiled and keeps only the last state (nn.GRU also stores every step's
+        output).
         """
         v, th, _ = histories.shape
         w = self._encoder
         embedded = F.leaky_relu_(torch.addmm(w["embed_b"], histories.transpose(0, 1).reshape(
             th * v, -1), w["embed_w"]), LEAKY_SLOPE)
-        steps = torch.addmm(w["bias"], embedded, w["w_ih"]).view(th, v, -1)
-        last = gru_kernels.gru_last_state(steps.numpy(), w["w_hh"], w["b_hn"])
+        steps = torch.mm(embedded, w["w_ih"]).view(th, v, -1)
+        last = gru_kernels.gru_last_state(steps.numpy(), w["bias"], w["w_hh"], w["b_hn"])
         return self.model.history_features(torch.from_numpy(last))
 
     # ------------------------------------------------------------------ map encoder
