@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import json
+import threading
 
-from recog_ros.tools.bench import cpu_description, format_table, run_bench
+import pytest
+from recog_ros.model.network import ModelConfig
+from recog_ros.tools.bench import cpu_description, format_table, gru_gflop, run_bench, sgemm_gflops
 import torch
 
 
@@ -25,12 +28,46 @@ def test_bench_writes_the_documented_json(tmp_path):
         assert row["naive_p95_ms"] > 0 and row["reference"]["p50_ms"] > 0
         assert row["one_forward"]["p50_ms"] > 0
         assert row["interleaved"]["p50_ms"] > 0
+        # the host's speed at the forward pass's products, and the floor they set
+        assert row["sgemm_gflops"]["before"] > 0 and row["sgemm_gflops"]["after"] > 0
+        assert 0 < row["gru_floor_ms"] < row["breakdown_ms"]["forward_ms"]
     assert written["eval_samples_per_s"] > 0
     assert written["machine"]["cpu_model"] and written["machine"]["cpu_count"] >= 1
     table = format_table(written)
     assert "| 25 |" in table and "reference p50 ms" in table and "one forward p95 ms" in table
     assert "allocator:" in table and "inference: 2 thread(s)" in table
     assert f"CPU: {written['machine']['cpu_model']}" in table
+    assert "sgemm GF/s" in table and "GRU floor" in table
+
+
+def test_gru_arithmetic_counts_the_encoder_rows_and_the_decoder_steps():
+    config = ModelConfig()  # the paper's sizes: embed 64, hidden 64 / 128, Th 30, Tf 50
+    encoder_row = 2 * 30 * (64 + 64) * 3 * 64
+    decoder_target = 2 * (128 * 3 * 128 + 50 * 3 * 128 * 3 * 128)
+    assert gru_gflop(config, 1, 1) * 1e9 == pytest.approx(encoder_row + decoder_target)
+    assert gru_gflop(config, 50, 234) * 1e9 == pytest.approx(234 * encoder_row
+                                                             + 50 * decoder_target)
+    lstm = ModelConfig(rnn="lstm", variant="R", tf=30)
+    assert gru_gflop(lstm, 2, 2) * 1e9 == pytest.approx(
+        2 * 2 * 30 * 128 * 4 * 64 + 2 * 2 * (64 * 4 * 128 + 30 * 3 * 128 * 4 * 128))
+
+
+def test_sgemm_probe_rates_the_products_of_every_thread(monkeypatch):
+    """The rate counts what every thread multiplied, and the threads multiply at once."""
+    calls, threads_seen, lock = [], set(), threading.Lock()
+    mm = torch.mm
+
+    def counted(a, b, out):
+        with lock:
+            calls.append(a.shape + b.shape[1:])
+            threads_seen.add(threading.get_ident())
+        return mm(a, b, out=out)
+
+    monkeypatch.setattr(torch, "mm", counted)
+    rate = sgemm_gflops(2, products=300)
+    assert len(calls) == 50 + 2 * 300 and set(calls) == {(25, 128, 768)}
+    assert len(threads_seen) >= 2  # the warm-up's thread, then the pool's
+    assert 0 < rate < 1e5
 
 
 def test_cpu_description_reads_model_and_instruction_sets(tmp_path):

@@ -10,9 +10,14 @@ inference threads, ``--inference-threads``) and encodes the predictions message
 The scoring of earlier predictions (``Predictor.score_pending``), which the node runs once the
 message is out, is timed on its own (``score``). The same ticks also run through a per-target
 (unbatched) implementation to show what batching buys.
+
+Before and after each row's ticks a probe measures how fast the host multiplies float32 matrices
+of the forward pass's kind (``sgemm_gflops``); with the tick's GRU arithmetic (``gru_gflop``) it
+gives the floor that arithmetic sets under the forward pass in that stretch (``gru_floor_ms``).
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 import json
 import os
@@ -26,7 +31,7 @@ from msg_adapters.trajectory import encode_predictions_cdr
 import numpy as np
 import torch
 
-from ..common.frames import STEP_NS, target_heading, to_local
+from ..common.frames import neighbours, STEP_NS, target_heading, to_local
 from ..data.interaction import InteractionRoot, read_lanelet_map
 from ..data.interaction.lanelet_map import LaneletMap, MapWay
 from ..data.raster import MapRaster
@@ -65,6 +70,54 @@ def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
     return {"cpu_model": found.get("model name") or platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
             "cpu_features": [f for f in CPU_FEATURES if f in flags]}
+
+
+#: a 25-target shard's per-step decoder product (rows x hidden @ hidden x 6 hidden): the kind of
+#: float32 product most of the forward pass is made of
+PROBE_SHAPE = (25, 128, 768)
+PROBE_PRODUCTS = 2000
+
+
+def sgemm_gflops(threads: int, products: int = PROBE_PRODUCTS) -> float:
+    """
+    Float32 GFLOP/s of ``threads`` threads at once, each multiplying ``PROBE_SHAPE`` matrices.
+
+    The forward pass is mostly such products, and a shared host's speed at them swings within
+    minutes (docs/benchmarks.md); measured beside a row's ticks, it tells a slow stretch of the
+    host from slow code. The threads run torch as the inference threads do.
+    """
+    m, k, n = PROBE_SHAPE
+    a, b = torch.randn(m, k), torch.randn(k, n)
+
+    def multiply(count: int) -> None:
+        out = torch.empty(m, n)
+        for _ in range(count):
+            torch.mm(a, b, out=out)
+
+    multiply(50)
+    with ThreadPoolExecutor(threads) as pool:
+        t0 = time.perf_counter()
+        list(pool.map(multiply, [products] * threads))
+        seconds = time.perf_counter() - t0
+    return 2.0 * m * k * n * products * threads / seconds / 1e9
+
+
+def gru_gflop(config, targets: int, rows: int) -> float:
+    """
+    GFLOP of one tick's GRU products, input and recurrent.
+
+    The history encoder's run over ``rows`` vehicle rows (targets and their neighbours), the
+    decoder's over ``targets``. They are most of the forward pass's arithmetic; at the probe's rate (``sgemm_gflops``) they
+    give a floor under the forward pass on that host.
+    """
+    gates = 3 if config.rnn == "gru" else 4
+    h, d = config.enc_hidden, config.dec_hidden
+    decoder_in = 2 * config.feature if config.variant != "R" else config.feature
+    encoder = rows * config.th * (config.embed + h) * gates * h
+    # layer 1's input product once (its input is the same at every step), then per step layer
+    # 1's recurrent product and layer 2's input and recurrent products
+    decoder = targets * (decoder_in * gates * d + config.tf * 3 * d * gates * d)
+    return 2.0 * (encoder + decoder) / 1e9
 
 
 def _scene(seed: int = 11):
@@ -194,6 +247,10 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
         for predictor in predictors:
             predictor.close()
         torch.set_num_threads(variants[0].torch_threads)
+    # the last tick's model rows: every vehicle is a target, with its neighbours
+    _, counts = neighbours(states[-1, :, :2], np.arange(vehicles),
+                           predictors[0].settings.neighbour_radius_m)
+    gflop = gru_gflop(model.config, vehicles, vehicles + int(counts.sum()))
     naive = []
     # one target at a time: needs the buffers, not the inference threads
     for _ in range(naive_ticks):
@@ -215,6 +272,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                      "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
                      "peak_rss_mb": round(peak_rss_kb / 1024, 1),
                      "engine": predictor.forward.runner.engine,
+                     "gru_gflop": round(gflop, 4),
                      "breakdown_ms": {key: round(float(np.median([p[key] for p in steady])), 2)
                                       for key in part[0]}})
     return rows
@@ -266,7 +324,14 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
         tracks, lanelet_map = _scene()
         rows = []
         for n in vehicle_counts:
+            # how fast the host multiplies right before and after the row's ticks
+            before = sgemm_gflops(threads) if device == "cpu" else None
             row, = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks, [node])
+            row["sgemm_gflops"] = row["gru_floor_ms"] = None
+            if before is not None:
+                after = sgemm_gflops(threads)
+                row["sgemm_gflops"] = {"before": round(before, 1), "after": round(after, 1)}
+                row["gru_floor_ms"] = round(row["gru_gflop"] / ((before + after) / 2) * 1e3, 2)
             if len(variants) > 1:  # the node's way again, taking turns with the others
                 compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0, variants)
                 for name, other in zip(("interleaved", "reference", "one_forward"), compared):
@@ -304,16 +369,19 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
 
 def format_table(result: dict) -> str:
     lines = ["| vehicles | p50 ms | p95 ms | p99 ms | unbatched p95 ms | speed-up | peak RSS MB | "
-             "observe | buffers | graph | map | forward | message | score |", "|" + "---|" * 14]
+             "observe | buffers | graph | map | forward | message | score | sgemm GF/s | "
+             "GRU floor ms |", "|" + "---|" * 16]
     for r in result["ticks"]:
         b = r["breakdown_ms"]
         naive, speedup = ("-", "-") if r["speedup_p95"] is None else (r["naive_p95_ms"],
                                                                       f"{r['speedup_p95']}x")
+        probe = r.get("sgemm_gflops")
+        probe = f"{probe['before']} / {probe['after']}" if probe else "-"
         lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | "
                      f"{naive} | "
                      f"{speedup} | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
                      f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} | "
-                     f"{b['score_ms']} |")
+                     f"{b['score_ms']} | {probe} | {r.get('gru_floor_ms') or '-'} |")
     if any("reference" in r for r in result["ticks"]):
         lines += ["",
                   "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | "
@@ -342,6 +410,11 @@ def format_table(result: dict) -> str:
     features = ", ".join(machine.get("cpu_features", [])) or "none of " + ", ".join(CPU_FEATURES)
     lines.append(f"CPU: {machine.get('cpu_model', machine['cpu'])}, {machine.get('cpu_count')} "
                  f"cores ({features})")
+    if any(r.get("sgemm_gflops") for r in result["ticks"]):
+        m, k, n = PROBE_SHAPE
+        lines.append(f"sgemm GF/s: float32 {m}x{k} @ {k}x{n} products on every inference thread "
+                     f"at once, before / after the row's ticks; GRU floor: the tick's GRU "
+                     f"products at their mean rate")
     lines.append(f"{machine['cpu']}, torch {machine['torch']} on {machine['device']}; "
                  f"{machine.get('inference', '')}; {machine['allocator']}; "
                  f"{machine.get('gru_kernels', '')}")
