@@ -107,8 +107,8 @@ def gru_gflop(config, targets: int, rows: int) -> float:
     GFLOP of one tick's GRU products, input and recurrent.
 
     The history encoder's run over ``rows`` vehicle rows (targets and their neighbours), the
-    decoder's over ``targets``. They are most of the forward pass's arithmetic; at the probe's rate (``sgemm_gflops``) they
-    give a floor under the forward pass on that host.
+    decoder's over ``targets``. They are most of the forward pass's arithmetic; at the probe's
+    rate (``sgemm_gflops``) they give a floor under the forward pass on that host.
     """
     gates = 3 if config.rnn == "gru" else 4
     h, d = config.enc_hidden, config.dec_hidden
