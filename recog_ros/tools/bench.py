@@ -75,16 +75,16 @@ def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
 #: a 25-target shard's per-step decoder product (rows x hidden @ hidden x 6 hidden): the kind of
 #: float32 product most of the forward pass is made of
 PROBE_SHAPE = (25, 128, 768)
-PROBE_PRODUCTS = 2000
 
 
-def sgemm_gflops(threads: int, products: int = PROBE_PRODUCTS) -> float:
+def sgemm_gflops(threads: int, products: int = 400, repeats: int = 5) -> float:
     """
     Float32 GFLOP/s of ``threads`` threads at once, each multiplying ``PROBE_SHAPE`` matrices.
 
     The forward pass is mostly such products, and a shared host's speed at them swings within
     minutes (docs/benchmarks.md); measured beside a row's ticks, it tells a slow stretch of the
-    host from slow code. The threads run torch as the inference threads do.
+    host from slow code. The threads run torch as the inference threads do. The median of
+    ``repeats`` runs of ``products`` products per thread, so that one stall does not decide it.
     """
     m, k, n = PROBE_SHAPE
     a, b = torch.randn(m, k), torch.randn(k, n)
@@ -95,11 +95,13 @@ def sgemm_gflops(threads: int, products: int = PROBE_PRODUCTS) -> float:
             torch.mm(a, b, out=out)
 
     multiply(50)
+    rates = []
     with ThreadPoolExecutor(threads) as pool:
-        t0 = time.perf_counter()
-        list(pool.map(multiply, [products] * threads))
-        seconds = time.perf_counter() - t0
-    return 2.0 * m * k * n * products * threads / seconds / 1e9
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            list(pool.map(multiply, [products] * threads))
+            rates.append(2.0 * m * k * n * products * threads / (time.perf_counter() - t0) / 1e9)
+    return float(np.median(rates))
 
 
 def gru_gflop(config, targets: int, rows: int) -> float:
