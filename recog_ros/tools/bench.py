@@ -249,10 +249,11 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
         for predictor in predictors:
             predictor.close()
         torch.set_num_threads(variants[0].torch_threads)
-    # the last tick's model rows: every vehicle is a target, with its neighbours
+    # the last tick's model rows: every vehicle is a target, with its neighbours (none in R)
     _, counts = neighbours(states[-1, :, :2], np.arange(vehicles),
                            predictors[0].settings.neighbour_radius_m)
-    gflop = gru_gflop(model.config, vehicles, vehicles + int(counts.sum()))
+    neighbour_rows = int(counts.sum()) if model.config.variant != "R" else 0
+    gflop = gru_gflop(model.config, vehicles, vehicles + neighbour_rows)
     naive = []
     # one target at a time: needs the buffers, not the inference threads
     for _ in range(naive_ticks):
