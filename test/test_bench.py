@@ -5,7 +5,7 @@ import json
 import threading
 
 import pytest
-from recog_ros.model.network import ModelConfig
+from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.tools.bench import cpu_description, format_table, gru_gflop, run_bench, sgemm_gflops
 import torch
 
@@ -41,13 +41,13 @@ def test_bench_writes_the_documented_json(tmp_path):
 
 
 def test_gru_arithmetic_counts_the_encoder_rows_and_the_decoder_steps():
-    config = ModelConfig()  # the paper's sizes: embed 64, hidden 64 / 128, Th 30, Tf 50
+    model = ReCoG(ModelConfig())  # the paper's sizes: embed 64, hidden 64 / 128, Th 30, Tf 50
     encoder_row = 2 * 30 * (64 + 64) * 3 * 64
     decoder_target = 2 * (128 * 3 * 128 + 50 * 3 * 128 * 3 * 128)
-    assert gru_gflop(config, 1, 1) * 1e9 == pytest.approx(encoder_row + decoder_target)
-    assert gru_gflop(config, 50, 234) * 1e9 == pytest.approx(234 * encoder_row
-                                                             + 50 * decoder_target)
-    lstm = ModelConfig(rnn="lstm", variant="R", tf=30)
+    assert gru_gflop(model, 1, 1) * 1e9 == pytest.approx(encoder_row + decoder_target)
+    assert gru_gflop(model, 50, 234) * 1e9 == pytest.approx(
+        234 * encoder_row + 50 * decoder_target)
+    lstm = ReCoG(ModelConfig(rnn="lstm", variant="R", tf=30))
     assert gru_gflop(lstm, 2, 2) * 1e9 == pytest.approx(
         2 * 2 * 30 * 128 * 4 * 64 + 2 * 2 * (64 * 4 * 128 + 30 * 3 * 128 * 4 * 128))
 

@@ -104,21 +104,26 @@ def sgemm_gflops(threads: int, products: int = 400, repeats: int = 5) -> float:
     return float(np.median(rates))
 
 
-def gru_gflop(config, targets: int, rows: int) -> float:
+def gru_gflop(model, targets: int, rows: int) -> float:
     """
     GFLOP of one tick's GRU products, input and recurrent.
 
     The history encoder's run over ``rows`` vehicle rows (targets and their neighbours), the
-    decoder's over ``targets``. They are most of the forward pass's arithmetic; at the probe's
-    rate (``sgemm_gflops``) they give a floor under the forward pass on that host.
+    decoder's over ``targets``; sizes, gates and layers are read off the model's RNN modules.
+    They are most of the forward pass's arithmetic; at the probe's rate (``sgemm_gflops``) they
+    give a floor under the forward pass on that host.
     """
-    gates = 3 if config.rnn == "gru" else 4
-    h, d = config.enc_hidden, config.dec_hidden
-    decoder_in = 2 * config.feature if config.variant != "R" else config.feature
-    encoder = rows * config.th * (config.embed + h) * gates * h
-    # layer 1's input product once (its input is the same at every step), then per step layer
-    # 1's recurrent product and layer 2's input and recurrent products
-    decoder = targets * (decoder_in * gates * d + config.tf * 3 * d * gates * d)
+    def per_step(rnn, first_input: bool) -> int:
+        """Multiply-adds of one step of ``rnn`` for one row (layer 1's input product or not)."""
+        gates_h = rnn.weight_ih_l0.shape[0]  # gates x hidden
+        deeper = 2 * rnn.hidden_size * gates_h * (rnn.num_layers - 1)
+        return (rnn.input_size * first_input + rnn.hidden_size) * gates_h + deeper
+
+    c, decoder = model.config, model.decoder
+    encoder = rows * c.th * per_step(model.encoder, True)
+    # the decoder's input is the same at every step: layer 1's input product runs once
+    decoder = targets * (decoder.input_size * decoder.weight_ih_l0.shape[0]
+                         + c.tf * per_step(decoder, False))
     return 2.0 * (encoder + decoder) / 1e9
 
 
@@ -253,7 +258,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
     _, counts = neighbours(states[-1, :, :2], np.arange(vehicles),
                            predictors[0].settings.neighbour_radius_m)
     neighbour_rows = int(counts.sum()) if model.config.variant != "R" else 0
-    gflop = gru_gflop(model.config, vehicles, vehicles + neighbour_rows)
+    gflop = gru_gflop(model, vehicles, vehicles + neighbour_rows)
     naive = []
     # one target at a time: needs the buffers, not the inference threads
     for _ in range(naive_ticks):
