@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test clean bags scenes model output-ab standing-ab
+.PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab
 
 setup: $(STAMP)
 
@@ -21,6 +21,10 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -q test
+
+# the suite without the tests marked slow (processes, DDS, colcon, the bench)
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not slow" test
 
 clean:
 	rm -rf out build install log

@@ -16,11 +16,12 @@ ALLOWED = {
     "common": set(),
     "data": {"common"},
     "model": {"common"},
-    "learning": {"common", "data", "model"},
-    "predictor": {"common", "data", "model"},
+    "accel": {"common", "model"},
+    "learning": {"common", "data", "model", "accel"},
+    "predictor": {"common", "data", "model", "accel"},
     "msg_adapters": {"common", "data", "predictor"},
-    "ros": {"common", "data", "model", "predictor", "msg_adapters"},
-    "tools": {"common", "data", "model", "learning", "predictor", "msg_adapters", "ros"},
+    "ros": {"common", "data", "model", "accel", "predictor", "msg_adapters"},
+    "tools": {"common", "data", "model", "accel", "learning", "predictor", "msg_adapters", "ros"},
 }
 ROS_ONLY = ("rclpy",)
 

@@ -130,11 +130,9 @@ class MapRaster:
         """
         Crop the patches of ``warp_matrices`` as lit-pixel lists (``data.lit_crops``).
 
-        Equal to ``crops``; None when Numba is missing or more than
-        ``lit_crops.MAX_LIT_FRACTION`` of the pixels are lit (take ``crops`` then).
+        Equal to ``crops``; None when more than ``lit_crops.MAX_LIT_FRACTION`` of the pixels
+        are lit (take ``crops`` then).
         """
-        if not lit_crops.AVAILABLE:
-            return None
         return lit_crops.lit_crops(self.lit_pixels(), self.image.shape, matrices, size)
 
     def lit_pixels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -15,10 +15,10 @@ import numpy as np
 import torch
 
 from .samples import is_validation_recording, SampleSet
+from ..accel.runner import PreparedModel
 from ..common.errors import RecogError
 from ..model.checkpoint import save_checkpoint
 from ..model.graph import build_graph_batch
-from ..model.inference import InferenceModel
 from ..model.network import ade_loss, ModelConfig, ReCoG
 
 MILESTONES = (1, 2, 4, 6)
@@ -64,7 +64,7 @@ def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, devic
 
 def predict(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu") -> np.ndarray:
     """(N, Tf, 2) predictions in each sample's local frame."""
-    runner = InferenceModel(model)
+    runner = PreparedModel(model)
     out = []
     for start in range(0, len(samples), batch_size):
         index = np.arange(start, min(start + batch_size, len(samples)))

@@ -2,7 +2,9 @@
 Checkpoints: one file with weights, the full model config and the training data summary.
 
 Loading rebuilds the architecture from the stored config, so Th, Tf and the input variant
-always come from the checkpoint. Every failure is a CheckpointError naming the file.
+always come from the checkpoint. Every failure is a CheckpointError naming the file. Version 1
+files (the map encoder's layers by position) load too: their keys are renamed to the layers'
+names (``network.LEGACY_LAYER_NAMES``).
 """
 from __future__ import annotations
 
@@ -10,11 +12,12 @@ from pathlib import Path
 
 import torch
 
-from .network import ModelConfig, ReCoG
+from .network import LEGACY_LAYER_NAMES, ModelConfig, ReCoG
 from ..common.errors import CheckpointError
 
 FORMAT = "recog_ros-checkpoint"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 PACKAGED_DIR = Path(__file__).parent / "packaged"
 PACKAGED = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
 # the vehicle-graph model the node predicts with while it has no map
@@ -42,17 +45,21 @@ def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tupl
         raise CheckpointError(path, reason) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(path, f"not a recog_ros checkpoint (missing format tag '{FORMAT}')")
-    if payload.get("version") != VERSION:
+    if payload.get("version") not in READABLE_VERSIONS:
         raise CheckpointError(path,
                               f"checkpoint version {payload.get('version')} is not supported "
-                              f"(this recog_ros reads version {VERSION})")
+                              f"(this recog_ros reads versions "
+                              f"{', '.join(map(str, READABLE_VERSIONS))})")
     try:
         config = ModelConfig(**payload["config"])
     except (TypeError, ValueError, KeyError) as error:
         raise CheckpointError(path, f"invalid model config: {error}", column="config") from None
     model = ReCoG(config)
     try:
-        model.load_state_dict(payload["state_dict"], strict=True)
+        state = payload["state_dict"]
+        if payload["version"] == 1:
+            state = {_named_layer(key): value for key, value in state.items()}
+        model.load_state_dict(state, strict=True)
     except (RuntimeError, KeyError) as error:
         first = str(error).splitlines()[0] if str(error) else repr(error)
         raise CheckpointError(path,
@@ -61,3 +68,11 @@ def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tupl
                               column="state_dict") from None
     model.to(device).eval()
     return model, payload
+
+
+def _named_layer(key: str) -> str:
+    """A version-1 state-dict key with the map encoder's layer position replaced by its name."""
+    for legacy, named in LEGACY_LAYER_NAMES.items():
+        if key.startswith(legacy):
+            return named + key[len(legacy):]
+    return key

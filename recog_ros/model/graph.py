@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch_geometric.data import Batch
 
-from .network import INPUT_DIMS, ModelConfig
+from .network import INPUT_DIMS, ModelConfig, NODE_TYPES
 from ..common.lit_patches import LitPatches
 
 
@@ -54,7 +54,7 @@ def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hi
 
     target_hist (B, Th, 5), neighbour_hist (sum(counts), Th, 5) grouped by sample in order,
     patches (B, PATCH_PX, PATCH_PX) for GH, or their ``LitPatches`` (kept as they are: only
-    ``InferenceModel`` on the CPU reads them).
+    ``accel.runner.PreparedModel`` on the CPU reads them).
     """
     b = target_hist.shape[0]
     counts = (np.asarray(neighbour_counts, np.int64) if config.variant != "R"
@@ -67,7 +67,7 @@ def build_graph_batch(config: ModelConfig, target_hist: np.ndarray, neighbour_hi
 
 class StarGraph:
     """
-    What ``InferenceModel``'s compiled graph part reads of a batch (``star_kernels``).
+    What the prepared model's compiled graph part reads of a batch (``accel.graph_kernels``).
 
     The vehicle rows, each target's row and neighbour count, the patches: no edges, node
     features or PyG storage, which cost more to build than that part takes to run.
@@ -116,11 +116,11 @@ def graph_batch(config: ModelConfig, histories: np.ndarray, neighbour_counts: np
     rank_in_graph = np.arange(histories.shape[0]) - vehicle_start[graph_of_vehicle]
     vehicle_node = node_start[graph_of_vehicle] + rank_in_graph
     total_nodes = int(nodes_per_graph.sum())
-    x = np.zeros((total_nodes, config.feature + 2), np.float32)
-    x[vehicle_node, -1] = 1.0                       # vehicle one-hot [0, 1]
+    x = np.zeros((total_nodes, config.feature + len(NODE_TYPES)), np.float32)
+    x[vehicle_node, config.feature + NODE_TYPES.index("vehicle")] = 1.0
     map_node = node_start + vehicles_per_graph      # last node of each graph
     if has_map:
-        x[map_node, -2] = 1.0                       # map one-hot [1, 0]
+        x[map_node, config.feature + NODE_TYPES.index("map")] = 1.0
     target_node = node_start
     # edges: target -> every vehicle (self included), every node (map included) -> target
     target_of_vehicle = target_node[graph_of_vehicle]

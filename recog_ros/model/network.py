@@ -5,12 +5,14 @@ Variants (the paper's ablation): ``R`` (target RNN only), ``GR`` (vehicle-only g
 (vehicles + one map node = ReCoG). Encoders are swappable: RNN ``gru``/``lstm``, GNN
 ``gat``/``gcn``, inputs ``d2`` (x, y), ``d4`` (+ vx, vy), ``d5`` (+ psi).
 
-The network is written as its four stages (history encoder, map encoder, interaction, decoder) so
-that ``model.inference`` can run the same stages on other kernels without a second copy of the
-graph part; ``forward`` is the composition and nothing else. Graphs come from ``model.graph``.
+The network is written as its four stages (history encoder, map encoder, interaction, decoder);
+``forward`` is the composition and nothing else. Every layer has a name (``conv.conv1``,
+``fc.hidden``, ``fc3``, ...): the accelerator layer (``recog_ros.accel``) reads the weights by
+those names, never by position. Graphs come from ``model.graph``.
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import asdict, dataclass
 
 import torch
@@ -30,6 +32,8 @@ VARIANTS = ("R", "GR", "GH")
 # whatever the network has seen, which keeps it physical on traffic slower than its training
 OUTPUTS = ("positions", "cv_offset")
 LEAKY_SLOPE = 0.1  # the paper's only activation: LeakyReLU(0.1)
+# a graph node's features end with its type as a one-hot, in this column order
+NODE_TYPES = ("map", "vehicle")
 
 
 @dataclass(frozen=True)
@@ -74,17 +78,29 @@ def _act() -> nn.Module:
 class MapEncoder(nn.Module):
     """[Conv(8,k16,s4), LeakyReLU, BN], [Conv(16,k8,s4), ...], [Conv(32,k4,s2), ...], FC, FC."""
 
+    #: the (convolution, BatchNorm) layers of each block, first to last: conv -> LeakyReLU -> BN
+    BLOCKS = (("conv1", "bn1"), ("conv2", "bn2"), ("conv3", "bn3"))
+
     def __init__(self, feature: int):
         super().__init__()
-        self.conv = nn.Sequential(
-            nn.Conv2d(1, 8, 16, 4), _act(), nn.BatchNorm2d(8),
-            nn.Conv2d(8, 16, 8, 4), _act(), nn.BatchNorm2d(16),
-            nn.Conv2d(16, 32, 4, 2), _act(), nn.BatchNorm2d(32))
-        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(32 * 3 * 3, 128), _act(),
-                                nn.Linear(128, feature), _act())
+        self.conv = nn.Sequential(OrderedDict([
+            ("conv1", nn.Conv2d(1, 8, 16, 4)), ("act1", _act()), ("bn1", nn.BatchNorm2d(8)),
+            ("conv2", nn.Conv2d(8, 16, 8, 4)), ("act2", _act()), ("bn2", nn.BatchNorm2d(16)),
+            ("conv3", nn.Conv2d(16, 32, 4, 2)), ("act3", _act()), ("bn3", nn.BatchNorm2d(32))]))
+        self.fc = nn.Sequential(OrderedDict([
+            ("flatten", nn.Flatten()), ("hidden", nn.Linear(32 * 3 * 3, 128)), ("act1", _act()),
+            ("out", nn.Linear(128, feature)), ("act2", _act())]))
 
     def forward(self, patches: torch.Tensor) -> torch.Tensor:
         return self.fc(self.conv(patches.unsqueeze(1)))
+
+
+#: the Sequential indices of checkpoints written before the layers had names (format version 1)
+LEGACY_LAYER_NAMES = {f"map_encoder.{part}.{index}.": f"map_encoder.{part}.{name}."
+                      for part, names in (("conv", {0: "conv1", 2: "bn1", 3: "conv2", 5: "bn2",
+                                                    6: "conv3", 8: "bn3"}),
+                                          ("fc", {1: "hidden", 3: "out"}))
+                      for index, name in names.items()}
 
 
 class ReCoG(nn.Module):
@@ -99,7 +115,7 @@ class ReCoG(nn.Module):
             self.map_encoder = MapEncoder(c.feature)
         if c.variant in ("GR", "GH"):
             from torch_geometric.nn import GATConv, GCNConv
-            node_in = c.feature + 2  # + one-hot type: vehicle [0, 1], map [1, 0]
+            node_in = c.feature + len(NODE_TYPES)  # + the one-hot type
             if c.gnn == "gat":
                 self.gnn1 = GATConv(node_in, c.feature, heads=c.gat_heads, concat=False,
                                     add_self_loops=False)
@@ -115,6 +131,10 @@ class ReCoG(nn.Module):
         self.decoder = _rnn(c.rnn, decoder_in, c.dec_hidden, 2)
         self.fc4 = nn.Linear(c.dec_hidden, 2)
         self.act = _act()
+
+    def type_column(self, node_type: str) -> int:
+        """The column of a graph node's features that holds its one-hot ``node_type``."""
+        return self.config.feature + NODE_TYPES.index(node_type)
 
     def embed_inputs(self, states: torch.Tensor) -> torch.Tensor:
         """Emb: (..., F) vehicle states -> (..., embed)."""
@@ -137,9 +157,9 @@ class ReCoG(nn.Module):
         if self.config.variant == "R":
             return target_features
         x = graph.x_template.clone()
-        x[graph.vehicle_node, :-2] = vehicle_features
+        x[graph.vehicle_node, :self.config.feature] = vehicle_features
         if map_features is not None:
-            x[graph.map_node, :-2] = map_features
+            x[graph.map_node, :self.config.feature] = map_features
         h = self.act(self.gnn1(x, graph.edge_index))
         h = self.act(self.gnn2(h, graph.edge_index))
         g = self.act(self.fc3(h[graph.target_node]))

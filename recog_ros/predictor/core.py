@@ -16,43 +16,29 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-import math
 import time
 
 import numpy as np
 import torch
 
-from .forward import MIN_TARGETS_PER_SHARD, PendingCrops, ShardedForward
+from .forward import PendingCrops, ShardedForward
 from .guard import ModelGuard
 from .history import HistoryBuffers, trailing_true
+from .judgement import InputJudge
 from .kinematics import constant_velocity_paths, path_kinematics
-from .parameters import Settings
-from .rejections import Rejections
+from .parameters import check_against_model, check_settings_against_model, Settings
 from .scoring import OnlineScore
 from .updates import Update, UpdateTracker
 from .vehicle_rows import PendingHistories
+from ..accel.engines import runner_with_fallback
 from ..common.errors import RecogError
-from ..common.frames import (local_to_map, neighbours, PATCH_PX, RESOLUTION_M, STEP_NS,
-                             target_heading)
+from ..common.frames import local_to_map, neighbours, PATCH_PX, STEP_NS, target_heading
 from ..data.raster import MapRaster
-from ..model.engines import runner_with_fallback
 from ..model.network import ReCoG
 
-JUMP_BACK_NS = 1_000_000_000  # stamps or clock this far back: the source restarted (bag loop)
 # why a target is not predicted by the model; index = TickResult.reason
 REASONS = ("model", "short_history", "other_type", "over_max_targets", "non_finite", "guard")
 MODEL, SHORT_HISTORY, OTHER_TYPE, OVER_MAX_TARGETS, NON_FINITE, GUARD = range(len(REASONS))
-# agent types a tracker may send; another one is predicted by constant velocity and logged once
-KNOWN_AGENT_TYPES = ("car", "truck", "bus", "van", "trailer", "motorcycle", "bicycle",
-                     "pedestrian", "pedestrian/bicycle", "animal", "unknown")
-
-
-class RejectedObservation(RecogError):
-    """An observation dropped on its own merits; ``reason`` names the rule, the text the object."""
-
-    def __init__(self, reason: str, message: str):
-        super().__init__(message)
-        self.reason = reason
 
 
 @dataclass
@@ -110,7 +96,7 @@ class Predictor:
         ``settings`` (or keyword ``overrides`` of single parameters, see ``predictor.parameters``)
         give the node's parameters. ``threads`` is the number of inference threads as
         ``runtime.configure_inference_threads`` resolved it (default: ``inference_threads``, 0 =
-        1). ``engine`` (default: the ``engine`` parameter) may be any of ``model.engines.ENGINES``,
+        1). ``engine`` (default: the ``engine`` parameter) may be any of ``accel.engines.ENGINES``,
         also those the node does not offer (the bench times them; ``reference`` is the network's
         own modules, what ``recog bench --compare-reference`` times). ``no_map_model`` (a GR or R
         model of the same Th and Tf) predicts while ``raster`` is None, instead of the map model on
@@ -122,10 +108,10 @@ class Predictor:
         s = self.settings
         model = model.to(s.device).eval()
         self.config = model.config
-        if s.min_history_steps > self.config.th:
-            raise RecogError(f"min_history_steps is {s.min_history_steps}, more than the "
-                             f"checkpoint's Th = {self.config.th}: every target would get the "
-                             "fallback")
+        try:
+            check_settings_against_model(s, self.config)
+        except ValueError as error:
+            raise RecogError(str(error)) from None
         shards = threads or s.inference_threads or 1
         engine = engine or s.engine
         # each shard's engine call gets the cores the shards leave it (torch's intra-op count)
@@ -149,14 +135,8 @@ class Predictor:
         self.guard = ModelGuard(s.model_guard, s.guard_margin)
         self.guard_change: str | None = None  # the last scoring's guard decision change, if any
         self._unscored_ns: int | None = None  # the last tick's update time, until scored
-        self.resets = 0
-        self.rejections = Rejections()
-        self.unknown_types: set[str] = set()
-        self._newest_ns: int | None = None      # newest accepted stamp of any object
-        self._clock_high_ns: int | None = None  # newest node clock seen
-        self._jump_run: list[tuple] = []        # observations far behind _newest_ns, in a row
-        # steady time of the newest stored input or the end of the last tick, whichever is later
-        self._active_since_s: float | None = None
+        self.inputs = InputJudge(self.settings, self.buffers, self.updates,
+                                 on_reset=self.score.clear_pending)
 
     def describe(self) -> str:
         """One line for the log: the model and the inference paths it takes."""
@@ -179,9 +159,10 @@ class Predictor:
 
     def update(self, name: str, value) -> None:
         """Apply a changed parameter at run time (the node's post-set callback)."""
-        if name == "min_history_steps" and value > self.config.th:
-            raise RecogError(f"min_history_steps {value} is more than the checkpoint's Th = "
-                             f"{self.config.th}")
+        try:
+            check_against_model(name, value, self.config)
+        except ValueError as error:
+            raise RecogError(str(error)) from None
         setattr(self.settings, name, value)
         if name == "history_timeout_s":
             self.buffers.timeout_ns = int(self.settings.history_timeout_s * 1e9)
@@ -192,149 +173,39 @@ class Predictor:
         elif name == "score_window":
             self.score.resize(value)
 
-    def warm_up(self) -> None:
-        """
-        Run throw-away forward passes in every inference thread.
-
-        Lazy allocations, per-thread start-up and Numba's compilation of the kernels (vehicle
-        rows, map, graph part, resampling) then do not land on the first tick: the patches come
-        both ways the ticks may take them (as lit-pixel lists, and dense when a map is too lit
-        for those).
-        """
-        c = self.config
-        targets = MIN_TARGETS_PER_SHARD * self.forward.threads
-        rows = np.arange(targets)
-        histories = PendingHistories(np.zeros((targets, c.th, 5)), np.ones((targets, c.th), bool),
-                                     rows, rows, np.ones(targets, np.int64),
-                                     np.zeros((targets, 2)), np.zeros(targets))
-        if c.variant == "GH":  # a raster with one lit row
-            image = np.zeros((2 * PATCH_PX, 2 * PATCH_PX), np.float32)
-            image[PATCH_PX] = 1.0
-            raster = MapRaster(image, 0.0, 2 * PATCH_PX * RESOLUTION_M)
-            centre = np.full(targets, PATCH_PX * RESOLUTION_M)
-            matrices = raster.warp_matrices(centre, centre, 0.0 * centre)
-            self.forward(histories, PendingCrops(raster, matrices, self.forward.runner))
-            self.forward(histories, raster.warp(matrices))
-        else:
-            self.forward(histories, None)
-        if self.no_map_runner is not None:
-            self.forward(histories, None, self.no_map_runner)
-        # and the compiled resampling (history and scoring), on an empty history
-        HistoryBuffers(capacity=self.buffers.capacity).resample(
-            np.zeros(0, np.int64), np.zeros(1, np.int64), extrapolate_ns=STEP_NS)
-
     def close(self) -> None:
         """Stop the inference threads (the node calls this when it is destroyed)."""
         self.forward.close()
 
     # ------------------------------------------------------------------ input
-    def reset(self) -> None:
-        """Forget every object, the open update and the unscored predictions."""
-        self.buffers.clear()
-        self.updates.clear()
-        self.score.clear_pending()
-        self._newest_ns = None
-        self._jump_run = []
-        self.resets += 1
+    def observe(self, label: str, agent: str, stamp_ns: int, x, y, vx, vy, yaw,
+                clock_ns: int | None = None, received_s: float | None = None) -> str:
+        """Judge and store one observation (``judgement.InputJudge.observe``)."""
+        return self.inputs.observe(label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns,
+                                   received_s)
 
     def check_clock(self, clock_ns: int | None) -> bool:
         """Reset everything when the node clock jumps back (a bag looped); True if it did."""
-        if not clock_ns:
-            return False
-        high = self._clock_high_ns
-        self._clock_high_ns = clock_ns if high is None else max(high, clock_ns)
-        if high is None or clock_ns >= high - JUMP_BACK_NS:
-            return False
-        run = self._jump_run
-        self.reset()
-        self._clock_high_ns = clock_ns
-        for observation in run:  # stamps of the new time base that arrived before the clock
-            self._store(*observation)
-        return True
+        return self.inputs.check_clock(clock_ns)
 
-    def observe(self, label: str, agent: str, stamp_ns: int, x, y, vx, vy, yaw,
-                clock_ns: int | None = None, received_s: float | None = None) -> str:
-        """
-        Judge and store one observation: 'ok', 'duplicate', 'held' or 'reset'.
+    def reset(self) -> None:
+        """Forget every object, the open update and the unscored predictions."""
+        self.inputs.reset()
 
-        Raises RejectedObservation (naming the object, the field or stamp, and the rule) for an
-        observation dropped on its own: outside the physical bounds, behind the object's newest
-        stamp, further behind the node clock than ``history_timeout_s`` or ahead of it by more
-        than ``future_tolerance_s``. Without a clock, a stamp far behind every object's newest
-        is held back: if a whole update's worth of them arrives in a row, the source restarted
-        (everything is reset and they are stored); if a normal one comes first, they are
-        dropped. Every dropped
-        observation is counted in ``rejections``.
-        """
-        try:
-            return self._judge(label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns, received_s)
-        except RejectedObservation as error:
-            self.rejections.add(label, error.reason)
-            raise
+    @property
+    def rejections(self):
+        """Dropped observations by rule and object (``rejections.Rejections``)."""
+        return self.inputs.rejections
 
-    def _judge(self, label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns, received_s) -> str:
-        s = self.settings
-        received_s = time.monotonic() if received_s is None else received_s
-        bound = s.max_abs_position_m
-        if not (abs(x) <= bound and abs(y) <= bound):
-            field_ = "x" if not abs(x) <= bound else "y"
-            raise RejectedObservation("out_of_bounds", f"object {label!r}: position {field_} = "
-                                      f"{x if field_ == 'x' else y!r} m, beyond +-{bound:g} m")
-        if not math.hypot(vx, vy) <= s.max_speed_mps:
-            raise RejectedObservation("out_of_bounds", f"object {label!r}: speed "
-                                      f"{math.hypot(vx, vy):.4g} m/s, above {s.max_speed_mps:g} "
-                                      "m/s")
-        if agent not in KNOWN_AGENT_TYPES:
-            self.unknown_types.add(agent)
-        newest = self._newest_ns
-        if not clock_ns and newest is not None and stamp_ns < newest - JUMP_BACK_NS:
-            # no clock to judge by: a source restart shows as a whole update of such stamps
-            self._jump_run.append((label, agent, stamp_ns, (x, y, vx, vy, yaw), received_s))
-            if len(self._jump_run) >= max(2, len(self.updates.expected)):
-                run = self._jump_run
-                self.reset()
-                for observation in run:
-                    self._store(*observation)
-                return "reset"
-            return "held"
-        if clock_ns:
-            if stamp_ns < clock_ns - self.buffers.timeout_ns:
-                raise RejectedObservation("stale", f"object {label!r}: stamp {stamp_ns / 1e9:.3f} "
-                                                   "s "
-                                          f"is {(clock_ns - stamp_ns) / 1e9:.3f} s behind the "
-                                          "node "
-                                          f"clock (history_timeout_s {s.history_timeout_s:g})")
-            if stamp_ns > clock_ns + s.future_tolerance_s * 1e9:
-                raise RejectedObservation("future", f"object {label!r}: stamp "
-                                                    f"{stamp_ns / 1e9:.3f} s "
-                                          f"is {(stamp_ns - clock_ns) / 1e9:.3f} s ahead of the "
-                                          "node "
-                                          f"clock (future_tolerance_s {s.future_tolerance_s:g})")
-        self.drop_jump_run()
-        return self._store(label, agent, stamp_ns, (x, y, vx, vy, yaw), received_s)
+    @property
+    def unknown_types(self) -> set[str]:
+        """Agent types seen that the node does not know (predicted by constant velocity)."""
+        return self.inputs.unknown_types
 
-    def drop_jump_run(self) -> None:
-        """Discard held-back observations (a normal one arrived), counting each one."""
-        for observation in self._jump_run:
-            self.rejections.add(observation[0], "jumped_back")
-        self._jump_run = []
-
-    def _store(self, label, agent, stamp_ns, state, received_s) -> str:
-        try:
-            outcome = self.buffers.add(label, agent, stamp_ns, state, received_s)
-        except OverflowError as error:
-            raise RejectedObservation("history_full", str(error)) from None
-        if outcome == "out_of_order":
-            newest, _ = self.buffers.last_observation(label)
-            raise RejectedObservation("out_of_order", f"object {label!r}: stamp "
-                                      f"{stamp_ns / 1e9:.3f} s is older than its newest "
-                                      "observation "
-                                      f"({newest / 1e9:.3f} s)")
-        self._newest_ns = stamp_ns if self._newest_ns is None else max(self._newest_ns, stamp_ns)
-        if outcome == "ok":
-            self.updates.observe(label, stamp_ns, received_s)
-            self._active_since_s = max(self._active_since_s or received_s, received_s)
-        return outcome
+    @property
+    def resets(self) -> int:
+        """How often every object's history was cleared (a bag looped, a source restarted)."""
+        return self.inputs.resets
 
     # ------------------------------------------------------------------ the tick
     def tick(self, clock_ns: int | None = None, now_s: float | None = None,
@@ -350,21 +221,21 @@ class Predictor:
         """
         self.score_pending()
         timer = _StageTimer()
-        if now_s is None and last_input_s is None and self._active_since_s is not None:
+        if now_s is None and last_input_s is None and self.inputs.active_since_s is not None:
             # a caller on steady time that does not say when input last came: input counts as
             # quiet from its newest arrival or from the end of the previous tick, whichever is
             # later, so that a slow tick (the first forward pass compiling its kernels) does not
             # make every object look unheard of (the node passes last_input_s the same way)
-            last_input_s = self._active_since_s
+            last_input_s = self.inputs.active_since_s
         now_s = time.monotonic() if now_s is None else now_s
         # forgotten: objects whose newest stamp is older than the newest stamp of any object by
         # history_timeout_s, and, once no input at all has arrived for that long, every object
         # not heard of for that long; not by the clock, which runs on while a busy node still
         # works through queued input
-        if self._newest_ns is not None:
+        if self.inputs.newest_ns is not None:
             timeout_s = self.buffers.timeout_ns / 1e9
             quiet = last_input_s is None or now_s - last_input_s > timeout_s
-            self.buffers.prune(self._newest_ns, now_s if quiet else None)
+            self.buffers.prune(self.inputs.newest_ns, now_s if quiet else None)
         update = self.updates.take(now_s, set(self.buffers.slot_of), last_input_s)
         if update is None:
             return None
@@ -384,8 +255,8 @@ class Predictor:
             result = self._result(update.newest_ns, labels, current, heading, targets, reasons,
                                   local_paths)
         result.timings_ms = timer.finish()
-        if self._active_since_s is not None:
-            self._active_since_s = max(self._active_since_s, time.monotonic())
+        if self.inputs.active_since_s is not None:
+            self.inputs.active_since_s = max(self.inputs.active_since_s, time.monotonic())
         return result
 
     def _histories(self, slots: np.ndarray, update: Update) -> tuple[np.ndarray, np.ndarray]:

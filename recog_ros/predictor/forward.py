@@ -7,8 +7,8 @@ shard 0 on the calling thread. CUDA runs one forward pass.
 
 Each shard makes its own targets' inputs in its thread: their vehicle rows in the target frames
 (``vehicle_rows.PendingHistories``) and, when the map patches come as :class:`PendingCrops`, their
-crops, as lit-pixel lists where the runner reads those (``InferenceModel``) and the map is sparse
-enough, else as dense arrays.
+crops, as lit-pixel lists where the runner reads those (``accel.runner.PreparedModel``) and the
+map is sparse enough, else as dense arrays.
 """
 from __future__ import annotations
 
@@ -18,10 +18,10 @@ import numpy as np
 import torch
 
 from .vehicle_rows import PendingHistories
+from ..accel.runner import PreparedModel, ReferenceModel
 from ..common.lit_patches import LitPatches
 from ..data.raster import MapRaster
 from ..model.graph import graph_batch, star_graph
-from ..model.inference import InferenceModel, ReferenceModel
 from ..model.network import INPUT_DIMS
 
 MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than they save
@@ -52,7 +52,7 @@ class PendingCrops:
 class ShardedForward:
     """(B, Tf, 2) model paths in each target's frame, the targets cut into per-thread shards."""
 
-    def __init__(self, runner: InferenceModel | ReferenceModel, device: str = "cpu",
+    def __init__(self, runner: PreparedModel | ReferenceModel, device: str = "cpu",
                  threads: int = 1):
         self.runner = runner
         self.config = runner.config
@@ -60,6 +60,8 @@ class ShardedForward:
         self.threads = max(1, int(threads)) if torch.device(device).type == "cpu" else 1
         self._pool = (ThreadPoolExecutor(self.threads - 1, thread_name_prefix="recog_forward")
                       if self.threads > 1 else None)
+        #: (targets, vehicle rows) of each shard of the last call (``accel.floor``)
+        self.last_shards: list[tuple[int, int]] = []
 
     def close(self) -> None:
         """Stop the inference threads."""
@@ -68,25 +70,32 @@ class ShardedForward:
             self._pool = None
             self.threads = 1
 
+    def shard_bounds(self, targets: int) -> np.ndarray:
+        """(shards + 1,) the first target of each shard, then ``targets``."""
+        shards = max(1, min(self.threads, targets // MIN_TARGETS_PER_SHARD))
+        return np.linspace(0, targets, shards + 1).round().astype(np.int64)
+
     def __call__(self, histories: PendingHistories, patches: np.ndarray | PendingCrops | None,
                  runner=None) -> np.ndarray:
         """Run ``runner`` (default: this one's) over the targets, shard by shard."""
         runner = runner if runner is not None else self.runner
         config = runner.config
-        b = len(histories)
-        shards = max(1, min(self.threads, b // MIN_TARGETS_PER_SHARD))
-        bounds = np.linspace(0, b, shards + 1).round().astype(np.int64)
+        bounds = self.shard_bounds(len(histories))
+        shards = len(bounds) - 1
         with_neighbours = config.variant != "R"
         # the few parts the compiled graph part reads, or the whole PyG batch
         build = star_graph if getattr(runner, "reads_star_graph", False) else graph_batch
+        shapes = [(0, 0)] * shards
 
         def forward(k: int) -> np.ndarray:
             lo, hi = bounds[k], bounds[k + 1]
             rows, counts = histories.rows(lo, hi, INPUT_DIMS[config.inputs], with_neighbours)
+            shapes[k] = (int(hi - lo), len(rows))
             graph = build(config, rows, counts, None if patches is None else patches[lo:hi],
                           self.device)
             return runner(graph).cpu().numpy()
 
+        self.last_shards = shapes
         if shards == 1:
             return forward(0)
         others = [self._pool.submit(forward, k) for k in range(1, shards)]

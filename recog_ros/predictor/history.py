@@ -2,21 +2,16 @@
 History of every tracked object, keyed by id and timed by message stamps (never the wall clock).
 
 All objects live in two preallocated ring-buffer arrays, so bringing every object onto the
-model's 0.1 s grid is a handful of array operations, not a loop over objects; with Numba, one
-compiled pass over the slots and grid times does the same arithmetic (``resample``).
+model's 0.1 s grid is one compiled pass over the slots and grid times (``resample``), not a
+Python loop over objects.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from ..common.frames import STATE_DIM, STEP_NS
 
-try:
-    import numba
-except ImportError:  # resampling then runs as array operations alone
-    numba = None
-
-AVAILABLE = numba is not None
 #: the stamp given to a ring's unused entries: before any grid time (and no overflow after it)
 _NO_STAMP = -(np.iinfo(np.int64).max // 4)
 
@@ -138,17 +133,8 @@ class HistoryBuffers:
     def active(self) -> np.ndarray:
         return np.fromiter(self.slot_of.values(), np.int64, len(self.slot_of))
 
-    def ordered(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Stamps and states of the chosen slots oldest-first, right-aligned, with a mask."""
-        k = np.arange(self.capacity)
-        index = (self.head[slots, None] + k[None, :]) % self.capacity
-        valid = k[None, :] >= self.capacity - self.count[slots, None]
-        rows = slots[:, None]
-        return self.stamps[rows, index], self.states[rows, index], valid
-
     def resample(self, slots: np.ndarray, times_ns: np.ndarray, tolerance_ns: int = STEP_NS // 2,
-                 extrapolate_ns: int = 0, compiled: bool = AVAILABLE
-                 ) -> tuple[np.ndarray, np.ndarray]:
+                 extrapolate_ns: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """
         Return the states of each slot at each grid time, and a mask of where they exist.
 
@@ -156,130 +142,70 @@ class HistoryBuffers:
         within tolerance at the ends. Grid times up to ``extrapolate_ns`` after an object's
         newest observation are extrapolated from it at its velocity (an object of an update is
         brought to the update's prediction time from its own stamp). The mask is False where
-        none of these covers a grid time (the states there are zero). ``compiled``: one Numba
-        pass (the same numbers as the array operations, ``test/test_tick_inputs.py``).
+        none of these covers a grid time (the states there are zero). One compiled pass
+        (Numba; the same numbers as the array operations of ``test/predictor/reference.py``).
         """
         slots = np.ascontiguousarray(slots, np.int64)
         times_ns = np.ascontiguousarray(times_ns, np.int64)
-        if compiled and AVAILABLE:
-            out = np.empty((len(slots), len(times_ns), STATE_DIM))
-            covered = np.empty((len(slots), len(times_ns)), np.bool_)
-            _resample(self.stamps, self.states, self.count, self.head, slots, times_ns,
-                      int(tolerance_ns), int(extrapolate_ns), out, covered)
-            return out, covered
-        stamps, states, valid = self.ordered(slots)
-        stamps = np.where(valid, stamps, _NO_STAMP)
-        after = last_at_or_before(stamps, times_ns)                             # (S, T)
-        first_valid = self.capacity - self.count[slots]
-        lo = np.clip(after, 0, self.capacity - 1)
-        hi = np.clip(after + 1, 0, self.capacity - 1)
-        rows = np.arange(len(slots))[:, None]
-        t_lo, t_hi = stamps[rows, lo], stamps[rows, hi]
-        have_lo = after >= first_valid[:, None]
-        have_hi = (after + 1 <= self.capacity - 1) & (after + 1 >= first_valid[:, None])
-        span = np.maximum(t_hi - t_lo, 1)
-        w = np.clip((times_ns[None, :] - t_lo) / span, 0.0, 1.0)
-        s_lo, s_hi = states[rows, lo], states[rows, hi]
-        both = have_lo & have_hi
-        out = np.where(both[..., None], s_lo + (s_hi - s_lo) * w[..., None], 0.0)
-        # yaw interpolates on the circle
-        dyaw = (s_hi[..., 4] - s_lo[..., 4] + np.pi) % (2 * np.pi) - np.pi
-        out[..., 4] = np.where(both, s_lo[..., 4] + dyaw * w, 0.0)
-        ahead = times_ns[None, :] - t_lo
-        near_lo = have_lo & (np.abs(ahead) <= tolerance_ns)
-        near_hi = have_hi & (np.abs(t_hi - times_ns[None, :]) <= tolerance_ns)
-        only_lo = ~both & near_lo
-        only_hi = ~both & ~near_lo & near_hi
-        out[only_lo] = s_lo[only_lo]
-        out[only_hi] = s_hi[only_hi]
-        covered = both | only_lo | only_hi
-        if extrapolate_ns:
-            # after the newest observation: on at its velocity, for at most extrapolate_ns
-            beyond = have_lo & ~have_hi & (ahead > 0) & (ahead <= extrapolate_ns)
-            dt = np.where(beyond, ahead, 0) / 1e9
-            moved = s_lo.copy()
-            moved[..., 0:2] += s_lo[..., 2:4] * dt[..., None]
-            out = np.where(beyond[..., None], moved, out)
-            covered |= beyond
+        out = np.empty((len(slots), len(times_ns), STATE_DIM))
+        covered = np.empty((len(slots), len(times_ns)), np.bool_)
+        _resample(self.stamps, self.states, self.count, self.head, slots, times_ns,
+                  int(tolerance_ns), int(extrapolate_ns), out, covered)
         return out, covered
 
 
-if AVAILABLE:
-    @numba.njit(nogil=True, cache=False)
-    def _resample(stamps, states, count, head, slots, times_ns, tolerance_ns, extrapolate_ns,
-                  out, covered):
-        capacity = stamps.shape[1]
-        ordered = np.empty(capacity, np.int64)
-        for i in range(len(slots)):
-            slot = slots[i]
-            first_valid = capacity - count[slot]
-            for k in range(capacity):  # oldest first, right-aligned, as ``ordered`` has them
-                ordered[k] = (stamps[slot, (head[slot] + k) % capacity] if k >= first_valid
-                              else _NO_STAMP)
-            for j in range(len(times_ns)):
-                t = times_ns[j]
-                after = np.searchsorted(ordered, t, side="right") - 1
-                lo = min(max(after, 0), capacity - 1)
-                hi = min(max(after + 1, 0), capacity - 1)
-                t_lo, t_hi = ordered[lo], ordered[hi]
-                have_lo = after >= first_valid
-                have_hi = after + 1 <= capacity - 1 and after + 1 >= first_valid
-                p_lo = (head[slot] + lo) % capacity
-                p_hi = (head[slot] + hi) % capacity
-                ahead = t - t_lo
-                both = have_lo and have_hi
-                near_lo = have_lo and abs(ahead) <= tolerance_ns
-                near_hi = have_hi and abs(t_hi - t) <= tolerance_ns
-                beyond = (extrapolate_ns != 0 and have_lo and not have_hi and ahead > 0
-                          and ahead <= extrapolate_ns)
-                if beyond:
-                    dt = ahead / 1e9
-                    out[i, j, 0] = states[slot, p_lo, 0] + states[slot, p_lo, 2] * dt
-                    out[i, j, 1] = states[slot, p_lo, 1] + states[slot, p_lo, 3] * dt
-                    for c in range(2, 5):
-                        out[i, j, c] = states[slot, p_lo, c]
-                elif both:
-                    span = max(t_hi - t_lo, 1)
-                    w = min(max((t - t_lo) / span, 0.0), 1.0)
-                    for c in range(4):
-                        a = states[slot, p_lo, c]
-                        out[i, j, c] = a + (states[slot, p_hi, c] - a) * w
-                    a = states[slot, p_lo, 4]
-                    dyaw = (states[slot, p_hi, 4] - a + np.pi) % (2 * np.pi) - np.pi
-                    out[i, j, 4] = a + dyaw * w
-                elif near_lo:
-                    for c in range(5):
-                        out[i, j, c] = states[slot, p_lo, c]
-                elif near_hi:
-                    for c in range(5):
-                        out[i, j, c] = states[slot, p_hi, c]
-                else:
-                    for c in range(5):
-                        out[i, j, c] = 0.0
-                covered[i, j] = both or near_lo or near_hi or beyond
-
-
-_ROW_SPAN = 1 << 40  # ns (about 18 min): stamps are clipped to +-this around the grid
-
-
-def last_at_or_before(stamps: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
-    """
-    (S, T) index of each row's last stamp <= each grid time (-1 if none); rows are sorted.
-
-    One searchsorted over all rows at once, O(S T log(S C)) instead of comparing every stamp with
-    every grid time: each row's stamps, relative to the grid, are clipped to +-_ROW_SPAN (which
-    keeps their order against any grid time) and shifted into a band of their own.
-    """
-    rows, capacity = stamps.shape
-    if rows == 0 or times_ns.size == 0:
-        return np.zeros((rows, times_ns.size), np.int64)
-    base = int(times_ns.min())
-    if int(times_ns.max()) - base >= _ROW_SPAN or rows >= 1 << 20:  # not the node's 3-5 s grids
-        return (stamps[:, None, :] <= times_ns[None, :, None]).sum(-1) - 1
-    band = np.arange(rows, dtype=np.int64)[:, None] * (4 * _ROW_SPAN)
-    keys = (np.clip(stamps - base, -_ROW_SPAN, _ROW_SPAN) + band).ravel()
-    found = np.searchsorted(keys, (times_ns[None, :] - base) + band, side="right")
-    return found - np.arange(rows, dtype=np.int64)[:, None] * capacity - 1
+@numba.njit(nogil=True, cache=False)
+def _resample(stamps, states, count, head, slots, times_ns, tolerance_ns, extrapolate_ns,
+              out, covered):
+    capacity = stamps.shape[1]
+    ordered = np.empty(capacity, np.int64)
+    for i in range(len(slots)):
+        slot = slots[i]
+        first_valid = capacity - count[slot]
+        for k in range(capacity):  # oldest first, right-aligned, as ``ordered`` has them
+            ordered[k] = (stamps[slot, (head[slot] + k) % capacity] if k >= first_valid
+                          else _NO_STAMP)
+        for j in range(len(times_ns)):
+            t = times_ns[j]
+            after = np.searchsorted(ordered, t, side="right") - 1
+            lo = min(max(after, 0), capacity - 1)
+            hi = min(max(after + 1, 0), capacity - 1)
+            t_lo, t_hi = ordered[lo], ordered[hi]
+            have_lo = after >= first_valid
+            have_hi = after + 1 <= capacity - 1 and after + 1 >= first_valid
+            p_lo = (head[slot] + lo) % capacity
+            p_hi = (head[slot] + hi) % capacity
+            ahead = t - t_lo
+            both = have_lo and have_hi
+            near_lo = have_lo and abs(ahead) <= tolerance_ns
+            near_hi = have_hi and abs(t_hi - t) <= tolerance_ns
+            beyond = (extrapolate_ns != 0 and have_lo and not have_hi and ahead > 0
+                      and ahead <= extrapolate_ns)
+            if beyond:
+                dt = ahead / 1e9
+                out[i, j, 0] = states[slot, p_lo, 0] + states[slot, p_lo, 2] * dt
+                out[i, j, 1] = states[slot, p_lo, 1] + states[slot, p_lo, 3] * dt
+                for c in range(2, 5):
+                    out[i, j, c] = states[slot, p_lo, c]
+            elif both:
+                span = max(t_hi - t_lo, 1)
+                w = min(max((t - t_lo) / span, 0.0), 1.0)
+                for c in range(4):
+                    a = states[slot, p_lo, c]
+                    out[i, j, c] = a + (states[slot, p_hi, c] - a) * w
+                a = states[slot, p_lo, 4]
+                dyaw = (states[slot, p_hi, 4] - a + np.pi) % (2 * np.pi) - np.pi
+                out[i, j, 4] = a + dyaw * w
+            elif near_lo:
+                for c in range(5):
+                    out[i, j, c] = states[slot, p_lo, c]
+            elif near_hi:
+                for c in range(5):
+                    out[i, j, c] = states[slot, p_hi, c]
+            else:
+                for c in range(5):
+                    out[i, j, c] = 0.0
+            covered[i, j] = both or near_lo or near_hi or beyond
 
 
 def trailing_true(valid: np.ndarray) -> np.ndarray:

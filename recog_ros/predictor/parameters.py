@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import math
 
-from ..model.engines import NODE_ENGINES
+from ..accel.engines import NODE_ENGINES
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,24 @@ def check(name: str, value):
     if spec.choices is not None and value not in spec.choices:
         raise ValueError(f"{name} must be one of {list(spec.choices)}, got {value!r}")
     return value
+
+
+def check_against_model(name: str, value, config) -> None:
+    """
+    Raise ValueError where a parameter's value does not fit the checkpoint's model ``config``.
+
+    The rules between a parameter and the checkpoint live here, once: the node's on-set
+    callback, the core's start-up and its run-time updates all call this.
+    """
+    if name == "min_history_steps" and value > config.th:
+        raise ValueError(f"min_history_steps {value} is more than the checkpoint's Th = "
+                         f"{config.th}: every target would get the fallback")
+
+
+def check_settings_against_model(settings: "Settings", config) -> None:
+    """:func:`check_against_model` for every parameter of ``settings``."""
+    for spec in PARAMETERS:
+        check_against_model(spec.name, getattr(settings, spec.name), config)
 
 
 class Settings:

@@ -6,27 +6,18 @@ A target's graph holds its own history and each neighbour's, all in the target's
 (``kinematics.fill_back``), a neighbour's with its missing steps zeroed, as the training samples
 have them; the graph takes them interleaved, ``[target 0, its neighbours..., target 1, ...]``
 (``model.graph``). :class:`PendingHistories` holds the tick's resampled histories and makes those
-rows for the slice of targets a shard asks for, in the shard's own thread: with Numba, one
-compiled pass writes the float32 rows straight from the float64 histories (no per-neighbour
-copy of the history, no float64 rows, no second copy into the graph's layout); without it, the
-same functions as the training samples. Both give the same numbers
-(``test/test_tick_inputs.py``): the compiled pass does the same float64 operations in the same
-order, then rounds to float32.
+rows for the slice of targets a shard asks for, in the shard's own thread: one compiled pass
+(Numba) writes the float32 rows straight from the float64 histories (no per-neighbour copy of
+the history, no float64 rows, no second copy into the graph's layout). It gives the numbers of
+the training samples' functions (``test/predictor/test_tick_inputs.py``): the same float64
+operations in the same order, then rounded to float32.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from .kinematics import fill_back
-from ..common.frames import STEP_S, to_local
-from ..model.graph import interleave_vehicle_rows
-
-try:
-    import numba
-except ImportError:  # the rows then come from the plain functions
-    numba = None
-
-AVAILABLE = numba is not None
+from ..common.frames import STEP_S
 
 
 class PendingHistories:
@@ -41,7 +32,7 @@ class PendingHistories:
 
     def __init__(self, history: np.ndarray, valid: np.ndarray, targets: np.ndarray,
                  neighbour_rows: np.ndarray, counts: np.ndarray, origin: np.ndarray,
-                 heading: np.ndarray, compiled: bool = AVAILABLE):
+                 heading: np.ndarray):
         self.history = np.ascontiguousarray(history, np.float64)
         self.valid = np.ascontiguousarray(valid, np.bool_)
         self.targets = np.asarray(targets, np.int64)
@@ -52,7 +43,6 @@ class PendingHistories:
         self.heading = np.ascontiguousarray(heading, np.float64)
         # numpy's, as to_local takes them (Numba's libm may differ in the last bit)
         self.cos, self.sin = np.cos(self.heading), np.sin(self.heading)
-        self.compiled = compiled and AVAILABLE
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -66,75 +56,59 @@ class PendingHistories:
         Returns the rows and each target's neighbour count in them (all zero without).
         """
         counts = self.counts[lo:hi] if with_neighbours else np.zeros(hi - lo, np.int64)
-        if self.compiled:
-            th = self.history.shape[1]
-            out = np.empty((int(hi - lo + counts.sum()), th, dims), np.float32)
-            _rows(self.history, self.valid, self.targets, self.neighbour_rows, self.start,
-                  self.origin, self.heading, self.cos, self.sin, lo, hi, with_neighbours, out)
-            return out, counts
-        target, neighbour = self.plain(lo, hi)
+        th = self.history.shape[1]
+        out = np.empty((int(hi - lo + counts.sum()), th, dims), np.float32)
+        _rows(self.history, self.valid, self.targets, self.neighbour_rows, self.start,
+              self.origin, self.heading, self.cos, self.sin, lo, hi, with_neighbours, out)
+        return out, counts
+
+
+@numba.njit(nogil=True, cache=False)
+def _write(out, row, k, x, y, vx, vy, yaw, ox, oy, c, s, heading):
+    """One state in the target's frame, as ``to_local`` computes it, rounded to float32."""
+    dims = out.shape[2]
+    dx, dy = x - ox, y - oy
+    out[row, k, 0] = c * dx + s * dy
+    out[row, k, 1] = -s * dx + c * dy
+    if dims > 2:
+        out[row, k, 2] = c * vx + s * vy
+        out[row, k, 3] = -s * vx + c * vy
+    if dims > 4:
+        out[row, k, 4] = (yaw - heading + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@numba.njit(nogil=True, cache=False)
+def _rows(history, valid, targets, neighbour_rows, start, origin, heading, cos, sin, lo,
+          hi, with_neighbours, out):
+    th = history.shape[1]
+    row = 0
+    for b in range(lo, hi):
+        t = targets[b]
+        ox, oy, h, c, s = origin[b, 0], origin[b, 1], heading[b], cos[b], sin[b]
+        # fill_back: the steps before the last run of valid ones, back from its first
+        first = th
+        while first > 0 and valid[t, first - 1]:
+            first -= 1
+        e = min(first, th - 1)
+        for k in range(th):
+            if k < first:
+                back = (first - k) * STEP_S
+                _write(out, row, k, history[t, e, 0] - history[t, e, 2] * back,
+                       history[t, e, 1] - history[t, e, 3] * back, history[t, e, 2],
+                       history[t, e, 3], history[t, e, 4], ox, oy, c, s, h)
+            else:
+                _write(out, row, k, history[t, k, 0], history[t, k, 1], history[t, k, 2],
+                       history[t, k, 3], history[t, k, 4], ox, oy, c, s, h)
+        row += 1
         if not with_neighbours:
-            neighbour = neighbour[:0]
-        return interleave_vehicle_rows(target, neighbour, counts, dims), counts
-
-    def plain(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
-        """(targets' rows, neighbours' rows) of lo..hi-1 in float64, by the samples' functions."""
-        targets = self.targets[lo:hi]
-        flat = self.neighbour_rows[self.start[lo]:self.start[hi]]
-        owner = np.repeat(np.arange(hi - lo), self.counts[lo:hi])
-        origin, heading = self.origin[lo:hi], self.heading[lo:hi]
-        target = to_local(fill_back(self.history[targets], self.valid[targets]), origin, heading)
-        neighbour = to_local(self.history[flat], origin[owner], heading[owner])
-        neighbour[~self.valid[flat]] = 0.0
-        return target, neighbour
-
-
-if AVAILABLE:
-    @numba.njit(nogil=True, cache=False)
-    def _write(out, row, k, x, y, vx, vy, yaw, ox, oy, c, s, heading):
-        """One state in the target's frame, as ``to_local`` computes it, rounded to float32."""
-        dims = out.shape[2]
-        dx, dy = x - ox, y - oy
-        out[row, k, 0] = c * dx + s * dy
-        out[row, k, 1] = -s * dx + c * dy
-        if dims > 2:
-            out[row, k, 2] = c * vx + s * vy
-            out[row, k, 3] = -s * vx + c * vy
-        if dims > 4:
-            out[row, k, 4] = (yaw - heading + np.pi) % (2.0 * np.pi) - np.pi
-
-    @numba.njit(nogil=True, cache=False)
-    def _rows(history, valid, targets, neighbour_rows, start, origin, heading, cos, sin, lo,
-              hi, with_neighbours, out):
-        th = history.shape[1]
-        row = 0
-        for b in range(lo, hi):
-            t = targets[b]
-            ox, oy, h, c, s = origin[b, 0], origin[b, 1], heading[b], cos[b], sin[b]
-            # fill_back: the steps before the last run of valid ones, back from its first
-            first = th
-            while first > 0 and valid[t, first - 1]:
-                first -= 1
-            e = min(first, th - 1)
+            continue
+        for q in range(start[b], start[b + 1]):
+            j = neighbour_rows[q]
             for k in range(th):
-                if k < first:
-                    back = (first - k) * STEP_S
-                    _write(out, row, k, history[t, e, 0] - history[t, e, 2] * back,
-                           history[t, e, 1] - history[t, e, 3] * back, history[t, e, 2],
-                           history[t, e, 3], history[t, e, 4], ox, oy, c, s, h)
+                if valid[j, k]:
+                    _write(out, row, k, history[j, k, 0], history[j, k, 1],
+                           history[j, k, 2], history[j, k, 3], history[j, k, 4],
+                           ox, oy, c, s, h)
                 else:
-                    _write(out, row, k, history[t, k, 0], history[t, k, 1], history[t, k, 2],
-                           history[t, k, 3], history[t, k, 4], ox, oy, c, s, h)
+                    out[row, k, :] = 0.0
             row += 1
-            if not with_neighbours:
-                continue
-            for q in range(start[b], start[b + 1]):
-                j = neighbour_rows[q]
-                for k in range(th):
-                    if valid[j, k]:
-                        _write(out, row, k, history[j, k, 0], history[j, k, 1],
-                               history[j, k, 2], history[j, k, 3], history[j, k, 4],
-                               ox, oy, c, s, h)
-                    else:
-                        out[row, k, :] = 0.0
-                row += 1

@@ -11,13 +11,15 @@ The scoring of earlier predictions (``Predictor.score_pending``), which the node
 message is out, is timed on its own (``score``). The same ticks also run through a per-target
 (unbatched) implementation to show what batching buys.
 
-Before and after each row's ticks a probe measures how fast the host multiplies float32 matrices
-of the forward pass's kind (``sgemm_gflops``); with the tick's GRU arithmetic (``gru_gflop``) it
-gives the floor that arithmetic sets under the forward pass in that stretch (``gru_floor_ms``).
+Before and after each row's ticks the bench times the tick's own GRU products alone, with the
+last tick's shard shapes and counts on as many threads at once (``accel.floor``): the floor no
+implementation of this network goes below on this host in that stretch. Each row states p95
+against that floor and, with ``--compare-reference``, against the eager reference of the same
+checkpoint timed on the same ticks, interleaved; ``TARGETS`` are the ratios docs/benchmarks.md
+holds the code to.
 """
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 import json
 import os
@@ -31,7 +33,9 @@ from msg_adapters.trajectory import encode_predictions_cdr
 import numpy as np
 import torch
 
-from ..common.frames import neighbours, STEP_NS, target_heading, to_local
+from ..accel.floor import ProductFloor
+from ..accel.runner import PreparedModel
+from ..common.frames import STEP_NS, target_heading, to_local
 from ..data.interaction import InteractionRoot, read_lanelet_map
 from ..data.interaction.lanelet_map import LaneletMap, MapWay
 from ..data.raster import MapRaster
@@ -39,8 +43,9 @@ from ..learning.samples import build_recording_samples, SampleSet
 from ..learning.train import predict
 from ..model.checkpoint import load_checkpoint
 from ..model.graph import build_graph_batch
-from ..model.inference import InferenceModel
 from ..predictor.core import Predictor
+from ..predictor.factory import start_predictor
+from ..predictor.parameters import Settings
 from ..predictor.runtime import configure_inference_threads
 from ..ros.process import tune_allocator
 
@@ -48,6 +53,10 @@ COPY_SPACING_M = 400.0
 PER_COPY = 20
 #: instruction sets that decide which kernels and engines are fast (docs/benchmarks.md)
 CPU_FEATURES = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16")
+#: what docs/benchmarks.md holds the tick to, as ratios measured in one run: p95 at most this
+#: many times the floor of the tick's own products, and at least this many times faster than
+#: the eager reference's p95
+TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0}
 
 
 def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
@@ -70,61 +79,6 @@ def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
     return {"cpu_model": found.get("model name") or platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
             "cpu_features": [f for f in CPU_FEATURES if f in flags]}
-
-
-#: a 25-target shard's per-step decoder product (rows x hidden @ hidden x 6 hidden): the kind of
-#: float32 product most of the forward pass is made of
-PROBE_SHAPE = (25, 128, 768)
-
-
-def sgemm_gflops(threads: int, products: int = 400, repeats: int = 5) -> float:
-    """
-    Float32 GFLOP/s of ``threads`` threads at once, each multiplying ``PROBE_SHAPE`` matrices.
-
-    The forward pass is mostly such products, and a shared host's speed at them swings within
-    minutes (docs/benchmarks.md); measured beside a row's ticks, it tells a slow stretch of the
-    host from slow code. The threads run torch as the inference threads do. The median of
-    ``repeats`` runs of ``products`` products per thread, so that one stall does not decide it.
-    """
-    m, k, n = PROBE_SHAPE
-    a, b = torch.randn(m, k), torch.randn(k, n)
-
-    def multiply(count: int) -> None:
-        out = torch.empty(m, n)
-        for _ in range(count):
-            torch.mm(a, b, out=out)
-
-    multiply(50)
-    rates = []
-    with ThreadPoolExecutor(threads) as pool:
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            list(pool.map(multiply, [products] * threads))
-            rates.append(2.0 * m * k * n * products * threads / (time.perf_counter() - t0) / 1e9)
-    return float(np.median(rates))
-
-
-def gru_gflop(model, targets: int, rows: int) -> float:
-    """
-    GFLOP of one tick's GRU products, input and recurrent.
-
-    The history encoder's run over ``rows`` vehicle rows (targets and their neighbours), the
-    decoder's over ``targets``; sizes, gates and layers are read off the model's RNN modules.
-    They are most of the forward pass's arithmetic; at the probe's rate (``sgemm_gflops``) they
-    give a floor under the forward pass on that host.
-    """
-    def per_step(rnn, first_input: bool) -> int:
-        """Multiply-adds of one step of ``rnn`` for one row (layer 1's input product or not)."""
-        gates_h = rnn.weight_ih_l0.shape[0]  # gates x hidden
-        deeper = 2 * rnn.hidden_size * gates_h * (rnn.num_layers - 1)
-        return (rnn.input_size * first_input + rnn.hidden_size) * gates_h + deeper
-
-    c, decoder = model.config, model.decoder
-    encoder = rows * c.th * per_step(model.encoder, True)
-    # the decoder's input is the same at every step: layer 1's input product runs once
-    decoder = targets * (decoder.input_size * decoder.weight_ih_l0.shape[0]
-                         + c.tf * per_step(decoder, False))
-    return 2.0 * (encoder + decoder) / 1e9
 
 
 def _scene(seed: int = 11):
@@ -187,7 +141,7 @@ class Variant:
     """
     One way of running the tick.
 
-    Inference threads, torch's intra-op threads, and the inference engine (``model.engines``).
+    Inference threads, torch's intra-op threads, and the inference engine (``accel.engines``).
     """
 
     inference_threads: int
@@ -210,10 +164,10 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
     predictors = []
     for variant in variants:
         torch.set_num_threads(variant.torch_threads)
-        predictors.append(Predictor(model, raster, min_history_steps=th, device=device,
-                                    inference_threads=variant.inference_threads,
-                                    engine=variant.engine, model_guard=False))
-        predictors[-1].warm_up()
+        settings = Settings(min_history_steps=th, device=device, model_guard=False,
+                            inference_threads=variant.inference_threads, no_map_checkpoint="none")
+        predictors.append(start_predictor(settings, raster, model, variant.engine,
+                                          configure_threads=False).predictor)
     latencies = [[] for _ in variants]
     parts = [[] for _ in variants]
     try:
@@ -254,11 +208,6 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
         for predictor in predictors:
             predictor.close()
         torch.set_num_threads(variants[0].torch_threads)
-    # the last tick's model rows: every vehicle is a target, with its neighbours (none in R)
-    _, counts = neighbours(states[-1, :, :2], np.arange(vehicles),
-                           predictors[0].settings.neighbour_radius_m)
-    neighbour_rows = int(counts.sum()) if model.config.variant != "R" else 0
-    gflop = gru_gflop(model, vehicles, vehicles + neighbour_rows)
     naive = []
     # one target at a time: needs the buffers, not the inference threads
     for _ in range(naive_ticks):
@@ -280,7 +229,8 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                      "speedup_p95": round(naive_p95 / p95, 1) if naive else None,
                      "peak_rss_mb": round(peak_rss_kb / 1024, 1),
                      "engine": predictor.forward.runner.engine,
-                     "gru_gflop": round(gflop, 4),
+                     # the last tick's shards: (targets, vehicle rows) each
+                     "shards": [list(shard) for shard in predictor.forward.last_shards],
                      "breakdown_ms": {key: round(float(np.median([p[key] for p in steady])), 2)
                                       for key in part[0]}})
     return rows
@@ -293,6 +243,47 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
     t0 = time.perf_counter()
     predict(model, samples, device=device)
     return len(samples) / (time.perf_counter() - t0)
+
+
+def add_ratios(row: dict, floors_ms: list[float], gflop: float | None) -> None:
+    """
+    Add the floor and the ratios of ``TARGETS`` to a row, and which stage costs a miss.
+
+    ``floors_ms``: the floor measured beside the row (``accel.floor``), ``gflop`` its arithmetic.
+    """
+    row["gru_gflop"] = None if gflop is None else round(gflop, 4)
+    row["floor_runs_ms"] = [round(f, 2) for f in floors_ms]
+    floor = float(np.mean(floors_ms)) if floors_ms else None
+    row["floor_ms"] = None if floor is None else round(floor, 2)
+    row["p95_vs_floor"] = None if floor is None else round(row["p95_ms"] / floor, 2)
+    if "interleaved" in row:
+        node, reference = row["interleaved"], row["reference"]
+        node["p95_vs_floor"] = None if floor is None else round(node["p95_ms"] / floor, 2)
+        row["speedup_vs_reference"] = round(reference["p95_ms"] / node["p95_ms"], 2)
+    verdicts = []
+    if floor is not None:
+        ratio = row["p95_vs_floor"]
+        limit = TARGETS["p95_vs_floor"]
+        stages = dict(row["breakdown_ms"])
+        stages.pop("score_ms", None)  # after the output: not in the latency
+        beyond = {**stages, "forward_ms": stages["forward_ms"] - floor}
+        worst = max(beyond, key=beyond.get)
+        verdicts.append(
+            f"p95 {row['p95_ms']} ms = {ratio}x the floor {row['floor_ms']} ms (target <= "
+            f"{limit}x): " + ("met" if ratio <= limit else
+                              f"missed by {row['p95_ms'] - limit * floor:.2f} ms; the stage "
+                              f"costing most beyond the products: {worst[:-3]} "
+                              f"{beyond[worst]:.2f} ms (median)"))
+    if "speedup_vs_reference" in row:
+        speedup, limit = row["speedup_vs_reference"], TARGETS["speedup_vs_reference"]
+        node, reference = row["interleaved"], row["reference"]
+        verdicts.append(
+            f"{speedup}x faster than the eager reference at p95 (interleaved {node['p95_ms']} "
+            f"vs {reference['p95_ms']} ms; target >= {limit}x): " + (
+                "met" if speedup >= limit else
+                f"missed: the reference at {limit}x would need {reference['p95_ms'] / limit:.2f} "
+                f"ms; forward {node['forward_ms']} of {node['p50_ms']} ms p50"))
+    row["verdicts"] = verdicts
 
 
 def _latency_summary(row: dict) -> dict:
@@ -332,14 +323,12 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
         tracks, lanelet_map = _scene()
         rows = []
         for n in vehicle_counts:
-            # how fast the host multiplies right before and after the row's ticks
-            before = sgemm_gflops(threads) if device == "cpu" else None
             row, = bench_ticks(model, tracks, lanelet_map, n, ticks, device, naive_ticks, [node])
-            row["sgemm_gflops"] = row["gru_floor_ms"] = None
-            if before is not None:
-                after = sgemm_gflops(threads)
-                row["sgemm_gflops"] = {"before": round(before, 1), "after": round(after, 1)}
-                row["gru_floor_ms"] = round(row["gru_gflop"] / ((before + after) / 2) * 1e3, 2)
+            # the floor of the last tick's own products, timed after the row's ticks and again
+            # after the compared passes (the host's speed drifts within minutes)
+            floor = (ProductFloor(model, row["shards"])
+                     if device == "cpu" and model.config.rnn == "gru" else None)
+            floors = [floor.measure()] if floor is not None else []
             if len(variants) > 1:  # the node's way again, taking turns with the others
                 compared = bench_ticks(model, tracks, lanelet_map, n, ticks, device, 0, variants)
                 for name, other in zip(("interleaved", "reference", "one_forward"), compared):
@@ -350,6 +339,9 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                 row["engines"] = {
                     variant.engine: {**_latency_summary(other), "ran": other["engine"]}
                     for variant, other in zip(side_by_side, compared)}
+            if floor is not None:
+                floors.append(floor.measure())
+            add_ratios(row, floors, None if floor is None else floor.gflop)
             rows.append(row)
         # offline evaluation: one big batch at a time, every core
         torch.set_num_threads(default_torch_threads)
@@ -363,7 +355,7 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                               "inference_threads": threads,
                               "torch": torch.__version__, "device": device, "allocator": allocator,
                               "engine": rows[0]["engine"] if rows else engine,
-                              "gru_kernels": InferenceModel(model).describe(),
+                              "gru_kernels": PreparedModel(model).describe(),
                               "inference": threads_line,
                               "compared": ("interleaved tick by tick" if len(variants) > 1
                                            else None)}}
@@ -377,19 +369,18 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
 
 def format_table(result: dict) -> str:
     lines = ["| vehicles | p50 ms | p95 ms | p99 ms | unbatched p95 ms | speed-up | peak RSS MB | "
-             "observe | buffers | graph | map | forward | message | score | sgemm GF/s | "
-             "GRU floor ms |", "|" + "---|" * 16]
+             "observe | buffers | graph | map | forward | message | score | floor ms | "
+             "p95 / floor |", "|" + "---|" * 16]
     for r in result["ticks"]:
         b = r["breakdown_ms"]
         naive, speedup = ("-", "-") if r["speedup_p95"] is None else (r["naive_p95_ms"],
                                                                       f"{r['speedup_p95']}x")
-        probe = r.get("sgemm_gflops")
-        probe = f"{probe['before']} / {probe['after']}" if probe else "-"
         lines.append(f"| {r['vehicles']} | {r['p50_ms']} | {r['p95_ms']} | {r['p99_ms']} | "
                      f"{naive} | "
                      f"{speedup} | {r['peak_rss_mb']} | {b['observe_ms']} | {b['buffers_ms']} | "
                      f"{b['graph_ms']} | {b['map_ms']} | {b['forward_ms']} | {b['message_ms']} | "
-                     f"{b['score_ms']} | {probe} | {r.get('gru_floor_ms') or '-'} |")
+                     f"{b['score_ms']} | {r.get('floor_ms') or '-'} | "
+                     f"{r.get('p95_vs_floor') or '-'} |")
     if any("reference" in r for r in result["ticks"]):
         lines += ["",
                   "| vehicles | p50 ms | p95 ms | one forward p50 ms | one forward p95 ms | "
@@ -418,11 +409,12 @@ def format_table(result: dict) -> str:
     features = ", ".join(machine.get("cpu_features", [])) or "none of " + ", ".join(CPU_FEATURES)
     lines.append(f"CPU: {machine.get('cpu_model', machine['cpu'])}, {machine.get('cpu_count')} "
                  f"cores ({features})")
-    if any(r.get("sgemm_gflops") for r in result["ticks"]):
-        m, k, n = PROBE_SHAPE
-        lines.append(f"sgemm GF/s: float32 {m}x{k} @ {k}x{n} products on every inference thread "
-                     f"at once, before / after the row's ticks; GRU floor: the tick's GRU "
-                     f"products at their mean rate")
+    if any(r.get("floor_ms") for r in result["ticks"]):
+        lines.append("floor: the last tick's own GRU products alone, its shards' shapes and "
+                     "counts on as many threads at once, through the kernels' BLAS (median, "
+                     "after the row's ticks and after its compared passes)")
+    for r in result["ticks"]:
+        lines += [f"{r['vehicles']} vehicles: {verdict}" for verdict in r.get("verdicts", [])]
     lines.append(f"{machine['cpu']}, torch {machine['torch']} on {machine['device']}; "
                  f"{machine.get('inference', '')}; {machine['allocator']}; "
                  f"{machine.get('gru_kernels', '')}")

@@ -248,7 +248,7 @@ def _cmd_bench(args) -> int:
 
 
 def _add_bench(sub):
-    from ..model.engines import ENGINES
+    from ..accel.engines import ENGINES
     p = sub.add_parser("bench",
                        help="tick latency under load (batched vs per-target) and eval throughput")
     p.add_argument("--vehicles", default="10,50,100,200", help="comma-separated vehicle counts")

@@ -1,79 +1,19 @@
-"""History buffers, adapters and the tick, as plain logic (no ROS graph running)."""
+"""History buffers, input judgement and the tick, as plain logic (no ROS graph running)."""
 from __future__ import annotations
-
-import math
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from msg_adapters import AdapterError, ObjectState, odometry_to_state, state_to_odometry
-from msg_adapters.markers import marker_array_to_states
 import numpy as np
 import pytest
 from recog_ros.common.frames import STEP_NS
 from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.predictor.core import Predictor
-from recog_ros.predictor.history import HistoryBuffers, last_at_or_before
+from recog_ros.predictor.factory import warm_up
+from recog_ros.predictor.history import HistoryBuffers
+from reference_arrays import last_at_or_before, ordered
 import torch
 
 S = 1_000_000_000
-
-
-def test_odometry_round_trip_and_validation():
-    state = ObjectState("pedestrian/bicycle/P3", "pedestrian/bicycle", 12 * S + 5, 1.5, -2.0, 3.0,
-                        4.0, 0.7)
-    back = odometry_to_state(state_to_odometry(state))
-    assert back.label == state.label and back.agent_type == "pedestrian/bicycle"
-    assert back.stamp_ns == state.stamp_ns
-    assert (back.x, back.y) == (1.5, -2.0)
-    assert back.vx == pytest.approx(3.0) and back.vy == pytest.approx(4.0)
-    assert back.yaw == pytest.approx(0.7)
-    msg = state_to_odometry(state)
-    msg.child_frame_id = ""
-    with pytest.raises(AdapterError, match="child_frame_id ''"):
-        odometry_to_state(msg)
-    msg = state_to_odometry(state)
-    msg.header.frame_id = "odom"
-    with pytest.raises(AdapterError, match="frame_id is 'odom', expected 'map'"):
-        odometry_to_state(msg)
-    msg = state_to_odometry(state)
-    msg.pose.pose.position.x = math.nan
-    with pytest.raises(AdapterError, match="pose.position.x is nan"):
-        odometry_to_state(msg)
-    msg = state_to_odometry(state)
-    msg.twist.twist.linear.x = math.inf
-    with pytest.raises(AdapterError, match="twist.linear.x is inf"):
-        odometry_to_state(msg)
-
-
-@settings(max_examples=60, deadline=None)
-@given(x=st.floats(-1e5, 1e5), y=st.floats(-1e5, 1e5), vx=st.floats(-60, 60),
-       vy=st.floats(-60, 60),
-       yaw=st.floats(-math.pi + 1e-6, math.pi - 1e-6), stamp=st.integers(0, 2**62))
-def test_odometry_adapter_property(x, y, vx, vy, yaw, stamp):
-    state = ObjectState("car/1", "car", stamp, x, y, vx, vy, yaw)
-    back = odometry_to_state(state_to_odometry(state))
-    assert back.stamp_ns == stamp and back.yaw == pytest.approx(yaw, abs=1e-9)
-    assert back.vx == pytest.approx(vx, abs=1e-6) and back.vy == pytest.approx(vy, abs=1e-6)
-
-
-def test_markers_estimate_velocity_from_history_and_isolate_bad_markers():
-    from visualization_msgs.msg import Marker, MarkerArray
-    buffers = HistoryBuffers()
-    buffers.add("car/4", "car", 1 * S, (10.0, 0.0, 0.0, 0.0, 0.0))
-
-    def cube(ns, marker_id, x, frame="map"):
-        m = Marker(ns=ns, id=marker_id, type=Marker.CUBE, action=Marker.ADD)
-        m.header.frame_id = frame
-        m.header.stamp.sec = 1
-        m.header.stamp.nanosec = 500_000_000
-        m.pose.position.x = x
-        m.pose.orientation.w = 1.0
-        return m
-    msg = MarkerArray(markers=[cube("car", 4, 12.0), cube("car", 5, math.nan),
-                               cube("car", 6, 1.0, "odom")])
-    states, errors = marker_array_to_states(msg, buffers.last_observation)
-    assert [s.label for s in states] == ["car/4"] and states[0].vx == pytest.approx(4.0)
-    assert len(errors) == 2 and "car/5" in str(errors[0]) and "odom" in str(errors[1])
 
 
 def test_buffers_resample_duplicates_out_of_order_and_prune():
@@ -133,7 +73,7 @@ def test_buffers_property_stamps_stay_sorted(events):
     for label, step in events:
         b.add(label, "car", step * STEP_NS, (float(step), 0.0, 0.0, 0.0, 0.0))
     slots = b.active()
-    stamps, states, valid = b.ordered(slots)
+    stamps, states, valid = ordered(b, slots)
     for row in range(len(slots)):
         kept = stamps[row][valid[row]]
         assert np.all(np.diff(kept) > 0)  # strictly increasing: no duplicate or out-of-order entry
@@ -153,7 +93,7 @@ def test_last_at_or_before_matches_comparing_every_stamp(rows, base, start, step
     """
     capacity = 12
     stamps = np.full((len(rows), capacity), -(np.iinfo(np.int64).max // 4), np.int64)
-    for r, row in enumerate(rows):  # right-aligned, sorted, like HistoryBuffers.ordered
+    for r, row in enumerate(rows):  # right-aligned, sorted, like reference_arrays.ordered
         if row:
             stamps[r, capacity - len(row):] = base + np.sort(np.array(row, np.int64))
     times = base + start + np.arange(steps, dtype=np.int64) * spacing
@@ -191,7 +131,7 @@ def test_sharded_forward_gives_the_single_forward_paths():
     sharded = Predictor(model, None, min_history_steps=10, inference_threads=3)
     try:
         for predictor in (single, sharded):
-            predictor.warm_up()
+            warm_up(predictor)
             feed_straight_road(predictor, vehicles=30, steps=12)
         one, three = newest_tick(single), newest_tick(sharded)
     finally:
@@ -213,13 +153,10 @@ def test_map_patches_as_lit_pixel_lists_give_the_dense_crops_paths(monkeypatch):
     A random GH model on the toy road's raster, two inference threads; the second run takes
     dense crops everywhere (what any other engine gets).
     """
-    from recog_ros.data import lit_crops
+    from recog_ros.accel import map_kernels
+    from recog_ros.accel.runner import PreparedModel
     from recog_ros.data.raster import MapRaster
-    from recog_ros.model import map_kernels
-    from recog_ros.model.inference import InferenceModel
     from scenes import toy_map
-    if not (lit_crops.AVAILABLE and map_kernels.ENABLED):
-        pytest.skip("numba is not installed, or RECOG_ROS_MAP_CONV=dense")
     torch.manual_seed(0)
     model = ReCoG(ModelConfig(th=10, tf=12))
     raster = MapRaster.from_lanelet_map(toy_map())
@@ -230,10 +167,10 @@ def test_map_patches_as_lit_pixel_lists_give_the_dense_crops_paths(monkeypatch):
     results = []
     for listed in (True, False):
         if not listed:
-            monkeypatch.setattr(InferenceModel, "reads_listed_patches", property(lambda _: False))
+            monkeypatch.setattr(PreparedModel, "reads_listed_patches", property(lambda _: False))
         predictor = Predictor(model, raster, min_history_steps=10, inference_threads=2)
         try:
-            predictor.warm_up()
+            warm_up(predictor)
             listed_calls.clear()
             feed_straight_road(predictor, vehicles=24, steps=12)
             results.append(newest_tick(predictor))
@@ -292,40 +229,6 @@ def test_realized_accuracy_is_measured_once_the_future_arrives():
     assert predictor.score.model.summary()[2] == 4
 
 
-@pytest.mark.parametrize("targets, points", [(0, 6), (1, 6), (3, 6), (1, 1), (2, 2), (40, 51)])
-@pytest.mark.parametrize("frame_id", ["map", "m", "ma", "mapx"])  # each alignment of the points
-def test_cdr_encoded_predictions_deserialize_to_the_message(targets, points, frame_id, rng):
-    from rclpy.serialization import deserialize_message, serialize_message
-    from trajectory_msgs.msg import MultiDOFJointTrajectory
-
-    from msg_adapters.trajectory import encode_predictions_cdr, predictions_to_trajectory
-    labels = (["car/1", "pedestrian/bicycle/P2", "car/300"]
-              + [f"car/{'x' * (k % 5)}{k}" for k in range(3, targets)])[:targets]
-    arrays = (rng.normal(size=(targets, points, 2)), rng.normal(size=(targets, points)),
-              rng.normal(size=(targets, points, 2)))
-    expected = predictions_to_trajectory(12_345_600_000, frame_id, labels, *arrays)
-    raw = encode_predictions_cdr(12_345_600_000, frame_id, labels, *arrays)
-    decoded = deserialize_message(raw, MultiDOFJointTrajectory)
-    assert decoded == expected
-    # the same bytes again (the labels' cached strings), and nothing after the message
-    assert encode_predictions_cdr(12_345_600_000, frame_id, labels, *arrays) == raw
-    assert len(raw) == len(serialize_message(expected))
-    if targets and points == 6:
-        assert decoded.points[5].time_from_start.nanosec == 500_000_000
-        assert decoded.points[2].transforms[0].translation.x == pytest.approx(arrays[0][0, 2, 0])
-
-
-def test_allocator_tuning_applies_on_glibc():
-    import platform
-    from recog_ros.ros.process import MMAP_THRESHOLD, tune_allocator
-    line = tune_allocator()
-    if platform.libc_ver()[0] == "glibc":
-        assert line.startswith("allocator: glibc mmap threshold")
-        assert f"{MMAP_THRESHOLD >> 20} MiB" in line
-    else:
-        assert "left as is" in line
-
-
 def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
     import torch
     from recog_ros.predictor import runtime
@@ -347,60 +250,6 @@ def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
             configure_inference_threads(-1)
     finally:
         torch.set_num_threads(before)
-
-
-def test_marker_ids_are_track_ids_or_a_stable_hash():
-    """Track ids that are numbers are the marker ids; other ids hash the same in every run."""
-    import subprocess
-    import sys
-
-    from msg_adapters.markers import marker_id, predictions_to_markers
-    assert marker_id("car/17") == 17
-    code = "from msg_adapters.markers import marker_id; print(marker_id('pedestrian/bicycle/P3'))"
-    hashed = marker_id("pedestrian/bicycle/P3")
-    runs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           env={"PYTHONHASHSEED": seed}).stdout for seed in ("1", "2")}
-    assert runs == {f"{hashed}\n"}  # not Python's hash(), which changes with the seed
-    paths = np.zeros((2, 11, 2))
-    msg = predictions_to_markers(5 * S, "map", ["car/17", "pedestrian/bicycle/P3"], paths,
-                                 np.array([False, True]))
-    assert [m.id for m in msg.markers[1:]] == [17, 17, hashed, hashed]
-    assert msg.markers[4].text.endswith("(cv)") and len(msg.markers[1].points) == 3
-
-
-@settings(max_examples=60, deadline=None)
-@given(x=st.floats(-1e7, 1e7), y=st.floats(-1e7, 1e7), vx=st.floats(-60, 60),
-       vy=st.floats(-60, 60), yaw=st.floats(-math.pi + 1e-6, math.pi - 1e-6),
-       stamp=st.integers(0, 2**62),
-       label=st.sampled_from(["car/1", "pedestrian/bicycle/P17", "truck/123456789"]),
-       frame=st.sampled_from(["map", "odom", ""]))
-def test_odometry_read_from_cdr_bytes_equals_the_message_adapter(x, y, vx, vy, yaw, stamp, label,
-                                                                 frame):
-    """The raw subscription's reader gives what odometry_to_state gives on rclpy's message."""
-    from rclpy.serialization import deserialize_message, serialize_message
-
-    from msg_adapters.odometry import odometry_cdr_to_state
-    from nav_msgs.msg import Odometry
-    msg = state_to_odometry(ObjectState(label, label.rpartition("/")[0], stamp, x, y, vx, vy, yaw))
-    msg.header.frame_id = frame
-    raw = serialize_message(msg)
-    try:
-        expected = odometry_to_state(deserialize_message(raw, Odometry))
-    except AdapterError as error:
-        with pytest.raises(AdapterError, match=str(error).split(":")[0]):
-            odometry_cdr_to_state(raw)
-        return
-    assert odometry_cdr_to_state(raw) == expected
-
-
-def test_unreadable_odometry_bytes_are_an_adapter_error():
-    from rclpy.serialization import serialize_message
-
-    from msg_adapters.odometry import odometry_cdr_to_state
-    raw = serialize_message(state_to_odometry(ObjectState("car/1", "car", 5, 1, 2, 3, 4, 0.5)))
-    for broken in (raw[:30], raw[:8], b"\x00\x00" + raw[2:]):
-        with pytest.raises(AdapterError, match="Odometry"):
-            odometry_cdr_to_state(broken)
 
 
 def test_a_slow_tick_does_not_make_the_objects_look_unheard_of():

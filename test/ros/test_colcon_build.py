@@ -18,7 +18,8 @@ import time
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[2]
 COLCON = Path(sys.executable).parent / "colcon"
 
 

@@ -4,11 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from recog_ros.common.lit_patches import LitPatches
-from recog_ros.data import lit_crops
 from recog_ros.data.raster import MapRaster, PATCH_PX
 from scenes import toy_map
-
-pytestmark = pytest.mark.skipif(not lit_crops.AVAILABLE, reason="numba is not installed")
 
 
 def poses(rng, count):

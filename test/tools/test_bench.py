@@ -2,14 +2,13 @@
 from __future__ import annotations
 
 import json
-import threading
 
 import pytest
-from recog_ros.model.network import ModelConfig, ReCoG
-from recog_ros.tools.bench import cpu_description, format_table, gru_gflop, run_bench, sgemm_gflops
+from recog_ros.tools.bench import add_ratios, cpu_description, format_table, run_bench, TARGETS
 import torch
 
 
+@pytest.mark.slow
 def test_bench_writes_the_documented_json(tmp_path):
     path = tmp_path / "bench.json"
     threads = torch.get_num_threads()
@@ -28,46 +27,48 @@ def test_bench_writes_the_documented_json(tmp_path):
         assert row["naive_p95_ms"] > 0 and row["reference"]["p50_ms"] > 0
         assert row["one_forward"]["p50_ms"] > 0
         assert row["interleaved"]["p50_ms"] > 0
-        # the host's speed at the forward pass's products, and the floor they set
-        assert row["sgemm_gflops"]["before"] > 0 and row["sgemm_gflops"]["after"] > 0
-        assert row["gru_floor_ms"] > 0  # under forward_ms unless the host stalls in a probe
+        # the floor of the tick's own products, measured twice beside the row, and the ratios
+        assert len(row["floor_runs_ms"]) == 2 and row["floor_ms"] > 0 and row["gru_gflop"] > 0
+        assert sum(targets for targets, _ in row["shards"]) == row["vehicles"]
+        assert len(row["shards"]) == (2 if row["vehicles"] >= 16 else 1)
+        assert row["p95_vs_floor"] == round(row["p95_ms"] / row["floor_ms"], 2)
+        assert row["speedup_vs_reference"] == round(
+            row["reference"]["p95_ms"] / row["interleaved"]["p95_ms"], 2)
+        assert len(row["verdicts"]) == 2
     assert written["eval_samples_per_s"] > 0
     assert written["machine"]["cpu_model"] and written["machine"]["cpu_count"] >= 1
     table = format_table(written)
     assert "| 25 |" in table and "reference p50 ms" in table and "one forward p95 ms" in table
     assert "allocator:" in table and "inference: 2 thread(s)" in table
     assert f"CPU: {written['machine']['cpu_model']}" in table
-    assert "sgemm GF/s" in table and "GRU floor" in table
+    assert "floor ms" in table and "p95 / floor" in table
+    assert "25 vehicles: p95 " in table and "faster than the eager reference" in table
 
 
-def test_gru_arithmetic_counts_the_encoder_rows_and_the_decoder_steps():
-    model = ReCoG(ModelConfig())  # the paper's sizes: embed 64, hidden 64 / 128, Th 30, Tf 50
-    encoder_row = 2 * 30 * (64 + 64) * 3 * 64
-    decoder_target = 2 * (128 * 3 * 128 + 50 * 3 * 128 * 3 * 128)
-    assert gru_gflop(model, 1, 1) * 1e9 == pytest.approx(encoder_row + decoder_target)
-    assert gru_gflop(model, 50, 234) * 1e9 == pytest.approx(
-        234 * encoder_row + 50 * decoder_target)
-    lstm = ReCoG(ModelConfig(rnn="lstm", variant="R", tf=30))
-    assert gru_gflop(lstm, 2, 2) * 1e9 == pytest.approx(
-        2 * 2 * 30 * 128 * 4 * 64 + 2 * 2 * (64 * 4 * 128 + 30 * 3 * 128 * 4 * 128))
+def _row(p95: float, forward: float, reference_p95: float) -> dict:
+    breakdown = {"observe_ms": 1.0, "buffers_ms": 0.5, "graph_ms": 0.5, "map_ms": 0.2,
+                 "forward_ms": forward, "message_ms": 0.3, "score_ms": 5.0}
+    return {"p95_ms": p95, "breakdown_ms": breakdown,
+            "interleaved": {"p50_ms": p95 - 1, "p95_ms": p95, "forward_ms": forward},
+            "reference": {"p50_ms": reference_p95 - 1, "p95_ms": reference_p95}}
 
 
-def test_sgemm_probe_rates_the_products_of_every_thread(monkeypatch):
-    """The rate counts what every thread multiplied, and the threads multiply at once."""
-    calls, threads_seen, lock = [], set(), threading.Lock()
-    mm = torch.mm
-
-    def counted(a, b, out):
-        with lock:
-            calls.append(a.shape + b.shape[1:])
-            threads_seen.add(threading.get_ident())
-        return mm(a, b, out=out)
-
-    monkeypatch.setattr(torch, "mm", counted)
-    rate = sgemm_gflops(2, products=300, repeats=3)
-    assert len(calls) == 50 + 3 * 2 * 300 and set(calls) == {(25, 128, 768)}
-    assert len(threads_seen) >= 2  # the warm-up's thread, then the pool's
-    assert 0 < rate < 1e5
+def test_the_ratios_say_met_or_by_how_much_and_which_stage_costs_it():
+    met = _row(p95=12.0, forward=10.0, reference_p95=40.0)
+    add_ratios(met, [9.5, 10.5], 0.5)
+    assert met["floor_ms"] == 10.0 and met["p95_vs_floor"] == 1.2
+    assert met["speedup_vs_reference"] == round(40.0 / 12.0, 2)
+    assert met["verdicts"][0].endswith("met") and met["verdicts"][1].endswith("met")
+    missed = _row(p95=20.0, forward=17.0, reference_p95=30.0)
+    add_ratios(missed, [10.0], 0.5)
+    floor_verdict, reference_verdict = missed["verdicts"]
+    limit = TARGETS["p95_vs_floor"]
+    assert f"missed by {20.0 - limit * 10.0:.2f} ms" in floor_verdict
+    assert "forward 7.00 ms" in floor_verdict  # forward beyond the products, not score
+    assert "missed" in reference_verdict and "1.5x" in reference_verdict
+    unmeasured = {"p95_ms": 3.0, "breakdown_ms": {}}
+    add_ratios(unmeasured, [], None)
+    assert unmeasured["floor_ms"] is None and unmeasured["verdicts"] == []
 
 
 def test_cpu_description_reads_model_and_instruction_sets(tmp_path):

@@ -1,12 +1,9 @@
-"""The first convolution over lit pixels (recog_ros/model/map_kernels.py) against F.conv2d."""
+"""The first convolution over lit pixels (recog_ros/accel/map_kernels.py) against F.conv2d."""
 import numpy as np
 import pytest
-from recog_ros.model import map_kernels
+from recog_ros.accel import map_kernels
 import torch
 from torch.nn import functional as F
-
-pytestmark = pytest.mark.skipif(not map_kernels.ENABLED,
-                                reason="numba is not installed, or RECOG_ROS_MAP_CONV=dense")
 
 
 def _reference(patches, weight, bias, stride, slope=0.1):

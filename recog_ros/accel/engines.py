@@ -2,24 +2,20 @@
 Inference engines for a loaded ReCoG: the same stages run by ONNX Runtime, OpenVINO or torch.
 
 The network's dense parts (history encoder: Emb, RNN_enc, FC1; map encoder: the CNN; decoder:
-RNN_dec, FC4) are exported once, when the runner is made; the graph layers (over each tick's own
-graph: ``inference.interact``, the torch engine's) and the final paths (``ReCoG.paths``) stay in
+RNN_dec, FC4) are exported once, when the runner is made; the graph part (over each tick's own
+graph: ``runner.GraphStage``, the torch engine's) and the final paths (``ReCoG.paths``) stay in
 torch, where export does not serve. Every runner has ``config``, ``describe()`` and
-``__call__(graph) -> (B, Tf, 2)``, like ``InferenceModel``.
+``__call__(graph) -> (B, Tf, 2)``, like ``runner.PreparedModel``.
 
-Engines (``ENGINES``):
+Engines (``ENGINES``), each FP32 and each checked against the reference (``CLOSENESS_M``):
 
-- ``torch``: ``InferenceModel`` (torch with compiled GRU loops and folded BatchNorm).
-- ``reference``: the network's own modules (FP32).
-- ``openvino`` / ``openvino_bf16``: OpenVINO's CPU plugin at FP32, or with bf16 inference
-  precision (the CPU's AMX / AVX-512 bf16 units; OpenVINO keeps FP32 where the CPU has no bf16).
-- ``onnxruntime``: ONNX Runtime's CPU execution provider, FP32.
-- ``torch_bf16``: the network's modules under bf16 autocast.
-- ``torch_int8``: dynamic int8 quantization of the Linear and GRU layers (torch.ao).
+- ``torch``: ``runner.PreparedModel`` (compiled kernels, folded BatchNorm).
+- ``reference``: the network's own modules.
+- ``openvino``: OpenVINO's CPU plugin at FP32 inference precision.
+- ``onnxruntime``: ONNX Runtime's CPU execution provider.
 - ``torch_compile``: the dense stages through ``torch.compile``.
 
-``auto`` is ``AUTO_ENGINE``, the engine ``docs/benchmarks.md`` measured fastest among those
-within the closeness bound (``CLOSENESS_M``) of the FP32 reference.
+``auto`` is ``AUTO_ENGINE``, the engine ``docs/benchmarks.md`` measured fastest.
 """
 from __future__ import annotations
 
@@ -31,15 +27,14 @@ import torch
 from torch import nn
 from torch_geometric.data import Batch
 
-from .inference import InferenceModel, interact, ReferenceModel
-from .network import INPUT_DIMS, ReCoG
+from .runner import GraphStage, PreparedModel, ReferenceModel
+from .settings import KernelSettings
 from ..common.frames import PATCH_PX
+from ..model.network import INPUT_DIMS, ReCoG
 
-ENGINES = ("torch", "reference", "openvino", "openvino_bf16", "onnxruntime", "torch_bf16",
-           "torch_int8", "torch_compile")
-# what the node may be asked for: "auto" or an engine whose paths pass the closeness test on the
-# packaged models; bf16 and int8 do not (docs/benchmarks.md) and are measured by the bench only
-NODE_ENGINES = ("auto", "torch", "reference", "openvino", "onnxruntime", "torch_compile")
+ENGINES = ("torch", "reference", "openvino", "onnxruntime", "torch_compile")
+# what the node may be asked for (the ``engine`` parameter)
+NODE_ENGINES = ("auto",) + ENGINES
 AUTO_ENGINE = "torch"
 CLOSENESS_M = 0.05  # every engine's paths stay this close to the FP32 reference, at every point
 
@@ -76,13 +71,21 @@ class _StagedRunner:
     """Runs the network's stages, the dense ones through ``self._run(name, array)``."""
 
     engine = ""
+    reads_listed_patches = False
 
-    def __init__(self, model: ReCoG):
+    def __init__(self, model: ReCoG, kernels: KernelSettings = KernelSettings()):
         self.model = model.eval()
         self.config = model.config
+        self.graph = GraphStage(model, kernels)
+
+    @property
+    def reads_star_graph(self) -> bool:
+        """Whether ``graph`` may be a ``graph.StarGraph`` (the graph part runs compiled)."""
+        return self.graph.compiled or self.config.variant == "R"
 
     def describe(self) -> str:
-        return f"engine {self.engine}: encoders and decoder exported, graph layers in torch"
+        return (f"engine {self.engine}: encoders and decoder exported, graph layers: "
+                f"{self.graph.describe()}")
 
     def _run(self, name: str, x: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
@@ -93,23 +96,23 @@ class _StagedRunner:
             features = self._run("encoder", graph.histories)
             map_features = (self._run("map", graph.patches) if self.config.variant == "GH"
                             else None)
-            decoder_input = interact(model, graph, features, map_features)
+            decoder_input = self.graph(graph, features, map_features)
             return model.paths(graph, self._run("decoder", decoder_input))
 
 
 class OpenVinoModel(_StagedRunner):
-    """The dense stages compiled by OpenVINO for the CPU (FP32 or bf16 inference precision)."""
+    """The dense stages compiled by OpenVINO for the CPU at FP32 inference precision."""
 
-    def __init__(self, model: ReCoG, bf16: bool = False, threads: int = 1):
-        super().__init__(model)
+    engine = "openvino"
+
+    def __init__(self, model: ReCoG, threads: int = 1, kernels: KernelSettings = KernelSettings()):
+        super().__init__(model, kernels)
         try:
             import openvino as ov
         except ImportError as error:
             raise EngineUnavailable(f"openvino is not installed ({error})") from None
-        self.engine = "openvino_bf16" if bf16 else "openvino"
         core = ov.Core()
-        precision = "bf16" if bf16 else "f32"
-        options = {"INFERENCE_PRECISION_HINT": precision, "PERFORMANCE_HINT": "LATENCY",
+        options = {"INFERENCE_PRECISION_HINT": "f32", "PERFORMANCE_HINT": "LATENCY",
                    "INFERENCE_NUM_THREADS": max(1, int(threads)), "NUM_STREAMS": 1}
         self._compiled = {}
         for name, (module, example) in _stages(model).items():
@@ -122,7 +125,7 @@ class OpenVinoModel(_StagedRunner):
 
     def describe(self) -> str:
         return (f"engine {self.engine} (inference precision {self.precision}): encoders and "
-                "decoder compiled by OpenVINO, graph layers in torch")
+                f"decoder compiled by OpenVINO, graph layers: {self.graph.describe()}")
 
     def _run(self, name: str, x: torch.Tensor) -> torch.Tensor:
         requests = getattr(self._local, "requests", None)
@@ -138,8 +141,8 @@ class OnnxRuntimeModel(_StagedRunner):
 
     engine = "onnxruntime"
 
-    def __init__(self, model: ReCoG, threads: int = 1):
-        super().__init__(model)
+    def __init__(self, model: ReCoG, threads: int = 1, kernels: KernelSettings = KernelSettings()):
+        super().__init__(model, kernels)
         try:
             import onnxruntime as ort
         except ImportError as error:
@@ -160,64 +163,57 @@ class OnnxRuntimeModel(_StagedRunner):
         return torch.from_numpy(self._sessions[name].run(None, {"x": x.numpy()})[0])
 
 
-class TorchOptionModel(_StagedRunner):
-    """The network's modules with one of torch's own options: bf16 autocast, int8, compile."""
+class TorchCompileModel(_StagedRunner):
+    """The network's dense stages through ``torch.compile`` (dynamic batch size)."""
 
-    def __init__(self, model: ReCoG, option: str):
-        super().__init__(model)
-        self.engine = f"torch_{option}"
-        self.option = option
-        stages = {name: module for name, (module, _) in _stages(model).items()}
-        if option == "int8":
-            from torch.ao.quantization import quantize_dynamic
-            stages = {name: quantize_dynamic(module, {nn.Linear, nn.GRU}, dtype=torch.qint8)
-                      for name, module in stages.items()}
-        elif option == "compile":
-            stages = {name: torch.compile(module, dynamic=True)
-                      for name, module in stages.items()}
-        self._stages_by_name = stages
+    engine = "torch_compile"
+
+    def __init__(self, model: ReCoG, kernels: KernelSettings = KernelSettings()):
+        super().__init__(model, kernels)
+        self._compiled = {name: torch.compile(module, dynamic=True)
+                          for name, (module, _) in _stages(model).items()}
 
     def describe(self) -> str:
-        return f"engine {self.engine}: the network's modules, {self.option}"
+        return (f"engine {self.engine}: the network's dense stages through torch.compile, graph "
+                f"layers: {self.graph.describe()}")
 
     def _run(self, name: str, x: torch.Tensor) -> torch.Tensor:
-        module = self._stages_by_name[name]
-        if self.option == "bf16":
-            with torch.autocast("cpu", dtype=torch.bfloat16):
-                return module(x).float()
-        return module(x)
+        return self._compiled[name](x)
 
 
-def make_runner(model: ReCoG, engine: str = "torch", threads: int = 1):
+def make_runner(model: ReCoG, engine: str = "torch", threads: int = 1,
+                kernels: KernelSettings = KernelSettings()):
     """
     Build the runner of ``engine`` for ``model``; raise EngineUnavailable if it cannot run.
 
-    ``threads`` is the engine's own thread count per call (OpenVINO, ONNX Runtime).
+    ``threads`` is the engine's own thread count per call (OpenVINO, ONNX Runtime); ``kernels``
+    the accelerator's switches (``settings.KernelSettings``).
     """
     if engine == "auto":
-        return make_runner(model, AUTO_ENGINE, threads)
+        engine = AUTO_ENGINE
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}, expected one of {ENGINES}")
-    if engine in ("openvino", "openvino_bf16", "onnxruntime"):
+    if engine in ("openvino", "onnxruntime"):
         if next(model.parameters()).device.type != "cpu":
             raise EngineUnavailable(f"{engine} runs on the CPU; the model is on "
                                     f"{next(model.parameters()).device}")
         if model.config.rnn != "gru":
             raise EngineUnavailable(f"{engine}: exported for GRU models only")
     if engine == "torch":
-        return InferenceModel(model)
+        return PreparedModel(model, kernels)
     if engine == "reference":
         return ReferenceModel(model)
-    if engine in ("openvino", "openvino_bf16"):
-        return OpenVinoModel(model, bf16=engine == "openvino_bf16", threads=threads)
+    if engine == "openvino":
+        return OpenVinoModel(model, threads, kernels)
     if engine == "onnxruntime":
-        return OnnxRuntimeModel(model, threads=threads)
-    return TorchOptionModel(model, engine.split("_", 1)[1])
+        return OnnxRuntimeModel(model, threads, kernels)
+    return TorchCompileModel(model, kernels)
 
 
-def runner_with_fallback(model: ReCoG, engine: str, threads: int = 1):
+def runner_with_fallback(model: ReCoG, engine: str, threads: int = 1,
+                         kernels: KernelSettings = KernelSettings()):
     """(runner, None) or, when ``engine`` cannot run here, (the torch runner, why not)."""
     try:
-        return make_runner(model, engine, threads), None
+        return make_runner(model, engine, threads, kernels), None
     except EngineUnavailable as error:
-        return InferenceModel(model), f"engine {engine} unavailable, using torch: {error}"
+        return PreparedModel(model, kernels), f"engine {engine} unavailable, using torch: {error}"

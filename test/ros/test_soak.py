@@ -14,6 +14,7 @@ import time
 
 from msg_adapters import ObjectState, state_to_odometry
 import numpy as np
+import pytest
 import rclpy
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.time import Time
@@ -22,7 +23,8 @@ from recog_ros.model.checkpoint import save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-BAG = Path(__file__).parents[1] / "bags" / "sumo_intersection_s100"
+pytestmark = pytest.mark.slow
+BAG = Path(__file__).parents[2] / "bags" / "sumo_intersection_s100"
 
 
 def rss_mb() -> float:

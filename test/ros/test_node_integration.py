@@ -17,8 +17,9 @@ from recog_ros.learning.train import predict
 from recog_ros.model.checkpoint import load_checkpoint, PACKAGED
 from recog_ros.tools.demo import run_node_on_bag, summarise
 
-BAG = Path(__file__).parents[1] / "bags" / "sumo_roundabout_s100"
-pytestmark = pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")
+BAG = Path(__file__).parents[2] / "bags" / "sumo_roundabout_s100"
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")]
 
 
 WINDOW_S = 40.0  # of the bag, replayed at 1x

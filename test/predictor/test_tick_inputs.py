@@ -1,12 +1,11 @@
-"""The tick's compiled input passes equal the array operations they replace, bit for bit."""
+"""The tick's compiled input passes equal their array-operation yardsticks, bit for bit."""
 import numpy as np
 import pytest
-
 from recog_ros.common.frames import NEIGHBOUR_RADIUS_M, neighbours, STEP_NS
 from recog_ros.model.graph import interleave_vehicle_rows
-from recog_ros.predictor import history, vehicle_rows
 from recog_ros.predictor.history import HistoryBuffers
 from recog_ros.predictor.vehicle_rows import PendingHistories
+import reference_arrays
 
 
 def _tick(seed: int, objects: int = 40, targets: int = 17, th: int = 30):
@@ -33,23 +32,22 @@ def _tick(seed: int, objects: int = 40, targets: int = 17, th: int = 30):
     return history, valid, target_rows, neighbour_rows, counts, origin, heading
 
 
-@pytest.mark.skipif(not vehicle_rows.AVAILABLE, reason="numba is not installed")
 @pytest.mark.parametrize("dims", [2, 4, 5])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_compiled_rows_equal_the_samples_functions(seed, dims):
     args = _tick(seed)
-    compiled = PendingHistories(*args, compiled=True)
-    plain = PendingHistories(*args, compiled=False)
+    compiled = PendingHistories(*args)
     counts = args[4]
     for lo, hi in [(0, len(counts)), (0, 8), (8, len(counts)), (5, 6)]:
         got, got_counts = compiled.rows(lo, hi, dims)
-        target, neighbour = plain.plain(lo, hi)
+        target, neighbour = reference_arrays.plain_rows(compiled, lo, hi)
         want = interleave_vehicle_rows(target, neighbour, counts[lo:hi], dims)
         assert got.dtype == np.float32 and got.shape == want.shape
         assert np.isfinite(got).all()
         np.testing.assert_array_equal(got, want)
         np.testing.assert_array_equal(got_counts, counts[lo:hi])
-        np.testing.assert_array_equal(plain.rows(lo, hi, dims)[0], want)
+        np.testing.assert_array_equal(reference_arrays.vehicle_rows(compiled, lo, hi, dims)[0],
+                                      want)
         # without neighbours (R): the targets' rows alone
         np.testing.assert_array_equal(compiled.rows(lo, hi, dims, with_neighbours=False)[0],
                                       target[..., :dims].astype(np.float32))
@@ -93,7 +91,6 @@ def test_neighbours_are_every_object_within_the_radius_in_row_order():
     assert empty_rows.size == 0 and empty_counts.tolist() == [0]
 
 
-@pytest.mark.skipif(not history.AVAILABLE, reason="numba is not installed")
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_compiled_resampling_equals_the_array_operations(seed):
     """Wrapped rings, part-filled and empty slots, gaps, grids before, inside and after."""
@@ -113,10 +110,10 @@ def test_compiled_resampling_equals_the_array_operations(seed):
              np.array([newest - 10 ** 12, newest - 10 ** 7, newest + 10 ** 13])]  # far off
     for times in grids:
         for extrapolate in (0, STEP_NS):
-            got = buffers.resample(slots, times, extrapolate_ns=extrapolate, compiled=True)
-            want = buffers.resample(slots, times, extrapolate_ns=extrapolate, compiled=False)
+            got = buffers.resample(slots, times, extrapolate_ns=extrapolate)
+            want = reference_arrays.resample(buffers, slots, times, extrapolate_ns=extrapolate)
             np.testing.assert_array_equal(got[1], want[1])
             np.testing.assert_array_equal(got[0], want[0])
         assert want[1].any()
-    empty = buffers.resample(slots[:0], grids[0], compiled=True)
+    empty = buffers.resample(slots[:0], grids[0])
     assert empty[0].shape == (0, 30, 5) and empty[1].shape == (0, 30)

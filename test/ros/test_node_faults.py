@@ -235,7 +235,7 @@ def test_non_finite_model_output_falls_back_to_constant_velocity(make_node, monk
         node.step()
     last = node.published["predictions"][-1]
     assert set(last.joint_names) == set(CARS) and finite(last)
-    assert node._last_result.reason.tolist().count(REASONS.index("non_finite")) == 1
+    assert node.health.last_result.reason.tolist().count(REASONS.index("non_finite")) == 1
     assert status(node)[2]["fallback_non_finite"] == 1
 
 
@@ -247,7 +247,7 @@ def test_every_tracked_object_is_predicted_unknown_types_logged_once(make_node, 
         node.step()
     last = node.published["predictions"][-1]
     assert sorted(last.joint_names) == sorted(labels) and finite(last)
-    reasons = dict(zip(node._last_result.labels, node._last_result.reason.tolist()))
+    reasons = dict(zip(node.health.last_result.labels, node.health.last_result.reason.tolist()))
     assert reasons["car/1"] == 0
     assert {reasons[label] for label in labels[1:]} == {REASONS.index("other_type")}
     values = status(node)[2]
@@ -277,8 +277,8 @@ def test_predictions_go_out_before_scoring_and_guard_changes_are_logged(
         make_node, capfd, monkeypatch):
     node = make_node()
     order = []
-    publish = node._publish
-    monkeypatch.setattr(node, "_publish", lambda *a: order.append("publish") or publish(*a))
+    publish = node.loop.publish
+    monkeypatch.setattr(node.loop, "publish", lambda *a: order.append("publish") or publish(*a))
     score = node.core.score.score
     monkeypatch.setattr(node.core.score, "score", lambda *a: order.append("score") or score(*a))
     monkeypatch.setattr(node.core.guard, "update", lambda _: "model guard engaged (test)")
@@ -297,7 +297,7 @@ def test_bad_maps_are_refused_and_the_previous_map_is_kept(make_node, toy_root):
     raster = MapRaster.from_lanelet_map(read_lanelet_map(toy_root / "maps" / "toy_road.osm"))
     good = raster_to_occupancy_grid(raster, BASE)
     node._on_map(good)
-    node._map_future.result(timeout=30)
+    node.maps.future.result(timeout=30)
     assert node.core.raster is not None
     assert node.core.raster._lit is not None  # listed in the map's thread, before any tick
     kept = node.core.raster
@@ -310,8 +310,8 @@ def test_bad_maps_are_refused_and_the_previous_map_is_kept(make_node, toy_root):
         else:
             bad.data = bad.data[:-1]
         node._on_map(bad)
-        if node._map_future is not None:
-            node._map_future.exception(timeout=30)
+        if node.maps.future is not None:
+            node.maps.future.exception(timeout=30)
         assert node.core.raster is kept
         level, message, _ = status(node)
         assert level == DiagnosticStatus.WARN and "last /map rejected" in message
@@ -333,9 +333,9 @@ def test_a_huge_map_is_refused_by_max_map_cells_or_converted_off_the_tick_path(m
     for k in range(12, 40):
         frame(node, k, CARS)
         node.step()
-        converting += not node._map_future.done()
+        converting += not node.maps.future.done()
     assert converting > 0  # ticks went on while the map converted
-    node._map_future.result(timeout=120)
+    node.maps.future.result(timeout=120)
     assert node.core.raster.image.shape == (8000, 8000)
     assert len(node.published["predictions"]) >= 39
     node.set_parameters([Parameter("max_map_cells", value=50_000_000)])
@@ -387,7 +387,7 @@ def test_incompatible_qos_on_an_input_is_reported(make_node, capfd):
     executor.add_node(node)
     executor.add_node(other)
     end = time.monotonic() + 10
-    while time.monotonic() < end and "/tracking/objects" not in node._incompatible_qos:
+    while time.monotonic() < end and "/tracking/objects" not in node.health.incompatible_qos:
         executor.spin_once(timeout_sec=0.05)
     executor.shutdown()
     other.destroy_node()
@@ -419,6 +419,7 @@ def test_min_history_above_th_is_refused_at_start_and_at_run_time(make_node, che
 @pytest.mark.parametrize("override, text", [("min_history_steps:=abc", "min_history_steps"),
                                             ("rate_hz:=500", "rate_hz"),
                                             ("fallback:=teleport", "fallback")])
+@pytest.mark.slow
 def test_bad_start_up_parameters_end_in_a_message_not_a_traceback(override, text, checkpoint):
     import subprocess
     import sys
@@ -509,6 +510,7 @@ rclpy.shutdown()
 """
 
 
+@pytest.mark.slow
 def test_a_thousand_objects_per_update_all_predicted_over_dds(make_node, monkeypatch):
     """
     1000 objects per update from another process, each tick longer than the node's period.

@@ -1,11 +1,9 @@
-"""The compiled GRU loops (recog_ros/model/gru_kernels.py) against torch.nn.GRU."""
+"""The compiled GRU loops (recog_ros/accel/gru_kernels.py) against torch.nn.GRU."""
 import numpy as np
 import pytest
-from recog_ros.model import gru_kernels
-from recog_ros.model.inference import fold_hidden_bias
+from recog_ros.accel import blas, gru_kernels
+from recog_ros.accel.weights import fold_hidden_bias
 import torch
-
-pytestmark = pytest.mark.skipif(not gru_kernels.AVAILABLE, reason="numba is not installed")
 
 
 def _numpy(t: torch.Tensor) -> np.ndarray:
@@ -65,7 +63,7 @@ def test_a_nan_input_reaches_the_output_instead_of_being_clamped():
 def test_both_matrix_product_paths_equal_numpy():
     rng = np.random.default_rng(0)
     a, b = rng.standard_normal((50, 128), np.float32), rng.standard_normal((128, 384), np.float32)
-    for matmul in (gru_kernels._matmul, gru_kernels._matmul_numpy):
+    for matmul in (blas.matmul, blas.matmul_numpy):
         c = np.empty((50, 384), np.float32)
         matmul(a, b, c)
         np.testing.assert_allclose(c, a @ b, rtol=1e-4, atol=1e-4)

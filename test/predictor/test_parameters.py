@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 from recog_ros.predictor import parameters
 
-CONFIG = Path(__file__).resolve().parents[1] / "config" / "predictor.param.yaml"
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "predictor.param.yaml"
 
 
 def test_param_file_is_the_table():

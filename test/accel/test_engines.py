@@ -3,15 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from recog_ros.accel.engines import (CLOSENESS_M, ENGINES, EngineUnavailable, make_runner,
+                                     NODE_ENGINES, runner_with_fallback)
+from recog_ros.accel.runner import ReferenceModel
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
 from recog_ros.data.raster import MapRaster
 from recog_ros.data.synth import generate_scene
 from recog_ros.learning.samples import build_recording_samples, SampleSet
 from recog_ros.learning.train import make_batch
 from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_NO_MAP
-from recog_ros.model.engines import (CLOSENESS_M, EngineUnavailable, make_runner, NODE_ENGINES,
-                                     runner_with_fallback)
-from recog_ros.model.inference import ReferenceModel
 import torch
 
 pytestmark = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_NO_MAP.is_file()),
@@ -56,20 +56,9 @@ def test_engine_paths_stay_within_the_bound_of_the_fp32_reference(engine, checkp
     assert worst <= CLOSENESS_M, f"{engine}: {worst:.4f} m from the FP32 reference"
 
 
-@pytest.mark.parametrize("engine", ["openvino_bf16", "torch_bf16", "torch_int8"])
-def test_reduced_precision_engines_exceed_the_bound_so_the_node_does_not_offer_them(
-        engine, scene_samples):
-    model, _ = load_checkpoint(PACKAGED)
-    try:
-        runner = make_runner(model, engine, threads=2)
-    except EngineUnavailable as error:
-        pytest.skip(str(error))
-    samples = scene_samples[0]
-    graph, _ = make_batch(samples, np.arange(min(256, len(samples))), model.config)
-    with torch.inference_mode():
-        worst = float(torch.linalg.vector_norm(runner(graph) - ReferenceModel(model)(graph),
-                                               dim=-1).max())
-    assert worst > CLOSENESS_M and engine not in NODE_ENGINES, f"{engine}: {worst:.4f} m"
+def test_the_node_is_offered_every_engine_and_nothing_else():
+    """Every engine the product has is one the node may be asked for (none is bench-only)."""
+    assert NODE_ENGINES == ("auto",) + ENGINES
 
 
 def test_an_engine_that_cannot_run_falls_back_to_torch_with_a_reason(monkeypatch):

@@ -1,0 +1,118 @@
+"""
+What the node reports on ``/diagnostics``: its counters, and the status they add up to.
+
+:class:`NodeHealth` holds what the node's callbacks and tick loop count and note (ticks, the
+last failure, the last input's arrival, incompatible QoS, ...); :meth:`NodeHealth.status` turns
+that and the core's own counts into one level, one message and the key/value pairs of
+``docs/interface.md``. The worst condition decides the level, and every condition is named in
+the message, worst first.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from msg_adapters.diagnostics import ERROR, OK, WARN
+
+from ..predictor.core import REASONS, TickResult
+
+DIAGNOSTIC_NAME = "recog_ros/predictor"
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+class NodeHealth:
+    """The node's counters and notes for diagnostics (see the module)."""
+
+    def __init__(self):
+        self.stats = {"ticks": 0, "ticks_skipped": 0, "overruns": 0, "predictions": 0,
+                      "failed_ticks": 0}
+        self.last_tick_ms = 0.0
+        self.last_latency_ms = math.nan
+        self.last_result: TickResult | None = None
+        self.last_failure: tuple[float, str] | None = None
+        self.last_input_s: float | None = None
+        self.started_s = time.monotonic()
+        self.incompatible_qos: dict[str, str] = {}
+
+    def failed(self, now_s: float, error: Exception) -> None:
+        """Count a failed tick and keep it for the ERROR it raises for a while."""
+        self.stats["failed_ticks"] += 1
+        self.last_failure = (now_s, repr(error))
+
+    def status(self, core, maps, clock_running: bool, inbox: int) -> tuple[bytes, str, dict]:
+        """(level, message, values) of ``/diagnostics``: the worst condition wins the level."""
+        now_s = time.monotonic()
+        s = core.settings
+        problems: list[tuple[bytes, str]] = []
+        failure = self.last_failure
+        if failure is not None and now_s - failure[0] <= 2 * DIAGNOSTICS_PERIOD_S:
+            problems.append((ERROR, f"tick failed: {failure[1]}"))
+        last_input = self.last_input_s if self.last_input_s is not None else self.started_s
+        input_age = now_s - last_input
+        held = len(core.buffers)
+        if self.last_input_s is not None and held == 0 and input_age > s.history_timeout_s:
+            problems.append((ERROR, f"every track timed out: no input for {input_age:.1f} s"))
+        elif input_age > s.input_timeout_s:
+            problems.append((WARN, f"no input for {input_age:.1f} s"))
+        if not clock_running:
+            problems.append((WARN, "waiting for /clock (use_sim_time is true)"))
+        for topic, policy in sorted(self.incompatible_qos.items()):
+            problems.append((WARN, f"incompatible QoS on {topic} ({policy})"))
+        if maps.last_error is not None:
+            problems.append((WARN, f"last /map rejected: {maps.last_error}"))
+        if core.raster is None and core.config.variant == "GH":
+            problems.append((WARN, f"no map: predicting with {core.active_variant}"
+                             if core.no_map_runner is not None
+                             else "no map: map node empty"))
+        if core.guard.engaged:
+            problems.append((WARN, "model guard: publishing constant velocity, "
+                             + core.guard.state.describe()))
+        level = max((p[0] for p in problems), default=OK)
+        message = "; ".join(text for _, text in sorted(problems, key=lambda p: -p[0][0])) or "ok"
+        values = {"tracks_held": held, **self._result_values(),
+                  "input_age_s": f"{input_age:.2f}",
+                  "processing_time_ms": f"{self.last_tick_ms:.2f}",
+                  "input_to_output_latency_ms": f"{self.last_latency_ms:.2f}",
+                  **self.stats, "maps_rejected": maps.rejected,
+                  "updates_skipped": core.updates.skipped, "late_observations": core.updates.late,
+                  "input_queue": inbox, "history_resets": core.resets,
+                  "rejected_inputs": core.rejections.total,
+                  "rejected_detail": core.rejections.summary(),
+                  "unknown_agent_types": ", ".join(sorted(core.unknown_types)),
+                  "map": maps.status, "model_variant": core.active_variant,
+                  "engine": core.forward.runner.engine,
+                  "model_guard": ("engaged" if core.guard.engaged
+                                  else "on" if core.guard.enabled else "off"),
+                  "guard_switches": core.guard.state.switches, **_score_values(core.score)}
+        if self.last_result is not None:
+            values.update({f"time_{k}": f"{v:.2f}"
+                           for k, v in self.last_result.timings_ms.items()})
+        return level, message, values
+
+    def _result_values(self) -> dict:
+        """What the last published update held: targets, fallbacks by reason, its stamp."""
+        result = self.last_result
+        reasons = (dict(zip(REASONS,
+                            map(int, (result.reason[:, None] == range(len(REASONS))).sum(0))))
+                   if result is not None and result.labels else {})
+        return {
+            "targets_predicted": 0 if result is None else len(result.labels),
+            "fallbacks": 0 if result is None else int(result.fallback.sum()),
+            **{f"fallback_{r}": reasons.get(r, 0) for r in REASONS[1:]},
+            "fallback_objects": "" if result is None else ", ".join(
+                label for label, f in zip(result.labels, result.fallback) if f)[:400],
+            "prediction_stamp_s": "" if result is None else f"{result.stamp_ns / 1e9:.3f}"}
+
+
+def _score_values(score) -> dict:
+    """The realized ADE / FDE of the model and of constant velocity, rolling and cumulative."""
+    ade, fde, n = score.model.summary()
+    cv_ade, cv_fde, _ = score.constant_velocity.summary()
+    total_ade, total_fde, total_n = score.model.cumulative()
+    total_cv_ade, total_cv_fde, _ = score.constant_velocity.cumulative()
+    return {"realized_ade_m": f"{ade:.3f}", "realized_fde_m": f"{fde:.3f}",
+            "realized_samples": n,
+            "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}",
+            "cumulative_ade_m": f"{total_ade:.3f}", "cumulative_fde_m": f"{total_fde:.3f}",
+            "cumulative_samples": total_n, "cumulative_cv_ade_m": f"{total_cv_ade:.3f}",
+            "cumulative_cv_fde_m": f"{total_cv_fde:.3f}"}

@@ -1,0 +1,192 @@
+"""
+The node's tick loop: queued inputs into the core, each complete update predicted and published.
+
+The subscriptions only convert and queue (``inbox``); this loop, in a worker thread of its own
+(or called step by step by tests), drains the queue into the core, asks the core for every
+complete update not predicted yet, and hands each result to ``publish`` once. Scoring of earlier
+predictions and the guard's bookkeeping run after the output is out. A tick that raises is
+counted and logged, and the node keeps running.
+"""
+from __future__ import annotations
+
+from collections import deque
+import threading
+import time
+from typing import Callable
+
+from msg_adapters.markers import marker_array_to_states
+from visualization_msgs.msg import MarkerArray
+
+from .diagnostics import NodeHealth
+from ..predictor.core import Predictor, TickResult
+from ..predictor.judgement import RejectedObservation
+from ..predictor.updates import MAX_WAITING
+
+
+class TickLoop:
+    """Drains ``inbox`` into ``core`` and publishes each complete update once (see the module)."""
+
+    def __init__(self, core: Predictor, health: NodeHealth, inbox: deque, logger, frame: str,
+                 clock_ns: Callable[[], int | None], waiting_for_clock: Callable[[], bool],
+                 publish: Callable[[TickResult, float], None], period_s: float):
+        self.core = core
+        self.health = health
+        self.inbox = inbox
+        self.logger = logger
+        self.frame = frame
+        self.clock_ns = clock_ns
+        self.waiting_for_clock = waiting_for_clock
+        self.publish = publish
+        self.period_s = period_s
+        self.busy = False
+        self.requested = threading.Event()
+        self.stopping = threading.Event()
+        self._step_lock = threading.Lock()
+        self._skipped_logged = 0  # core.updates.skipped when the loop last said so
+        self._work_end_s = time.monotonic()
+        self._announced_empty = True   # nothing published yet that an empty message must clear
+        self._warned: set[str] = set()
+        self._thread: threading.Thread | None = None
+
+    def warn_once(self, key: str, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.logger.warning(text)
+
+    # ---------------------------------------------------------------- the worker thread
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._work, name="recog_tick", daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        """A timer tick: wake the worker (counted as skipped while a tick still runs)."""
+        if self.busy:
+            self.health.stats["ticks_skipped"] += 1
+        self.requested.set()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the worker after the tick it runs, if any."""
+        self.stopping.set()
+        self.requested.set()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout_s)
+
+    def _work(self) -> None:
+        while not self.stopping.is_set():
+            self.requested.wait(timeout=self.period_s)
+            self.requested.clear()
+            if not self.stopping.is_set():
+                self.step()
+
+    # ---------------------------------------------------------------- one step
+    def step(self) -> TickResult | None:
+        """Drain the queued inputs, predict the newest complete update and publish it once."""
+        with self._step_lock:
+            self.busy = True
+            started = time.perf_counter()
+            try:
+                return self._step(started)
+            finally:
+                self.busy = False
+
+    def _step(self, started: float) -> TickResult | None:
+        clock = self.clock_ns()
+        if clock is None and self.waiting_for_clock():
+            self.warn_once("clock", "use_sim_time is true and no /clock has arrived: waiting "
+                           "for /clock (inputs are judged by their stamps alone until then)")
+        if self.core.check_clock(clock):
+            self.logger.warning("the node clock jumped back (bag looped or /clock reset): "
+                                "cleared all history")
+        drained = self._drain()
+        # input counts as quiet from its last arrival, or from the end of the last step that had
+        # work to do (while that one ran, input may have waited to be taken)
+        quiet_since = max(self.health.last_input_s or 0.0, self._work_end_s)
+        results = []
+        while True:
+            now_s = time.monotonic()
+            try:
+                result = self.core.tick(clock, now_s, quiet_since)
+            except Exception as error:  # a tick must never take the node down
+                self.health.failed(now_s, error)
+                self.logger.error(f"tick failed, publishing no targets: {error!r}",
+                                  throttle_duration_sec=2.0)
+                return None
+            if result is None:
+                break
+            self._publish(result, started)
+            results.append(result)
+            change = self.core.score_pending()  # diagnostics and the guard, after the output
+            if change is not None:
+                (self.logger.warning if self.core.guard.engaged else self.logger.info)(change)
+            # input may have waited while this tick ran: the next one cannot call it quiet
+            quiet_since = max(self.health.last_input_s or 0.0, time.monotonic())
+        self.health.stats["ticks"] += 1
+        self._report_skipped()
+        for agent in sorted(self.core.unknown_types):
+            self.warn_once(f"type:{agent}", f"unknown agent type {agent!r}: predicted by "
+                           "constant velocity")
+        if not results and len(self.core.buffers) == 0 and not self._announced_empty:
+            # every track timed out: one empty message clears the planner's object list
+            last = self.health.last_result
+            results.append(TickResult.empty(clock or (last.stamp_ns if last else 0),
+                                            self.core.config.tf))
+            self._publish(results[-1], started)
+        if drained or results:
+            self._work_end_s = time.monotonic()
+        return results[-1] if results else None
+
+    def _report_skipped(self) -> None:
+        skipped = self.core.updates.skipped
+        if skipped > self._skipped_logged:
+            self.logger.warning(
+                f"fell behind the input: skipped {skipped - self._skipped_logged} complete "
+                f"update(s) unpredicted, more than {MAX_WAITING} were waiting ({skipped} in all)",
+                throttle_duration_sec=2.0)
+        self._skipped_logged = skipped  # (history cleared: counts from zero again)
+
+    def _publish(self, result: TickResult, started: float) -> None:
+        self.publish(result, started)
+        self._announced_empty = not result.labels
+        health = self.health
+        health.last_result = result
+        health.stats["predictions"] += 1
+        elapsed_ms = (time.perf_counter() - started) * 1e3
+        if elapsed_ms > self.period_s * 1e3:
+            health.stats["overruns"] += 1
+        if health.last_input_s is not None:
+            health.last_latency_ms = (time.monotonic() - health.last_input_s) * 1e3
+        health.last_tick_ms = elapsed_ms
+
+    # ---------------------------------------------------------------- inputs
+    def reject(self, label: str, reason: str, error: Exception) -> None:
+        self.core.rejections.add(label, reason)
+        self.logger.warning(f"dropped input: {error}", throttle_duration_sec=2.0)
+
+    def _drain(self) -> int:
+        """Feed the queued inputs to the core; return how many there were."""
+        inbox = self.inbox
+        count = len(inbox)
+        for _ in range(count):  # what arrived until now; later messages wait for the next
+            item, (received, clock) = inbox.popleft()
+            if isinstance(item, MarkerArray):
+                states, errors = marker_array_to_states(item, self.core.buffers.last_observation,
+                                                        self.frame)
+                for error in errors:
+                    self.reject(error.label, "malformed", error)
+            else:
+                states = (item,)
+            for state in states:
+                self._observe(state, clock, received)
+        return count
+
+    def _observe(self, state, clock: int | None, received: float) -> None:
+        try:
+            outcome = self.core.observe(state.label, state.agent_type, state.stamp_ns, state.x,
+                                        state.y, state.vx, state.vy, state.yaw, clock, received)
+        except RejectedObservation as error:
+            self.logger.warning(f"dropped input ({error.reason}): {error}",
+                                throttle_duration_sec=2.0)
+            return
+        if outcome == "reset":
+            self.logger.warning("every object's stamps jumped back by more than 1 s "
+                                "(source restarted): cleared all history")
