@@ -1,6 +1,7 @@
 # Parameters of the recog_ros predictor node, every one with its default.
 # Written by `recog params --out config/predictor.param.yaml` from
-# recog_ros/predictor/parameters.py; test/test_parameters.py keeps the two equal.
+# recog_ros/predictor/parameters.py; test/predictor/test_parameters.py keeps the
+# two equal.
 # Use: predictor --ros-args --params-file config/predictor.param.yaml
 /**:
   ros__parameters:
@@ -12,7 +13,7 @@
     min_history_steps: 10           # 0.1 s steps of history a target needs for the model; fewer get the fallback [1, 100]
     fallback: constant_velocity     # for targets the model does not cover: constant_velocity | none
     device: cpu                     # torch device: cpu | cuda (read-only)
-    engine: auto                    # inference engine of the model's encoders and decoder; auto = the fastest measured that is installed (docs/benchmarks.md); one that cannot run here falls back to torch: auto | torch | reference | openvino | onnxruntime | torch_compile (read-only)
+    engine: auto                    # inference engine of the model's encoders and decoder; auto = torch with the compiled kernels (docs/benchmarks.md); one that cannot run here falls back to torch: auto | torch | reference | openvino | onnxruntime | torch_compile (read-only)
     max_targets: 0                  # model targets per tick, most recently updated first; 0 = all [0, 10000]
     target_agent_types: ["car"]     # agent types that are predicted (the part of child_frame_id before the id)
     map_file: ""                    # Lanelet2 OSM to rasterize instead of waiting for /map (read-only)

@@ -6,9 +6,10 @@ The subpackages are the layers, each importing only those listed before it
 
 - ``common``: errors and the frames module (target frame, 0.1 s step, patch size, neighbours);
 - ``data``: INTERACTION tracks and Lanelet2 maps, map rasters, rosbag2 bags, SUMO scenes;
-- ``model``: the paper's network, its graph builder, checkpoints, the prepared inference model;
-- ``learning``: training samples, training, evaluation (data + model);
-- ``predictor``: the node's tick without ROS: history, targets, scoring, parameters (data + model);
+- ``model``: the paper's network, its graph builder, checkpoints;
+- ``accel``: the accelerator: the prepared model, compiled kernels, engines (model);
+- ``learning``: training samples, training, evaluation (data + model + accel);
+- ``predictor``: the node's tick without ROS: inputs, history, targets, scoring, parameters;
 - ``ros``: the ``predictor`` node and ``recog replay``, the only modules importing rclpy;
 - ``tools``: the ``recog`` command line, bench, demo and plots.
 

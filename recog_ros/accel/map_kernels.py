@@ -10,9 +10,9 @@ same pixel-tap products as the dense convolution, in another order, so it equals
 to float32 rounding (``test/accel/test_map_kernels.py``); an unlit pixel contributes nothing to
 either.
 
-The cost grows with the lit pixels: on random patches it matched oneDNN's dense convolution near
-8 % lit and took 9x its time fully lit. So the kernel counts the lit pixels as it goes and gives
-up once the patches done so far are more than ``MAX_LIT_FRACTION`` lit; ``first_conv_leaky`` then
+The cost grows with the lit pixels, the dense convolution's does not (docs/benchmarks.md). So the
+kernel counts the lit pixels as it goes and gives up once the patches done so far are more than
+``MAX_LIT_FRACTION`` lit; ``first_conv_leaky`` then
 returns None and the caller runs the dense convolution (a map with filled areas, not lines).
 
 Layout: for a pixel at column x = stride q + r, the outputs it feeds in one output row are the
@@ -79,7 +79,7 @@ def _write_output(acc, bias_row, slope, per, channels, out_b):
     o = out_b.reshape(out_h, row_len)
     for i in range(out_h):
         # the row's part as a view: a run-time offset added to the index kept this loop from
-        # vectorising (about 7x slower)
+        # vectorising
         src = acc[i + per - 1, first:first + row_len]
         dst = o[i]
         for t in range(row_len):

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: above this lit fraction the dense convolution is faster than one over lit pixels (measured in
-#: ``accel.map_kernels``), so patches that lit are neither listed nor convolved pixel by pixel
+#: above this lit fraction the dense convolution is faster than one over lit pixels
+#: (``accel.map_kernels``, docs/benchmarks.md), so patches that lit are neither listed nor
+#: convolved pixel by pixel
 MAX_LIT_FRACTION = 0.05
 #: de Bruijn multiplier: (low * DE_BRUIJN_64) >> 58 indexes LOWEST_BIT for low = a single set bit
 DE_BRUIJN_64 = np.uint64(0x03F79D71B4CB0A89)

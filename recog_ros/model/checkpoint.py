@@ -71,7 +71,7 @@ def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tupl
 
 
 def _named_layer(key: str) -> str:
-    """A version-1 state-dict key with the map encoder's layer position replaced by its name."""
+    """Rename a version-1 state-dict key: the map encoder's layer position becomes its name."""
     for legacy, named in LEGACY_LAYER_NAMES.items():
         if key.startswith(legacy):
             return named + key[len(legacy):]

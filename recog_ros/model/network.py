@@ -133,7 +133,7 @@ class ReCoG(nn.Module):
         self.act = _act()
 
     def type_column(self, node_type: str) -> int:
-        """The column of a graph node's features that holds its one-hot ``node_type``."""
+        """Return the column of a graph node's features that holds its one-hot ``node_type``."""
         return self.config.feature + NODE_TYPES.index(node_type)
 
     def embed_inputs(self, states: torch.Tensor) -> torch.Tensor:

@@ -194,17 +194,17 @@ class Predictor:
 
     @property
     def rejections(self):
-        """Dropped observations by rule and object (``rejections.Rejections``)."""
+        """Count dropped observations by rule and object (``rejections.Rejections``)."""
         return self.inputs.rejections
 
     @property
     def unknown_types(self) -> set[str]:
-        """Agent types seen that the node does not know (predicted by constant velocity)."""
+        """Name the agent types seen that the node does not know (constant velocity for them)."""
         return self.inputs.unknown_types
 
     @property
     def resets(self) -> int:
-        """How often every object's history was cleared (a bag looped, a source restarted)."""
+        """Count how often every object's history was cleared (a bag looped, a source restart)."""
         return self.inputs.resets
 
     # ------------------------------------------------------------------ the tick

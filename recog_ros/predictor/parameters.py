@@ -48,8 +48,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               choices=("constant_velocity", "none")),
     Parameter("device", "cpu", "torch device", choices=("cpu", "cuda"), read_only=True),
     Parameter("engine", "auto", "inference engine of the model's encoders and decoder; auto = "
-              "the fastest measured that is installed (docs/benchmarks.md); one that cannot run "
-              "here falls back to torch", choices=NODE_ENGINES, read_only=True),
+              "torch with the compiled kernels (docs/benchmarks.md); one that cannot run here "
+              "falls back to torch", choices=NODE_ENGINES, read_only=True),
     Parameter("max_targets", 0, "model targets per tick, most recently updated first; 0 = all",
               (0, 10000)),
     Parameter("target_agent_types", ["car"], "agent types that are predicted (the part of "
@@ -169,7 +169,8 @@ def yaml_text() -> str:
     """``config/predictor.param.yaml``: every parameter with its default, in ROS 2's layout."""
     lines = ["# Parameters of the recog_ros predictor node, every one with its default.",
              "# Written by `recog params --out config/predictor.param.yaml` from",
-             "# recog_ros/predictor/parameters.py; test/test_parameters.py keeps the two equal.",
+             "# recog_ros/predictor/parameters.py; test/predictor/test_parameters.py keeps the",
+             "# two equal.",
              "# Use: predictor --ros-args --params-file config/predictor.param.yaml",
              "/**:", "  ros__parameters:"]
     width = max(len(f"{spec.name}: {_yaml_value(spec.default)}") for spec in PARAMETERS)

@@ -90,7 +90,7 @@ class NodeHealth:
         return level, message, values
 
     def _result_values(self) -> dict:
-        """What the last published update held: targets, fallbacks by reason, its stamp."""
+        """Report what the last published update held: targets, fallbacks by reason, its stamp."""
         result = self.last_result
         reasons = (dict(zip(REASONS,
                             map(int, (result.reason[:, None] == range(len(REASONS))).sum(0))))
@@ -105,7 +105,7 @@ class NodeHealth:
 
 
 def _score_values(score) -> dict:
-    """The realized ADE / FDE of the model and of constant velocity, rolling and cumulative."""
+    """Report the realized ADE / FDE of the model and of constant velocity, rolling and total."""
     ade, fde, n = score.model.summary()
     cv_ade, cv_fde, _ = score.constant_velocity.summary()
     total_ade, total_fde, total_n = score.model.cumulative()

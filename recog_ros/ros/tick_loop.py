@@ -59,7 +59,7 @@ class TickLoop:
         self._thread.start()
 
     def request(self) -> None:
-        """A timer tick: wake the worker (counted as skipped while a tick still runs)."""
+        """Wake the worker for a timer tick (counted as skipped while a tick still runs)."""
         if self.busy:
             self.health.stats["ticks_skipped"] += 1
         self.requested.set()

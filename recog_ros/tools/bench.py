@@ -253,8 +253,8 @@ def add_ratios(row: dict, floors_ms: list[float], gflop: float | None) -> None:
     """
     row["gru_gflop"] = None if gflop is None else round(gflop, 4)
     row["floor_runs_ms"] = [round(f, 2) for f in floors_ms]
-    floor = float(np.mean(floors_ms)) if floors_ms else None
-    row["floor_ms"] = None if floor is None else round(floor, 2)
+    floor = round(float(np.mean(floors_ms)), 2) if floors_ms else None
+    row["floor_ms"] = floor
     row["p95_vs_floor"] = None if floor is None else round(row["p95_ms"] / floor, 2)
     if "interleaved" in row:
         node, reference = row["interleaved"], row["reference"]
@@ -301,7 +301,7 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
     Time the node's tick (``engine``) alone, then, with ``compare_engines``, engines side by side.
 
     In the side-by-side pass the FP32 reference runs first; the engines take turns tick by tick.
-    How close each engine's paths are to the reference is ``test/test_engines.py``'s check.
+    How close each engine's paths are to the reference is ``test/accel/test_engines.py``'s check.
     """
     allocator = tune_allocator()  # what the node does at start-up
     default_torch_threads = torch.get_num_threads()

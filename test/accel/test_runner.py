@@ -21,7 +21,7 @@ def random_batch(config, rng, counts=(0, 2, 3)):
 
 
 def _model_with_batch_statistics(config: ModelConfig) -> ReCoG:
-    """A model whose BatchNorm layers have non-trivial running statistics and affine weights."""
+    """Make a model whose BatchNorm layers have non-trivial running statistics and weights."""
     model = ReCoG(config).eval()
     generator = torch.Generator().manual_seed(0)
     for bn in (m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)):
