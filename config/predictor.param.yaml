@@ -8,7 +8,7 @@
     checkpoint: ""                  # model checkpoint file; empty = the packaged GH model (read-only)
     no_map_checkpoint: ""           # model used while no map is loaded (a GR or R checkpoint); empty = the packaged GR model; 'none' = the main model on an empty map (read-only)
     rate_hz: 10.0                   # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
-    neighbour_radius_m: 20.0        # neighbours within this distance join a target's graph [1.0, 100.0]
+    neighbour_radius_m: 0.0         # neighbours within this distance join a target's graph; 0 = the checkpoint's radius (the one its training graphs had) [0.0, 100.0]
     history_timeout_s: 1.0          # forget objects unseen for this long, by message stamps [0.1, 30.0]
     min_history_steps: 10           # 0.1 s steps of history a target needs for the model; fewer get the fallback [1, 100]
     fallback: constant_velocity     # for targets the model does not cover: constant_velocity | none

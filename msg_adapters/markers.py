@@ -12,10 +12,10 @@ import zlib
 
 from geometry_msgs.msg import Point
 import numpy as np
-from recog_ros.common.frames import MAP_FRAME, quaternion_to_yaw
+from recog_ros.common.frames import MAP_FRAME
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .odometry import AdapterError, check_finite, ObjectState
+from .odometry import AdapterError, check_finite, ObjectState, orientation_yaw
 from .time import ns_to_stamp, stamp_to_ns
 
 LastObservation = Callable[[str], "tuple[int, np.ndarray] | None"]
@@ -46,10 +46,8 @@ def marker_array_to_states(msg: MarkerArray, last_observation: LastObservation |
             check_finite(label, **{"pose.position.x": p.x, "pose.position.y": p.y,
                                    "pose.orientation.x": o.x, "pose.orientation.y": o.y,
                                    "pose.orientation.z": o.z, "pose.orientation.w": o.w})
-            if o.x == o.y == o.z == o.w == 0.0:
-                raise AdapterError(f"object {label!r}: pose.orientation is the zero quaternion")
+            yaw = orientation_yaw(label, o.x, o.y, o.z, o.w)
             stamp = stamp_to_ns(marker.header.stamp)
-            yaw = float(quaternion_to_yaw(o.x, o.y, o.z, o.w))
             vx = vy = 0.0
             last = last_observation(label) if last_observation is not None else None
             if last is not None:
@@ -65,14 +63,23 @@ def marker_array_to_states(msg: MarkerArray, last_observation: LastObservation |
     return states, errors
 
 
+#: the longest track id read as a number; longer digit strings are hashed like any other id
+MAX_ID_DIGITS = 18
+
+
 def marker_id(label: str) -> int:
     """
     Return the marker id of an object: its track id where that is a number, else a hash.
 
-    The hash is CRC-32 of the label, the same in every run (Python's ``hash`` of a string is not).
+    A number is up to ``MAX_ID_DIGITS`` ASCII digits (``str.isdigit`` also accepts '²' and other
+    Unicode digits, which ``int`` refuses). The hash is CRC-32 of the label's UTF-8 bytes, the
+    same in every run (Python's ``hash`` of a string is not). Any string gives an id in
+    [0, 2**31).
     """
     track = label.rpartition("/")[2]
-    return int(track) % 2**31 if track.isdigit() else zlib.crc32(label.encode()) % 2**31
+    if track.isascii() and track.isdigit() and len(track) <= MAX_ID_DIGITS:
+        return int(track) % 2**31
+    return zlib.crc32(label.encode("utf-8", "surrogatepass")) % 2**31
 
 
 def predictions_to_markers(stamp_ns: int, frame_id: str, labels, paths: np.ndarray,

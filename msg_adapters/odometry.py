@@ -38,7 +38,11 @@ def split_label(label: str, field: str = "child_frame_id") -> str:
     """Agent type of ``<agent_type>/<track_id>``; raises AdapterError for an unusable id."""
     agent, sep, track = label.rpartition("/")  # agent types may hold "/"
     if not label or not sep or not agent or not track:
-        raise AdapterError(f"{field} {label!r} is not '<agent_type>/<track_id>' (e.g. 'car/17')")
+        raise AdapterError(f"{field} {label[:80]!r} is not '<agent_type>/<track_id>' "
+                           "(e.g. 'car/17')")
+    if any(ord(c) < 32 or ord(c) == 127 for c in label):
+        # a NUL would cut the id short in C readers of the output: two objects could merge
+        raise AdapterError(f"{field} {label[:80]!r} holds a control character")
     return agent
 
 
@@ -48,6 +52,33 @@ def check_finite(label: str, **values: float) -> None:
             error = AdapterError(f"object {label!r}: {name} is {value} (not finite)")
             error.label = label
             raise error
+
+
+#: a quaternion whose squared length is this close to 1 is taken as unit length as it is
+UNIT_TOLERANCE = 1e-9
+
+
+def orientation_yaw(label: str, qx: float, qy: float, qz: float, qw: float,
+                    field: str = "pose.orientation") -> float:
+    """
+    Yaw of a finite orientation quaternion of any non-zero length, or AdapterError.
+
+    A tracker may send a quaternion that is not unit length (scaled, or drifted); the yaw
+    formula assumes a unit one, so any other is normalised first: scaled by its largest
+    component (no overflow or underflow for huge or subnormal values), then divided by its
+    length. The zero quaternion is no rotation at all and is refused.
+    """
+    norm2 = qx * qx + qy * qy + qz * qz + qw * qw
+    if not abs(norm2 - 1.0) <= UNIT_TOLERANCE:
+        scale = max(abs(qx), abs(qy), abs(qz), abs(qw))
+        if scale == 0.0:
+            error = AdapterError(f"object {label!r}: {field} is the zero quaternion")
+            error.label = label
+            raise error
+        qx, qy, qz, qw = qx / scale, qy / scale, qz / scale, qw / scale
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
 def odometry_to_state(msg: Odometry, expected_frame: str = MAP_FRAME) -> ObjectState:
@@ -110,11 +141,7 @@ def _state(label: str, frame: str, stamp_ns: int, values: tuple,
                            "pose.orientation.x": qx, "pose.orientation.y": qy,
                            "pose.orientation.z": qz, "pose.orientation.w": qw,
                            "twist.linear.x": forward, "twist.linear.y": left})
-    if qx == qy == qz == qw == 0.0:
-        error = AdapterError(f"object {label!r}: pose.orientation is the zero quaternion")
-        error.label = label
-        raise error
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    yaw = orientation_yaw(label, qx, qy, qz, qw)
     c, s = math.cos(yaw), math.sin(yaw)
     return ObjectState(label, agent, stamp_ns, float(x), float(y), c * forward - s * left,
                        s * forward + c * left, yaw)

@@ -8,7 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
+# the test helpers (scenes.py, reference_arrays.py) importable, after the repository root: the
+# test folders mirror the layers, and test/msg_adapters must not shadow the package of that name
+sys.path[:0] = [str(Path(__file__).resolve().parents[1]), str(Path(__file__).parent)]
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 from scenes import write_toy_root  # noqa: E402

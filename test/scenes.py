@@ -69,3 +69,13 @@ def write_toy_root(root: Path, layout: str = "v1.x") -> Path:
                                          for k in Tracks.ARRAYS})
         write_track_csv(merged, root / "train" / "toy_road_train.csv", with_case_id=True)
     return root
+
+
+def random_graph_batch(config, rng, counts=(0, 2, 3)):
+    """Build a batch of random graphs: ``counts`` neighbours per target, dense random patches."""
+    from recog_ros.model.graph import build_graph_batch
+    b = len(counts)
+    target = rng.normal(size=(b, config.th, 5)).astype(np.float32)
+    neighbours = rng.normal(size=(sum(counts), config.th, 5)).astype(np.float32)
+    patches = rng.uniform(size=(b, 160, 160)).astype(np.float32)
+    return build_graph_batch(config, target, neighbours, np.array(counts), patches)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 import time
 
+from numba.typed import List
 import numpy as np
 
 from .blas import jit, matmul
@@ -48,20 +49,10 @@ def gru_gflop(model: ReCoG, shards: list[tuple[int, int]]) -> float:
 
 
 @jit
-def _run_products(a0, b0, c0, n0, a1, b1, c1, n1, a2, b2, c2, n2, a3, b3, c3, n3, a4, b4, c4, n4,
-                  a5, b5, c5, n5):
-    for _ in range(n0):
-        matmul(a0, b0, c0)
-    for _ in range(n1):
-        matmul(a1, b1, c1)
-    for _ in range(n2):
-        matmul(a2, b2, c2)
-    for _ in range(n3):
-        matmul(a3, b3, c3)
-    for _ in range(n4):
-        matmul(a4, b4, c4)
-    for _ in range(n5):
-        matmul(a5, b5, c5)
+def _run_products(lefts, rights, outs, counts):
+    for p in range(len(counts)):
+        for _ in range(counts[p]):
+            matmul(lefts[p], rights[p], outs[p])
 
 
 class ProductFloor:
@@ -73,13 +64,14 @@ class ProductFloor:
         self.gflop = gru_gflop(model, shards)
         self._operands = []
         for targets, rows in shards:
-            operands = []
+            operands = (List(), List(), List(), [])
             for m, k, n, count in product_shapes(model, targets, rows):
                 # values of activations' size: no denormals, as in the model
-                operands += [(0.1 * rng.standard_normal((max(m, 1), k))).astype(np.float32),
-                             (0.1 * rng.standard_normal((k, n))).astype(np.float32),
-                             np.empty((max(m, 1), n), np.float32), int(count if m else 0)]
-            self._operands.append(operands)
+                operands[0].append((0.1 * rng.standard_normal((max(m, 1), k))).astype(np.float32))
+                operands[1].append((0.1 * rng.standard_normal((k, n))).astype(np.float32))
+                operands[2].append(np.empty((max(m, 1), n), np.float32))
+                operands[3].append(count if m else 0)
+            self._operands.append(operands[:3] + (np.array(operands[3], np.int64),))
 
     def _once(self, pool: ThreadPoolExecutor | None) -> float:
         t0 = time.perf_counter()

@@ -9,6 +9,7 @@ names (``network.LEGACY_LAYER_NAMES``).
 from __future__ import annotations
 
 from pathlib import Path
+import zipfile
 
 import torch
 
@@ -36,13 +37,14 @@ def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
 def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tuple[ReCoG, dict]:
     """(model in eval mode, the whole checkpoint dict). ``None`` loads the packaged model."""
     path = Path(path) if path is not None else PACKAGED
+    if path.is_dir():
+        raise CheckpointError(path, "is a folder, not a checkpoint file")
     if not path.is_file():
         raise CheckpointError(path, "checkpoint not found")
     try:
         payload = torch.load(path, map_location=device, weights_only=True)
-    except Exception as error:  # truncated zip, pickle garbage, wrong file type
-        reason = f"not a readable checkpoint (truncated or corrupt?): {error}"
-        raise CheckpointError(path, reason) from None
+    except Exception:  # truncated zip, pickle garbage, wrong file type
+        raise CheckpointError(path, _unreadable(path)) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(path, f"not a recog_ros checkpoint (missing format tag '{FORMAT}')")
     if payload.get("version") not in READABLE_VERSIONS:
@@ -68,6 +70,29 @@ def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tupl
                               column="state_dict") from None
     model.to(device).eval()
     return model, payload
+
+
+def _unreadable(path: Path) -> str:
+    """Say in the project's words why torch could not read ``path`` (not torch's advice)."""
+    try:
+        with path.open("rb") as handle:
+            head = handle.read(4)
+        size = path.stat().st_size
+    except OSError as error:
+        return f"cannot be read ({error.strerror or error})"
+    if size == 0:
+        return "empty file, not a checkpoint"
+    if head.startswith(b"PK"):
+        try:
+            with zipfile.ZipFile(path) as archive:
+                damaged = archive.testzip()
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+            damaged = "?"
+        if damaged is not None:
+            return "truncated or corrupt checkpoint (a damaged torch zip archive)"
+        return ("a torch file that is not a recog_ros checkpoint (it holds Python objects other "
+                "than tensors and plain values, which are not loaded)")
+    return "not a checkpoint file (a recog_ros checkpoint is a torch zip archive; is it corrupt?)"
 
 
 def _named_layer(key: str) -> str:

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 from torch_geometric.data import Batch
 
-from ..common.frames import STEP_S
+from ..common.frames import NEIGHBOUR_RADIUS_M, STEP_S
 
 INPUT_DIMS = {"d2": 2, "d4": 4, "d5": 5}
 # fixed unit scales: inputs enter in tens of metres (and m/s), outputs leave in metres; this keeps
@@ -50,6 +50,8 @@ class ModelConfig:
     feature: int = 64
     gat_heads: int = 1
     output: str = "positions"
+    # the radius the training graphs were built with: the node builds its graphs with it too
+    neighbour_radius_m: float = NEIGHBOUR_RADIUS_M
 
     def __post_init__(self):
         checks = {"variant": (self.variant, VARIANTS), "rnn": (self.rnn, ("gru", "lstm")),
@@ -61,6 +63,9 @@ class ModelConfig:
         if self.th < 1 or self.tf < 1:
             raise ValueError(f"model config: th and tf must be positive, got th={self.th} "
                              f"tf={self.tf}")
+        if not self.neighbour_radius_m > 0:
+            raise ValueError(f"model config: neighbour_radius_m must be positive, got "
+                             f"{self.neighbour_radius_m}")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -148,6 +148,11 @@ class Predictor:
                 f"{self.forward.runner.describe()}")
 
     @property
+    def neighbour_radius_m(self) -> float:
+        """Return the radius of the tick's graphs: the parameter, or the checkpoint's when 0."""
+        return self.settings.neighbour_radius_m or self.config.neighbour_radius_m
+
+    @property
     def active_variant(self) -> str:
         """Name the variant predicting now: the no-map model's while a map model has no map."""
         return self._runner().config.variant
@@ -298,7 +303,7 @@ class Predictor:
             present = np.flatnonzero(valid[:, -1])
             current = history[:, -1, :2]
             rows, counts = neighbours(current[present], np.searchsorted(present, targets),
-                                      self.settings.neighbour_radius_m)
+                                      self.neighbour_radius_m)
             origin, target_heading_ = current[targets], heading[targets]
             histories = PendingHistories(history, valid, targets, present[rows], counts, origin,
                                          target_heading_)

@@ -103,6 +103,9 @@ class InputJudge:
             field_ = "x" if not abs(x) <= bound else "y"
             raise RejectedObservation("out_of_bounds", f"object {label!r}: position {field_} = "
                                       f"{x if field_ == 'x' else y!r} m, beyond +-{bound:g} m")
+        if not math.isfinite(yaw):
+            raise RejectedObservation("malformed", f"object {label!r}: yaw is {yaw!r} (not "
+                                      "finite)")
         if not math.hypot(vx, vy) <= s.max_speed_mps:
             raise RejectedObservation("out_of_bounds", f"object {label!r}: speed "
                                       f"{math.hypot(vx, vy):.4g} m/s, above {s.max_speed_mps:g} "

@@ -38,8 +38,8 @@ PARAMETERS: tuple[Parameter, ...] = (
               "map", read_only=True),
     Parameter("rate_hz", 10.0, "ticks per second (sim time when use_sim_time is true)",
               (0.5, 50.0), read_only=True),
-    Parameter("neighbour_radius_m", 20.0, "neighbours within this distance join a target's graph",
-              (1.0, 100.0)),
+    Parameter("neighbour_radius_m", 0.0, "neighbours within this distance join a target's graph; "
+              "0 = the checkpoint's radius (the one its training graphs had)", (0.0, 100.0)),
     Parameter("history_timeout_s", 1.0, "forget objects unseen for this long, by message stamps",
               (0.1, 30.0)),
     Parameter("min_history_steps", 10, "0.1 s steps of history a target needs for the model; "

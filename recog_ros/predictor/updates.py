@@ -17,6 +17,9 @@ An update is open until one of these closes it:
 
 Observations stamped inside an update that was closed already (a late member) are kept in the
 history, not predicted again; the object is then waited for in the next update like the others.
+An update closed at a tick ends at its newest stamp, so that the next cycle of a tracker faster
+than the node (up to 30 Hz: several updates per tick, each predicted) or an object joining an
+asynchronous stream is never taken for a late member.
 """
 from __future__ import annotations
 
@@ -103,7 +106,10 @@ class UpdateTracker:
                 last_input_s, current.last_received_s)
             quiet = now_s - last >= QUIET_PERIODS * self.period_ns / 1e9
             if (self.expected and not waiting) or quiet:
-                self._close(current.first_ns + self.period_ns)
+                # every object reported, or the input paused: whatever comes next belongs to a
+                # later cycle, however soon (a 20 Hz tracker's next cycle is 50 ms on; an object
+                # rejoining an asynchronous stream may be stamped before first + period)
+                self._close(current.newest_ns + 1)
         if not self.closed:
             return None
         return self.closed.popleft()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+import traceback
 
 from msg_adapters.diagnostics import ERROR, OK, WARN
 
@@ -18,6 +19,8 @@ from ..predictor.core import REASONS, TickResult
 
 DIAGNOSTIC_NAME = "recog_ros/predictor"
 DIAGNOSTICS_PERIOD_S = 1.0
+#: the node's threads whose failures are counted (``NodeHealth.worker_failed``)
+WORKERS = ("tick", "map", "diagnostics", "executor")
 
 
 class NodeHealth:
@@ -33,6 +36,36 @@ class NodeHealth:
         self.last_input_s: float | None = None
         self.started_s = time.monotonic()
         self.incompatible_qos: dict[str, str] = {}
+        self.failures = dict.fromkeys(WORKERS, 0)      # per thread, in all
+        self.in_a_row = dict.fromkeys(WORKERS, 0)      # per thread, since its last success
+        self.last_worker_failure: dict[str, tuple[float, str]] = {}
+        self._explained: set[tuple] = set()             # failures logged with their traceback
+
+    def worker_failed(self, worker: str, error: BaseException, logger) -> int:
+        """
+        Count a failure of one of the node's threads; return how many came in a row.
+
+        The first time a failure (its thread, type and text) is seen it is logged at ERROR with
+        its traceback; repeats are logged throttled, without it. Diagnostics report it as an
+        ERROR naming it while it is recent (``status``).
+        """
+        self.failures[worker] += 1
+        self.in_a_row[worker] += 1
+        text = repr(error)[:300]
+        self.last_worker_failure[worker] = (time.monotonic(), text)
+        signature = (worker, type(error).__name__, str(error)[:300])
+        if signature not in self._explained:
+            self._explained.add(signature)
+            trace = "".join(traceback.format_exception(type(error), error, error.__traceback__))
+            logger.error(f"{worker} thread: {text}; dropped that work, going on\n{trace}")
+        else:
+            logger.error(f"{worker} thread failed again ({self.failures[worker]} in all, "
+                         f"{self.in_a_row[worker]} in a row): {text}", throttle_duration_sec=5.0)
+        return self.in_a_row[worker]
+
+    def worker_ok(self, worker: str) -> None:
+        """Note a success of one of the node's threads (ends a run of failures)."""
+        self.in_a_row[worker] = 0
 
     def failed(self, now_s: float, error: Exception) -> None:
         """Count a failed tick and keep it for the ERROR it raises for a while."""
@@ -47,6 +80,11 @@ class NodeHealth:
         failure = self.last_failure
         if failure is not None and now_s - failure[0] <= 2 * DIAGNOSTICS_PERIOD_S:
             problems.append((ERROR, f"tick failed: {failure[1]}"))
+        for worker, (when, text) in sorted(self.last_worker_failure.items()):
+            row = self.in_a_row[worker]
+            if now_s - when <= 2 * DIAGNOSTICS_PERIOD_S or row > 1:
+                problems.append((ERROR, f"{worker} thread failed"
+                                 + (f" {row} times in a row" if row > 1 else "") + f": {text}"))
         last_input = self.last_input_s if self.last_input_s is not None else self.started_s
         input_age = now_s - last_input
         held = len(core.buffers)
@@ -74,6 +112,7 @@ class NodeHealth:
                   "processing_time_ms": f"{self.last_tick_ms:.2f}",
                   "input_to_output_latency_ms": f"{self.last_latency_ms:.2f}",
                   **self.stats, "maps_rejected": maps.rejected,
+                  **{f"{worker}_thread_failures": n for worker, n in self.failures.items()},
                   "updates_skipped": core.updates.skipped, "late_observations": core.updates.late,
                   "input_queue": inbox, "history_resets": core.resets,
                   "rejected_inputs": core.rejections.total,

@@ -4,11 +4,14 @@ The node's map worker: each accepted ``/map`` converted to a raster off the tick
 A large OccupancyGrid takes seconds to convert; the tick must not wait for it. The message is
 checked on arrival (frame, origin, sizes, cell count), converted in a thread of its own, and the
 core's raster replaced once the conversion is done; a map refused at either step leaves the
-previous one in place and is reported in diagnostics.
+previous one in place and is reported in diagnostics. Anything else a conversion raises is a
+failure of the map thread (``on_failure``): counted, logged with its traceback, and the previous
+map kept too.
 """
 from __future__ import annotations
 
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Callable
 
 from msg_adapters.occupancy_grid import check_occupancy_grid, occupancy_grid_to_raster
 from nav_msgs.msg import OccupancyGrid
@@ -27,8 +30,10 @@ def raster_of_grid(msg: OccupancyGrid, *checks) -> MapRaster:
 class MapWorker:
     """Converts accepted maps in its own thread and hands each raster to ``core.raster``."""
 
-    def __init__(self, core, frame: str, logger, status: str = "none"):
+    def __init__(self, core, frame: str, logger, status: str = "none",
+                 on_failure: Callable[[BaseException], object] = lambda error: None):
         self.core = core
+        self.on_failure = on_failure
         self.frame = frame
         self.logger = logger
         self.status = status           # what diagnostics report as ``map``
@@ -45,6 +50,10 @@ class MapWorker:
         except RecogError as error:
             self._rejected(error)
             return
+        except Exception as error:
+            self.last_error = f"check failed: {error!r}"
+            self.on_failure(error)
+            return
         previous = self.status
         self.status = f"converting {msg.info.width} x {msg.info.height} cells"
         self.future = self._pool.submit(raster_of_grid, msg, self.frame, s.max_map_cells,
@@ -59,6 +68,11 @@ class MapWorker:
         except RecogError as error:
             self.status = previous
             self._rejected(error)
+            return
+        except Exception as error:  # a fault of the conversion, not of the map: say so
+            self.status = previous
+            self.last_error = f"conversion failed: {error!r}"
+            self.on_failure(error)
             return
         self.status = (f"/map {msg.info.width} x {msg.info.height} cells at "
                        f"{msg.info.resolution:.2f} m")

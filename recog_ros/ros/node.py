@@ -18,18 +18,19 @@ other object is still served.
 from __future__ import annotations
 
 from collections import deque
+import signal
 import sys
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import AdapterError
-from msg_adapters.diagnostics import status_array
+from msg_adapters.diagnostics import ERROR, status_array
 from msg_adapters.markers import predictions_to_markers
 from msg_adapters.odometry import odometry_cdr_to_state
 from msg_adapters.trajectory import encode_predictions_cdr
 from nav_msgs.msg import OccupancyGrid, Odometry
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock
 from rclpy.clock_type import ClockType
@@ -38,13 +39,15 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from .descriptors import descriptor
 from .diagnostics import DIAGNOSTIC_NAME, DIAGNOSTICS_PERIOD_S, NodeHealth
 from .map_worker import MapWorker
-from .process import tune_allocator
+from .process import make_executor, tune_allocator
 from .tick_loop import TickLoop
 from ..common.errors import RecogError
 from ..data.raster import MapRaster
@@ -54,21 +57,6 @@ from ..predictor.factory import start_predictor
 
 INPUT_QUEUE_DEPTH = 10000  # one message per object per update: 10 updates of 1000 objects
 TOPIC_OBJECTS, TOPIC_MARKERS, TOPIC_MAP = "/tracking/objects", "/tracking/markers", "/map"
-
-
-def descriptor(spec: parameters.Parameter) -> ParameterDescriptor:
-    """Build the ROS descriptor of one row of the parameter table."""
-    text = spec.description + (f" ({' | '.join(spec.choices)})" if spec.choices else "")
-    d = ParameterDescriptor(description=text, read_only=spec.read_only)
-    if spec.kind is float:
-        # an integer (-p rate_hz:=10) is a float; the on-set check converts
-        d.dynamic_typing = True
-        if spec.range:
-            d.floating_point_range = [FloatingPointRange(from_value=float(spec.range[0]),
-                                                         to_value=float(spec.range[1]))]
-    elif spec.kind is int and spec.range:
-        d.integer_range = [IntegerRange(from_value=spec.range[0], to_value=spec.range[1], step=1)]
-    return d
 
 
 class PredictorNode(Node):
@@ -106,12 +94,14 @@ class PredictorNode(Node):
             log.info(f"no map yet: predicting with the {self.core.active_variant} model (no map "
                      "node) until a map arrives")
         self.health = NodeHealth()
+        self.fatal: str | None = None  # why the node cannot go on; main() exits non-zero
         self.maps = MapWorker(self.core, self.frame, log,
-                              "map_file" if raster is not None else "none")
+                              "map_file" if raster is not None else "none",
+                              lambda error: self.health.worker_failed("map", error, log))
         self._inbox: deque = deque()
         self.loop = TickLoop(self.core, self.health, self._inbox, log, self.frame, self.clock_ns,
                              lambda: self.get_parameter("use_sim_time").value, self._publish,
-                             1.0 / settings.rate_hz)
+                             1.0 / settings.rate_hz, self._on_fatal)
 
         # one message per object per update: room for 1 s of 100+ objects while a tick runs
         inputs = QoSProfile(depth=INPUT_QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
@@ -226,8 +216,20 @@ class PredictorNode(Node):
         return self.health.status(self.core, self.maps, self.clock_ns() is not None,
                                   len(self._inbox))
 
-    def publish_diagnostics(self) -> DiagnosticArray:
-        level, message, values = self.status()
+    def _on_fatal(self, reason: str) -> None:
+        """Note that a worker cannot go on: say so, and let ``main`` end the process non-zero."""
+        if self.fatal is None:
+            self.fatal = reason
+            self.get_logger().fatal(f"cannot go on, exiting for a restart: {reason}")
+
+    def publish_diagnostics(self) -> DiagnosticArray | None:
+        """Publish ``/diagnostics``; a failure to make it is itself reported there, as ERROR."""
+        try:
+            level, message, values = self.status()
+            self.health.worker_ok("diagnostics")
+        except Exception as error:
+            self.health.worker_failed("diagnostics", error, self.get_logger())
+            level, message, values = ERROR, f"diagnostics failed: {error!r}"[:400], {}
         last = self.health.last_result
         stamp = self.clock_ns() or (last.stamp_ns if last else 0)
         msg = status_array(stamp, DIAGNOSTIC_NAME, level, message, values)
@@ -237,7 +239,7 @@ class PredictorNode(Node):
     def destroy_node(self) -> None:
         loop = getattr(self, "loop", None)
         if loop is not None:
-            loop.stop()
+            loop.stop(timeout_s=1.5)
             self.maps.close()
         core = getattr(self, "core", None)
         if core is not None:
@@ -245,23 +247,18 @@ class PredictorNode(Node):
         super().destroy_node()
 
 
-def make_executor():
-    """
-    Make rclpy's EventsExecutor where this rclpy has it, else a SingleThreadedExecutor.
-
-    The events executor takes each ready message from a C++ event queue; the single-threaded
-    one rebuilds its wait set in Python for every callback, and at a thousand Odometry messages
-    per tracker cycle it fell behind and the DDS history dropped messages (docs/design-notes.md).
-    """
-    try:
-        from rclpy.experimental import EventsExecutor
-    except ImportError:
-        return rclpy.executors.SingleThreadedExecutor()
-    return EventsExecutor()
-
-
 def main(args=None) -> None:
-    rclpy.init(args=args)
+    """
+    Run the node until SIGINT / SIGTERM, or until a worker cannot go on (exit status 1).
+
+    The signals only set a flag: the tick and map threads are stopped before the ROS context
+    goes down, so no thread publishes into a closed context and the exit is clean (status 0).
+    Start-up errors (a bad parameter or checkpoint) are one line and exit status 2.
+    """
+    stop = threading.Event()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, lambda *_: stop.set())
     node = None
     try:
         allocator = tune_allocator()
@@ -270,17 +267,24 @@ def main(args=None) -> None:
         executor = make_executor()
         executor.add_node(node)
         node.get_logger().info(f"executor: {type(executor).__name__}")
-        while rclpy.ok():  # a timeout, so that SIGINT (which shuts the context down) ends it
-            executor.spin_once(timeout_sec=0.1)
+        while not stop.is_set() and node.fatal is None and rclpy.ok():
+            try:  # a timeout, so that the stop flag is seen
+                executor.spin_once(timeout_sec=0.1)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                break
+            except Exception as error:  # a callback's fault: counted, the node goes on
+                node.health.worker_failed("executor", error, node.get_logger())
     except (RecogError, ParameterException) as error:
         print(f"predictor: error: {error}", file=sys.stderr)
         raise SystemExit(2)
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
         pass
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if node is not None and node.fatal is not None:
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,8 @@
 """
 Settings of the predictor's process, applied by its entry point (``node.main``), never on import.
 
+The executor the node spins (:func:`make_executor`), and the allocator's thresholds:
+
 glibc's malloc returns large freed blocks to the kernel (mmap / heap trimming) and then takes
 them back on the next tick, so every tick page-faults its activations in again. Raising the
 thresholds keeps the tick's working set mapped, the effect the PyTorch CPU tuning guide gets from
@@ -32,3 +34,19 @@ def tune_allocator() -> str:
         return "allocator: glibc mallopt refused the thresholds; left as is"
     return (f"allocator: glibc mmap threshold {MMAP_THRESHOLD >> 20} MiB, trim threshold "
             f"{TRIM_THRESHOLD >> 20} MiB (keeps a tick's working set mapped)")
+
+
+def make_executor():
+    """
+    Make rclpy's EventsExecutor where this rclpy has it, else a SingleThreadedExecutor.
+
+    The events executor takes each ready message from a C++ event queue; the single-threaded
+    one rebuilds its wait set in Python for every callback, and at a thousand Odometry messages
+    per tracker cycle it fell behind and the DDS history dropped messages (docs/design-notes.md).
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+    return EventsExecutor()

@@ -4,8 +4,14 @@ The node's tick loop: queued inputs into the core, each complete update predicte
 The subscriptions only convert and queue (``inbox``); this loop, in a worker thread of its own
 (or called step by step by tests), drains the queue into the core, asks the core for every
 complete update not predicted yet, and hands each result to ``publish`` once. Scoring of earlier
-predictions and the guard's bookkeeping run after the output is out. A tick that raises is
-counted and logged, and the node keeps running.
+predictions and the guard's bookkeeping run after the output is out.
+
+The worker is supervised: whatever one step raises is caught at the thread's top, logged once
+with its traceback and counted (``diagnostics.NodeHealth.worker_failed``); that step's update
+is dropped and the next step runs. A loop that fails ``MAX_FAILED_STEPS`` steps in a row cannot
+go on, and neither can a thread that ended for any other reason: ``on_fatal`` is called, and
+the node's process exits non-zero so that a supervisor restarts it. A live process that
+publishes nothing while input flows does not happen.
 """
 from __future__ import annotations
 
@@ -22,13 +28,16 @@ from ..predictor.core import Predictor, TickResult
 from ..predictor.judgement import RejectedObservation
 from ..predictor.updates import MAX_WAITING
 
+MAX_FAILED_STEPS = 50  # steps failed in a row (5 s at 10 Hz): the loop cannot go on
+
 
 class TickLoop:
     """Drains ``inbox`` into ``core`` and publishes each complete update once (see the module)."""
 
     def __init__(self, core: Predictor, health: NodeHealth, inbox: deque, logger, frame: str,
                  clock_ns: Callable[[], int | None], waiting_for_clock: Callable[[], bool],
-                 publish: Callable[[TickResult, float], None], period_s: float):
+                 publish: Callable[[TickResult, float], None], period_s: float,
+                 on_fatal: Callable[[str], None] = lambda reason: None):
         self.core = core
         self.health = health
         self.inbox = inbox
@@ -38,6 +47,7 @@ class TickLoop:
         self.waiting_for_clock = waiting_for_clock
         self.publish = publish
         self.period_s = period_s
+        self.on_fatal = on_fatal
         self.busy = False
         self.requested = threading.Event()
         self.stopping = threading.Event()
@@ -71,12 +81,35 @@ class TickLoop:
         if self._thread is not None:
             self._thread.join(timeout=timeout_s)
 
+    @property
+    def alive(self) -> bool:
+        """Whether the worker thread runs (False before ``start`` and after ``stop``)."""
+        return self._thread is not None and self._thread.is_alive()
+
     def _work(self) -> None:
-        while not self.stopping.is_set():
-            self.requested.wait(timeout=self.period_s)
-            self.requested.clear()
+        try:
+            while not self.stopping.is_set():
+                self.requested.wait(timeout=self.period_s)
+                self.requested.clear()
+                if not self.stopping.is_set():
+                    self.supervised_step()
+        except BaseException as error:  # nothing ends this thread unnoticed
             if not self.stopping.is_set():
-                self.step()
+                self.health.worker_failed("tick", error, self.logger)
+                self.on_fatal(f"the tick thread ended: {error!r}")
+
+    def supervised_step(self) -> TickResult | None:
+        """:meth:`step`, with whatever it raises caught, counted and logged (see the module)."""
+        try:
+            result = self.step()
+        except Exception as error:
+            if self.stopping.is_set():  # shutting down: the publishers may be gone already
+                return None
+            if self.health.worker_failed("tick", error, self.logger) >= MAX_FAILED_STEPS:
+                self.on_fatal(f"the tick failed {MAX_FAILED_STEPS} times in a row: {error!r}")
+            return None
+        self.health.worker_ok("tick")
+        return result
 
     # ---------------------------------------------------------------- one step
     def step(self) -> TickResult | None:
@@ -145,6 +178,8 @@ class TickLoop:
         self._skipped_logged = skipped  # (history cleared: counts from zero again)
 
     def _publish(self, result: TickResult, started: float) -> None:
+        if self.stopping.is_set():  # the node is shutting down: nothing goes out any more
+            return
         self.publish(result, started)
         self._announced_empty = not result.labels
         health = self.health

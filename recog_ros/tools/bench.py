@@ -124,7 +124,7 @@ def naive_tick(predictor: Predictor, now_ns: int) -> None:
     tree = cKDTree(current[:, :2])
     for i in range(len(slots)):
         heading = target_heading(current[i:i + 1, 2], current[i:i + 1, 3], current[i:i + 1, 4])
-        hits = tree.query_ball_point(current[i, :2], predictor.settings.neighbour_radius_m)
+        hits = tree.query_ball_point(current[i, :2], predictor.neighbour_radius_m)
         neighbours = [j for j in hits if j != i]
         origin = current[i:i + 1, :2]
         target = to_local(history[i:i + 1], origin, heading)

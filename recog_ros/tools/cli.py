@@ -275,8 +275,34 @@ def _add_bench(sub):
     p.set_defaults(func=_cmd_bench)
 
 
+def _cmd_soak(args) -> int:
+    from ..ros.soak import format_summary, run_soak
+    summary = run_soak(args.minutes, args.seed, args.bag, args.checkpoint)
+    print(format_summary(summary))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(format_summary(summary) + "\n")
+    if not summary["ok"]:
+        failed = [name for name, ok in summary["checks"].items() if not ok]
+        print(f"recog soak: failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _add_soak(sub):
+    from ..ros.soak import BUNDLED_BAG
+    p = sub.add_parser("soak", help="run the node live on faulty input for minutes, then check "
+                                    "that it is alive and predicted every cycle")
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--bag", type=Path, default=BUNDLED_BAG)
+    p.add_argument("--checkpoint", help="default: the packaged model")
+    p.add_argument("--json", type=Path, help="also write the summary here")
+    p.set_defaults(func=_cmd_soak)
+
+
 _PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay,
-            _add_demo, _add_bench, _add_params]
+            _add_demo, _add_bench, _add_soak, _add_params]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -25,7 +25,7 @@ def test_each_shard_runs_on_its_own_thread_and_is_timed(monkeypatch):
     run = floor._run_products
 
     def counted(*operands):
-        calls.append(operands[0].shape)
+        calls.append(operands[0][0].shape)
         return run(*operands)
 
     monkeypatch.setattr(floor, "_run_products", counted)

@@ -9,15 +9,8 @@ from recog_ros.accel.runner import compiled_graph_applies, PreparedModel
 from recog_ros.accel.settings import KernelSettings
 from recog_ros.model.graph import build_graph_batch, interleave_vehicle_rows, star_graph
 from recog_ros.model.network import ModelConfig, ReCoG
+from scenes import random_graph_batch
 import torch
-
-
-def random_batch(config, rng, counts=(0, 2, 3)):
-    b = len(counts)
-    target = rng.normal(size=(b, config.th, 5)).astype(np.float32)
-    neighbours = rng.normal(size=(sum(counts), config.th, 5)).astype(np.float32)
-    patches = rng.uniform(size=(b, 160, 160)).astype(np.float32)
-    return build_graph_batch(config, target, neighbours, np.array(counts), patches)
 
 
 def _model_with_batch_statistics(config: ModelConfig) -> ReCoG:
@@ -45,7 +38,7 @@ def test_inference_paths_equal_the_training_modules(rng, lit):
     config = ModelConfig(variant="GH", th=5, tf=12)
     model = _model_with_batch_statistics(config)
     generator = torch.Generator().manual_seed(0)
-    graph = random_batch(config, rng)
+    graph = random_graph_batch(config, rng)
     graph.patches = (torch.rand(graph.patches.shape, generator=generator) < lit).float()
     prepared = PreparedModel(model)
     assert prepared.gru_kernels and prepared.folded_map and prepared.graph.compiled
@@ -74,7 +67,7 @@ def test_each_kernel_switched_off_gives_the_same_paths(rng, kernels):
     """Every switch of KernelSettings falls back to the network's own stage, same numbers."""
     config = ModelConfig(variant="GH", th=5, tf=12)
     model = _model_with_batch_statistics(config)
-    graph = random_batch(config, rng)
+    graph = random_graph_batch(config, rng)
     graph.patches = (graph.patches < 0.02).float()
     switched = PreparedModel(model, kernels)
     assert switched.reads_listed_patches == kernels.lit_first_conv
@@ -106,7 +99,7 @@ def test_the_compiled_graph_part_equals_the_two_gat_layers(rng, variant):
             conv.att_dst.copy_(torch.randn(conv.att_dst.shape, generator=generator) * 3)
             conv.bias.copy_(torch.randn(conv.bias.shape, generator=generator))
     counts = (0, 1, 5, 0, 12, 2)
-    graph = random_batch(config, rng, counts)
+    graph = random_graph_batch(config, rng, counts)
     features = torch.randn(graph.histories.shape[0], config.feature, generator=generator)
     map_features = (torch.randn(len(counts), config.feature, generator=generator)
                     if variant == "GH" else None)

@@ -3,21 +3,12 @@ from __future__ import annotations
 
 import itertools
 
-import numpy as np
 import pytest
 from recog_ros.common.errors import CheckpointError
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
-from recog_ros.model.graph import build_graph_batch
 from recog_ros.model.network import ModelConfig, ReCoG
+from scenes import random_graph_batch
 import torch
-
-
-def random_batch(config, rng, counts=(0, 2, 3)):
-    b = len(counts)
-    target = rng.normal(size=(b, config.th, 5)).astype(np.float32)
-    neighbours = rng.normal(size=(sum(counts), config.th, 5)).astype(np.float32)
-    patches = rng.uniform(size=(b, 160, 160)).astype(np.float32)
-    return build_graph_batch(config, target, neighbours, np.array(counts), patches)
 
 
 @pytest.mark.parametrize("variant, rnn, gnn, inputs", list(itertools.product(
@@ -26,7 +17,7 @@ def test_every_combination_predicts_the_right_shape_and_round_trips(tmp_path, rn
                                                                     gnn, inputs):
     config = ModelConfig(variant=variant, rnn=rnn, gnn=gnn, inputs=inputs, th=4, tf=6)
     model = ReCoG(config).eval()
-    graph = random_batch(config, rng)
+    graph = random_graph_batch(config, rng)
     with torch.no_grad():
         out = model(graph)
     assert out.shape == (3, 6, 2) and torch.isfinite(out).all()
@@ -40,7 +31,7 @@ def test_every_combination_predicts_the_right_shape_and_round_trips(tmp_path, rn
 def test_graph_edges_equal_the_papers_edge_set(rng):
     config = ModelConfig(variant="GH", th=3, tf=2)
     counts = (0, 2, 3)
-    graph = random_batch(config, rng, counts)
+    graph = random_graph_batch(config, rng, counts)
     edges = set(map(tuple, graph.edge_index.T.tolist()))
     expected, start = set(), 0
     for n_neighbours in counts:
@@ -54,7 +45,7 @@ def test_graph_edges_equal_the_papers_edge_set(rng):
     x = graph.x_template
     assert x[graph.map_node, -2:].tolist() == [[1.0, 0.0]] * 3
     assert (x[graph.vehicle_node, -2:] == torch.tensor([0.0, 1.0])).all()
-    gr = random_batch(ModelConfig(variant="GR", th=3, tf=2), rng, counts)
+    gr = random_graph_batch(ModelConfig(variant="GR", th=3, tf=2), rng, counts)
     assert gr.edge_index.max() < sum(counts) + len(counts)  # no map node in the vehicle-only graph
 
 

@@ -275,3 +275,14 @@ def test_a_slow_tick_does_not_make_the_objects_look_unheard_of():
     predictor.forward.runner = runner
     feed_straight_road(predictor, steps=1, start=8)
     assert newest_tick(predictor).reason.tolist() == [0, 0, 0, 0, 2]  # the cars by the model
+
+
+def test_the_neighbour_radius_comes_from_the_checkpoint_unless_set():
+    from recog_ros.common.frames import NEIGHBOUR_RADIUS_M
+    from recog_ros.model.checkpoint import load_checkpoint, PACKAGED
+    model = ReCoG(ModelConfig(th=10, tf=12, neighbour_radius_m=12.0))
+    assert Predictor(model, None, min_history_steps=10).neighbour_radius_m == 12.0
+    assert Predictor(model, None, min_history_steps=10,
+                     neighbour_radius_m=30.0).neighbour_radius_m == 30.0
+    # a checkpoint written before the config held the radius: the paper's 20 m
+    assert load_checkpoint(PACKAGED)[0].config.neighbour_radius_m == NEIGHBOUR_RADIUS_M == 20.0

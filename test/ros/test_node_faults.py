@@ -9,110 +9,21 @@ from __future__ import annotations
 
 import array
 import math
-import struct
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from msg_adapters import ObjectState, state_to_odometry
 from nav_msgs.msg import OccupancyGrid, Odometry
+from node_harness import (BASE, finite, frame, header_of_cdr, odometry, S, send, set_clock,
+                          stamp_of, status, STEP)
 import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from rclpy.time import Time
-from recog_ros.model.checkpoint import save_checkpoint
-from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.predictor.core import REASONS
 from trajectory_msgs.msg import MultiDOFJointTrajectory
-
-S, STEP = 1_000_000_000, 100_000_000
-BASE = 100 * S  # the sim clock of these tests starts at 100 s
-
-
-@pytest.fixture
-def checkpoint(tmp_path):
-    path = tmp_path / "small.pt"
-    save_checkpoint(path, ReCoG(ModelConfig(th=10, tf=10)), {})
-    return path
-
-
-@pytest.fixture
-def make_node(checkpoint, monkeypatch):
-    """Make tapped nodes on sim time (set by set_clock), with the ROS args given."""
-    from recog_ros.ros.node import PredictorNode
-    nodes = []
-
-    def make(*params, start_worker=False, sim_time=True):
-        args = ["--ros-args", "-p", f"checkpoint:={checkpoint}", "-p", "min_history_steps:=5",
-                "-p", f"use_sim_time:={'true' if sim_time else 'false'}"]
-        for param in params:
-            args += ["-p", param]
-        rclpy.init(args=args)
-        node = PredictorNode(start_worker=start_worker)
-        nodes.append(node)
-        node.published = {"predictions": [], "diagnostics": []}
-
-        def publish(raw):
-            node.published["predictions"].append(deserialize_message(raw, MultiDOFJointTrajectory))
-        monkeypatch.setattr(node.pub_predictions, "publish", publish)
-        monkeypatch.setattr(node.pub_diagnostics, "publish",
-                            lambda msg: node.published["diagnostics"].append(msg))
-        return node
-
-    yield make
-    for node in nodes:
-        node.destroy_node()
-    rclpy.try_shutdown()
-
-
-def set_clock(node, ns: int) -> None:
-    node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
-
-
-def odometry(label, stamp_ns, x, y=0.0, speed=10.0) -> Odometry:
-    agent = label.rpartition("/")[0]
-    return state_to_odometry(ObjectState(label, agent, stamp_ns, x, y, speed, 0.0, 0.0))
-
-
-def frame(node, k, labels, offsets_ns=None, lane_m=4.0):
-    """One tracker cycle at BASE + k steps: every object in its lane, 10 m/s along x."""
-    stamp = BASE + k * STEP
-    set_clock(node, stamp + (max(offsets_ns) if offsets_ns else 0))
-    for i, label in enumerate(labels):
-        offset = offsets_ns[i] if offsets_ns else 0
-        send(node, odometry(label, stamp + offset, 10.0 * (stamp + offset - BASE) / S, lane_m * i))
-
-
-def send(node, msg: Odometry) -> None:
-    """Hand the node CDR bytes, as its raw /tracking/objects subscription does."""
-    node._on_odometry(serialize_message(msg))
-
-
-def stamp_of(msg) -> int:
-    return msg.header.stamp.sec * S + msg.header.stamp.nanosec
-
-
-def header_of_cdr(raw: bytes) -> tuple[int, int]:
-    """Stamp (ns) and joint-name count of a MultiDOFJointTrajectory's CDR bytes, unparsed."""
-    sec, nanosec, length = struct.unpack_from("<iII", raw, 4)
-    at = 12 + length  # past frame_id, from the end of the encapsulation header
-    at += -at % 4
-    return sec * S + nanosec, struct.unpack_from("<I", raw, 4 + at)[0]
-
-
-def finite(msg) -> bool:
-    values = [v for p in msg.points for t in p.transforms
-              for v in (t.translation.x, t.translation.y, t.rotation.z, t.rotation.w)]
-    values += [v for p in msg.points for t in p.velocities for v in (t.linear.x, t.linear.y)]
-    return all(math.isfinite(v) for v in values)
-
-
-def status(node):
-    level, message, values = node.status()
-    return level, message, values
-
 
 CARS = ["car/0", "car/1", "car/2"]
 
@@ -527,7 +438,7 @@ def test_a_thousand_objects_per_update_all_predicted_over_dds(make_node, monkeyp
     import sys
     domain = str(random.randint(1, 200))
     monkeypatch.setenv("ROS_DOMAIN_ID", domain)
-    from recog_ros.ros.node import make_executor
+    from recog_ros.ros.process import make_executor
     node = make_node(start_worker=True, sim_time=False)
     # the bytes as published, parsed after the run: rclpy takes seconds to deserialize one
     # message of 1000 objects x 51 points on a slow host, the harness's time, not the node's
