@@ -42,6 +42,10 @@ def product_shapes(model: ReCoG, targets: int, rows: int) -> list[tuple[int, int
             (targets, dec.hidden_size, gates_dec, c.tf - 1)]
 
 
+#: which of ``product_shapes`` belong to which stage
+PARTS = {"encoder": slice(0, 3), "decoder": slice(3, 6)}
+
+
 def gru_gflop(model: ReCoG, shards: list[tuple[int, int]]) -> float:
     """GFLOP of the GRU products of a tick cut into ``shards`` of (targets, rows)."""
     return 2.0 * sum(m * k * n * count for targets, rows in shards
@@ -58,14 +62,18 @@ def _run_products(lefts, rights, outs, counts):
 class ProductFloor:
     """The GRU products of one tick's shards, ready to be timed (see the module)."""
 
-    def __init__(self, model: ReCoG, shards: list[tuple[int, int]], seed: int = 0):
+    def __init__(self, model: ReCoG, shards: list[tuple[int, int]], seed: int = 0,
+                 part: str | None = None):
+        """``part`` ``encoder`` or ``decoder`` keeps that stage's products only (``PARTS``)."""
         rng = np.random.default_rng(seed)
         self.shards = shards
-        self.gflop = gru_gflop(model, shards)
+        self.gflop = 0.0
         self._operands = []
         for targets, rows in shards:
             operands = (List(), List(), List(), [])
-            for m, k, n, count in product_shapes(model, targets, rows):
+            shapes = product_shapes(model, targets, rows)
+            for m, k, n, count in (shapes if part is None else shapes[PARTS[part]]):
+                self.gflop += 2.0 * m * k * n * count / 1e9
                 # values of activations' size: no denormals, as in the model
                 operands[0].append((0.1 * rng.standard_normal((max(m, 1), k))).astype(np.float32))
                 operands[1].append((0.1 * rng.standard_normal((k, n))).astype(np.float32))

@@ -21,6 +21,9 @@ of several heads the network's own modules run for the stages the kernels do not
 """
 from __future__ import annotations
 
+import threading
+import time
+
 import torch
 from torch.nn import functional as F
 from torch_geometric.data import Batch
@@ -31,6 +34,10 @@ from .graph_kernels import graph_part
 from .settings import KernelSettings
 from ..common.lit_patches import LitPatches
 from ..model.network import LEAKY_SLOPE, ReCoG
+
+
+#: the stages whose times ``PreparedModel.stage_ms`` reports
+STAGES = ("encoder_ms", "map_encoder_ms", "graph_part_ms", "decoder_ms")
 
 
 def compiled_graph_applies(model: ReCoG) -> bool:
@@ -80,6 +87,7 @@ class PreparedModel:
         self.model = model.eval()
         self.config = model.config
         self.settings = settings
+        self._local = threading.local()  # each calling thread's last stage times
         on_cpu = next(model.parameters()).device.type == "cpu"
         self.gru_kernels = on_cpu and self.config.rnn == "gru" and settings.compiled_gru
         self.folded_map = on_cpu and self.config.variant == "GH"
@@ -112,17 +120,28 @@ class PreparedModel:
     def __call__(self, graph: Batch) -> torch.Tensor:
         """(B, Tf, 2) paths in each target's frame, the numbers of ``ReCoG.forward``."""
         model = self.model
+        clock = [time.perf_counter()]
         with torch.inference_mode():
             features = (self._encode_histories(graph.histories) if self.gru_kernels
                         else model.encode_histories(graph.histories))
+            clock.append(time.perf_counter())
             map_features = None
             if self.config.variant == "GH":
                 map_features = (self._encode_map(graph.patches) if self.folded_map
                                 else model.map_encoder(graph.patches))
+            clock.append(time.perf_counter())
             decoder_input = self.graph(graph, features, map_features)
+            clock.append(time.perf_counter())
             decoded = (self._decode(decoder_input) if self.gru_kernels
                        else model.decode(decoder_input))
-            return model.paths(graph, decoded)
+            paths = model.paths(graph, decoded)
+        clock.append(time.perf_counter())
+        self._local.ms = dict(zip(STAGES, (1e3 * (b - a) for a, b in zip(clock, clock[1:]))))
+        return paths
+
+    def stage_ms(self) -> dict[str, float]:
+        """Milliseconds of each of ``STAGES`` in the calling thread's last call."""
+        return dict(getattr(self._local, "ms", {}))
 
     @property
     def reads_star_graph(self) -> bool:

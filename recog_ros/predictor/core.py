@@ -316,7 +316,9 @@ class Predictor:
                            if self.raster is not None
                            else np.zeros((targets.size, PATCH_PX, PATCH_PX), np.float32))
         with timer.stage("forward"):
-            return self.forward(histories, patches, runner).astype(np.float64)
+            paths = self.forward(histories, patches, runner).astype(np.float64)
+        timer.ms.update({f"forward_{name}": ms for name, ms in self.forward.last_stages.items()})
+        return paths
 
     def _result(self, stamp_ns: int, labels: np.ndarray, current: np.ndarray, heading: np.ndarray,
                 targets: np.ndarray, reason: np.ndarray, local_paths: np.ndarray) -> TickResult:

@@ -13,6 +13,7 @@ map is sparse enough, else as dense arrays.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+import time
 
 import numpy as np
 import torch
@@ -62,6 +63,9 @@ class ShardedForward:
                       if self.threads > 1 else None)
         #: (targets, vehicle rows) of each shard of the last call (``accel.floor``)
         self.last_shards: list[tuple[int, int]] = []
+        #: milliseconds of shard 0's stages in the last call: its inputs (vehicle rows, crops,
+        #: graph) and the runner's own stages where it times them (``PreparedModel.stage_ms``)
+        self.last_stages: dict[str, float] = {}
 
     def close(self) -> None:
         """Stop the inference threads."""
@@ -88,12 +92,18 @@ class ShardedForward:
         shapes = [(0, 0)] * shards
 
         def forward(k: int) -> np.ndarray:
+            started = time.perf_counter()
             lo, hi = bounds[k], bounds[k + 1]
             rows, counts = histories.rows(lo, hi, INPUT_DIMS[config.inputs], with_neighbours)
             shapes[k] = (int(hi - lo), len(rows))
             graph = build(config, rows, counts, None if patches is None else patches[lo:hi],
                           self.device)
-            return runner(graph).cpu().numpy()
+            inputs_ms = (time.perf_counter() - started) * 1e3
+            paths = runner(graph).cpu().numpy()
+            if k == 0:
+                self.last_stages = {"shard_inputs_ms": inputs_ms,
+                                    **getattr(runner, "stage_ms", dict)()}
+            return paths
 
         self.last_shards = shapes
         if shards == 1:

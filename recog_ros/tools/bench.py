@@ -33,8 +33,8 @@ from msg_adapters.trajectory import encode_predictions_cdr
 import numpy as np
 import torch
 
-from ..accel.floor import ProductFloor
-from ..accel.runner import PreparedModel
+from ..accel.floor import PARTS, ProductFloor
+from ..accel.runner import PreparedModel, STAGES
 from ..common.frames import STEP_NS, target_heading, to_local
 from ..data.interaction import InteractionRoot, read_lanelet_map
 from ..data.interaction.lanelet_map import LaneletMap, MapWay
@@ -57,6 +57,8 @@ CPU_FEATURES = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16")
 #: many times the floor of the tick's own products, and at least this many times faster than
 #: the eager reference's p95
 TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0}
+#: shard 0's parts of the forward pass, timed in the tick (``ShardedForward.last_stages``)
+FORWARD_STAGES = ("shard_inputs_ms",) + STAGES
 
 
 def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
@@ -202,7 +204,9 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                                  "map_ms": timings.get("map_ms", 0.0),
                                  "forward_ms": timings.get("forward_ms", 0.0),
                                  "message_ms": message_ms + timings.get("output_ms", 0.0),
-                                 "score_ms": score_ms})
+                                 "score_ms": score_ms,
+                                 **{f"forward_{name}": timings.get(f"forward_{name}", 0.0)
+                                    for name in FORWARD_STAGES}})
                 assert len(result.labels) == vehicles and not result.fallback.any()
     finally:
         for predictor in predictors:
@@ -245,12 +249,39 @@ def eval_throughput(model, tracks, lanelet_map, device: str) -> float:
     return len(samples) / (time.perf_counter() - t0)
 
 
-def add_ratios(row: dict, floors_ms: list[float], gflop: float | None) -> None:
+def beyond_products(row: dict, stage_floors: dict[str, float]) -> dict[str, float]:
+    """
+    Milliseconds each stage of the tick spends beyond the GRU products it must run (medians).
+
+    The encoder and decoder of shard 0 less their products' floor (``stage_floors``); the map
+    encoder, graph part and shard inputs whole (they hold no GRU products); the rest of the
+    forward pass (the other shards, the threads' hand-over); the stages outside it.
+    """
+    b = row["breakdown_ms"]
+    beyond = {"buffers": b.get("buffers_ms", 0.0), "graph": b.get("graph_ms", 0.0),
+              "map": b.get("map_ms", 0.0), "message": b.get("message_ms", 0.0)}
+    shard = {name[:-3]: b.get(f"forward_{name}", 0.0) for name in FORWARD_STAGES}
+    if not any(shard.values()):  # a runner that does not time its stages
+        return {**beyond, "forward": b.get("forward_ms", 0.0) - sum(stage_floors.values())}
+    beyond.update({"encoder": shard["encoder"] - stage_floors.get("encoder", 0.0),
+                   "decoder": shard["decoder"] - stage_floors.get("decoder", 0.0),
+                   "map encoder": shard["map_encoder"], "graph part": shard["graph_part"],
+                   "shard inputs": shard["shard_inputs"],
+                   "forward, other shards and hand-over": b.get("forward_ms", 0.0)
+                   - sum(shard.values())})
+    return beyond
+
+
+def add_ratios(row: dict, floors_ms: list[float], gflop: float | None,
+               stage_floors: dict[str, float] | None = None) -> None:
     """
     Add the floor and the ratios of ``TARGETS`` to a row, and which stage costs a miss.
 
-    ``floors_ms``: the floor measured beside the row (``accel.floor``), ``gflop`` its arithmetic.
+    ``floors_ms``: the floor measured beside the row (``accel.floor``), ``gflop`` its arithmetic,
+    ``stage_floors`` the encoder's and the decoder's products alone.
     """
+    stage_floors = stage_floors or {}
+    row["stage_floors_ms"] = {k: round(v, 2) for k, v in stage_floors.items()}
     row["gru_gflop"] = None if gflop is None else round(gflop, 4)
     row["floor_runs_ms"] = [round(f, 2) for f in floors_ms]
     floor = round(float(np.mean(floors_ms)), 2) if floors_ms else None
@@ -264,15 +295,14 @@ def add_ratios(row: dict, floors_ms: list[float], gflop: float | None) -> None:
     if floor is not None:
         ratio = row["p95_vs_floor"]
         limit = TARGETS["p95_vs_floor"]
-        stages = dict(row["breakdown_ms"])
-        stages.pop("score_ms", None)  # after the output: not in the latency
-        beyond = {**stages, "forward_ms": stages["forward_ms"] - floor}
+        beyond = beyond_products(row, stage_floors or {"all": floor})
+        row["beyond_products_ms"] = {k: round(v, 2) for k, v in beyond.items()}
         worst = max(beyond, key=beyond.get)
         verdicts.append(
             f"p95 {row['p95_ms']} ms = {ratio}x the floor {row['floor_ms']} ms (target <= "
             f"{limit}x): " + ("met" if ratio <= limit else
                               f"missed by {row['p95_ms'] - limit * floor:.2f} ms; the stage "
-                              f"costing most beyond the products: {worst[:-3]} "
+                              f"costing most beyond the products: {worst} "
                               f"{beyond[worst]:.2f} ms (median)"))
     if "speedup_vs_reference" in row:
         speedup, limit = row["speedup_vs_reference"], TARGETS["speedup_vs_reference"]
@@ -339,9 +369,12 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                 row["engines"] = {
                     variant.engine: {**_latency_summary(other), "ran": other["engine"]}
                     for variant, other in zip(side_by_side, compared)}
+            stage_floors = {}
             if floor is not None:
                 floors.append(floor.measure())
-            add_ratios(row, floors, None if floor is None else floor.gflop)
+                stage_floors = {part: ProductFloor(model, row["shards"], part=part).measure()
+                                for part in PARTS}
+            add_ratios(row, floors, None if floor is None else floor.gflop, stage_floors)
             rows.append(row)
         # offline evaluation: one big batch at a time, every core
         torch.set_num_threads(default_torch_threads)

@@ -4,7 +4,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from recog_ros.tools.bench import add_ratios, cpu_description, format_table, run_bench, TARGETS
+from recog_ros.tools.bench import (add_ratios, beyond_products, cpu_description, format_table,
+                                   run_bench, TARGETS)
 import torch
 
 
@@ -21,8 +22,13 @@ def test_bench_writes_the_documented_json(tmp_path):
     for row in written["ticks"]:
         assert {"vehicles", "p50_ms", "p95_ms", "p99_ms", "naive_p95_ms", "peak_rss_mb",
                 "breakdown_ms"} <= set(row)
-        assert set(row["breakdown_ms"]) == {"observe_ms", "buffers_ms", "graph_ms", "map_ms",
-                                            "forward_ms", "message_ms", "score_ms"}
+        assert set(row["breakdown_ms"]) == {
+            "observe_ms", "buffers_ms", "graph_ms", "map_ms", "forward_ms", "message_ms",
+            "score_ms", "forward_shard_inputs_ms", "forward_encoder_ms", "forward_map_encoder_ms",
+            "forward_graph_part_ms", "forward_decoder_ms"}
+        assert row["breakdown_ms"]["forward_decoder_ms"] > 0
+        assert set(row["stage_floors_ms"]) == {"encoder", "decoder"}
+        assert "decoder" in row["beyond_products_ms"]
         assert 0 < row["p50_ms"] <= row["p95_ms"] <= row["p99_ms"]
         assert row["naive_p95_ms"] > 0 and row["reference"]["p50_ms"] > 0
         assert row["one_forward"]["p50_ms"] > 0
@@ -83,3 +89,15 @@ def test_cpu_description_reads_model_and_instruction_sets(tmp_path):
     cpuinfo.write_text("model name\t: AMD EPYC 7B12\nflags\t\t: sse2 avx2\n")
     assert cpu_description(cpuinfo)["cpu_features"] == ["avx2"]
     assert cpu_description(tmp_path / "missing")["cpu_features"] == []
+
+
+def test_the_stages_beyond_their_products_name_the_costly_one():
+    row = _row(p95=20.0, forward=15.0, reference_p95=60.0)
+    row["breakdown_ms"].update({"forward_shard_inputs_ms": 1.0, "forward_encoder_ms": 4.0,
+                                "forward_map_encoder_ms": 1.5, "forward_graph_part_ms": 0.5,
+                                "forward_decoder_ms": 7.0})
+    beyond = beyond_products(row, {"encoder": 3.0, "decoder": 4.0})
+    assert beyond["encoder"] == 1.0 and beyond["decoder"] == 3.0
+    assert beyond["forward, other shards and hand-over"] == 15.0 - 14.0
+    add_ratios(row, [10.0], 0.5, {"encoder": 3.0, "decoder": 4.0})
+    assert "costing most beyond the products: decoder 3.00 ms" in row["verdicts"][0]
