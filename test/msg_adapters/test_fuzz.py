@@ -161,3 +161,46 @@ def test_the_judgement_accepts_or_names_the_rule_and_keeps_the_others(stamp, val
     if "car/keep" in predictor.buffers.slot_of:  # a reset clears every object, by design
         stamp_kept, state = predictor.buffers.last_observation("car/keep")
         assert stamp_kept == 10**9 and state[0] == 1.0
+
+
+@settings(max_examples=EXAMPLES, deadline=None)
+@given(width=st.integers(0, 40), height=st.integers(0, 40), extra=st.integers(-3, 3),
+       resolution=st.floats(width=32), origin=st.tuples(*[ANY_FLOAT] * 4),
+       frame=st.one_of(st.just("map"), st.text(max_size=5)),
+       values=st.lists(st.integers(-128, 127), min_size=1, max_size=4))
+def test_any_occupancy_grid_is_a_raster_or_an_error_naming_the_field(width, height, extra,
+                                                                     resolution, origin, frame,
+                                                                     values):
+    from msg_adapters.occupancy_grid import occupancy_grid_to_raster
+    from nav_msgs.msg import OccupancyGrid
+    from recog_ros.common.errors import RecogError
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame
+    msg.info.width, msg.info.height = width, height
+    msg.info.resolution = resolution
+    o = msg.info.origin
+    o.position.x, o.position.y, o.orientation.z, o.orientation.w = origin
+    cells = max(0, width * height + extra)
+    msg.data = (values * (cells // len(values) + 1))[:cells]
+    try:
+        raster = occupancy_grid_to_raster(msg, "map", 10_000, 1e7)
+    except RecogError as error:
+        assert "OccupancyGrid" in str(error) or "map" in str(error)
+        return
+    assert frame == "map" and raster.image.shape == (height, width)
+    assert np.isfinite(raster.image).all() and 0.0 <= raster.image.min() <= raster.image.max() <= 1
+
+
+@settings(max_examples=EXAMPLES, deadline=None)
+@given(message=st.text(max_size=50), values=st.dictionaries(st.text(max_size=10), st.one_of(
+    st.text(max_size=20), ANY_FLOAT, st.integers()), max_size=8))
+def test_diagnostics_render_any_message_and_values(message, values):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from msg_adapters.diagnostics import status_array, WARN
+    msg = status_array(10**9, "recog_ros/predictor", WARN, message, values)
+    try:
+        raw = serialize_message(msg)
+    except (UnicodeEncodeError, ValueError):  # text rclpy cannot carry (lone surrogates)
+        return
+    back = deserialize_message(raw, DiagnosticArray).status[0]
+    assert len(back.values) == len(values)
