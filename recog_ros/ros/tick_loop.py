@@ -149,8 +149,11 @@ class TickLoop:
             self._publish(result, started)
             results.append(result)
             change = self.core.score_pending()  # diagnostics and the guard, after the output
-            if change is not None:
-                (self.logger.warning if self.core.guard.engaged else self.logger.info)(change)
+            if change is not None:  # one call site per severity: rclpy refuses a change
+                if self.core.guard.engaged:
+                    self.logger.warning(change)
+                else:
+                    self.logger.info(change)
             # input may have waited while this tick ran: the next one cannot call it quiet
             quiet_since = max(self.health.last_input_s or 0.0, time.monotonic())
         self.health.stats["ticks"] += 1

@@ -311,8 +311,9 @@ def add_ratios(row: dict, floors_ms: list[float], gflop: float | None,
             f"{speedup}x faster than the eager reference at p95 (interleaved {node['p95_ms']} "
             f"vs {reference['p95_ms']} ms; target >= {limit}x): " + (
                 "met" if speedup >= limit else
-                f"missed: the reference at {limit}x would need {reference['p95_ms'] / limit:.2f} "
-                f"ms; forward {node['forward_ms']} of {node['p50_ms']} ms p50"))
+                f"missed: {limit}x needs p95 <= {reference['p95_ms'] / limit:.2f} ms, "
+                f"{node['p95_ms'] - reference['p95_ms'] / limit:.2f} ms less; the forward pass "
+                f"is {node['forward_ms']} of the {node['p50_ms']} ms p50"))
     row["verdicts"] = verdicts
 
 

@@ -219,3 +219,20 @@ def test_the_tick_thread_survives_an_injected_exception_on_its_own(make_node, mo
         node.loop.request()
         time.sleep(0.05)
     assert calls["n"] >= 6 and node.loop.alive and node.health.failures["tick"] >= 3
+
+
+def test_the_guard_switching_both_ways_is_logged_without_failing(make_node, monkeypatch, capfd):
+    """Found by ``recog soak``: rclpy refuses one call site logging at two severities."""
+    node = make_node()
+    guard = node.core.guard
+
+    def switch(_score):
+        guard.state.engaged = not guard.state.engaged
+        return "model guard " + ("engaged" if guard.state.engaged else "released") + " (test)"
+    monkeypatch.setattr(guard, "update", switch)
+    for k in range(12):
+        frame(node, k, CARS)
+        node.loop.supervised_step()
+    err = capfd.readouterr().err
+    assert node.health.failures["tick"] == 0, err[-2000:]
+    assert "engaged (test)" in err and "released (test)" in err
