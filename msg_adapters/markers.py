@@ -15,7 +15,7 @@ import numpy as np
 from recog_ros.common.frames import MAP_FRAME
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .odometry import AdapterError, check_finite, ObjectState, orientation_yaw
+from .odometry import AdapterError, check_finite, ObjectState, orientation_yaw, split_label
 from .time import ns_to_stamp, stamp_to_ns
 
 LastObservation = Callable[[str], "tuple[int, np.ndarray] | None"]
@@ -39,6 +39,7 @@ def marker_array_to_states(msg: MarkerArray, last_observation: LastObservation |
         try:
             if not marker.ns:
                 raise AdapterError(f"marker id {marker.id}: empty ns (the agent type)")
+            split_label(label, "ns/id")
             if marker.header.frame_id != expected_frame:
                 raise AdapterError(f"object {label!r}: header.frame_id is "
                                    f"{marker.header.frame_id!r}, expected {expected_frame!r}")

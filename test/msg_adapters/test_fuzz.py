@@ -134,6 +134,7 @@ def test_any_marker_array_gives_states_and_errors_one_per_cube(markers):
     assert len(states) + len(errors) == len(markers)
     for state in states:
         assert all(math.isfinite(v) for v in (state.x, state.y, state.yaw))
+        assert not any(ord(c) < 32 or ord(c) == 127 for c in state.label)
 
 
 _PREDICTOR = {}
