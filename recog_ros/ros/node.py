@@ -18,6 +18,7 @@ other object is still served.
 from __future__ import annotations
 
 from collections import deque
+import os
 import signal
 import sys
 import threading
@@ -253,8 +254,12 @@ def main(args=None) -> None:
 
     The signals only set a flag: the tick and map threads are stopped before the ROS context
     goes down, so no thread publishes into a closed context and the exit is clean (status 0).
-    Start-up errors (a bad parameter or checkpoint) are one line and exit status 2.
+    Start-up errors (a bad parameter or checkpoint) are one line and exit status 2. Once the
+    node is down and the output flushed, the process ends at once: the interpreter's own
+    teardown of torch, Numba and rclpy would add about a second that a supervisor's stop timeout
+    should not have to wait for.
     """
+    status = 0
     stop = threading.Event()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     for number in (signal.SIGINT, signal.SIGTERM):
@@ -276,7 +281,7 @@ def main(args=None) -> None:
                 node.health.worker_failed("executor", error, node.get_logger())
     except (RecogError, ParameterException) as error:
         print(f"predictor: error: {error}", file=sys.stderr)
-        raise SystemExit(2)
+        status = 2
     except KeyboardInterrupt:
         pass
     finally:
@@ -284,7 +289,10 @@ def main(args=None) -> None:
             node.destroy_node()
         rclpy.try_shutdown()
     if node is not None and node.fatal is not None:
-        raise SystemExit(1)
+        status = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 if __name__ == "__main__":
