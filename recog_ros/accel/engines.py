@@ -80,8 +80,8 @@ class _StagedRunner:
 
     @property
     def reads_star_graph(self) -> bool:
-        """Whether ``graph`` may be a ``graph.StarGraph`` (the graph part runs compiled)."""
-        return self.graph.compiled or self.config.variant == "R"
+        """Whether ``graph`` may be a ``graph.StarGraph`` (``GraphStage.reads_star_graph``)."""
+        return self.graph.reads_star_graph
 
     def describe(self) -> str:
         return (f"engine {self.engine}: encoders and decoder exported, graph layers: "

@@ -46,10 +46,16 @@ def product_shapes(model: ReCoG, targets: int, rows: int) -> list[tuple[int, int
 PARTS = {"encoder": slice(0, 3), "decoder": slice(3, 6)}
 
 
-def gru_gflop(model: ReCoG, shards: list[tuple[int, int]]) -> float:
-    """GFLOP of the GRU products of a tick cut into ``shards`` of (targets, rows)."""
+def _part_shapes(model: ReCoG, targets: int, rows: int, part: str | None):
+    """``product_shapes``, or those of one of ``PARTS``."""
+    shapes = product_shapes(model, targets, rows)
+    return shapes if part is None else shapes[PARTS[part]]
+
+
+def gru_gflop(model: ReCoG, shards: list[tuple[int, int]], part: str | None = None) -> float:
+    """GFLOP of the GRU products (of ``part``) of a tick cut into ``shards`` of (targets, rows)."""
     return 2.0 * sum(m * k * n * count for targets, rows in shards
-                     for m, k, n, count in product_shapes(model, targets, rows)) / 1e9
+                     for m, k, n, count in _part_shapes(model, targets, rows, part)) / 1e9
 
 
 @jit
@@ -67,13 +73,11 @@ class ProductFloor:
         """``part`` ``encoder`` or ``decoder`` keeps that stage's products only (``PARTS``)."""
         rng = np.random.default_rng(seed)
         self.shards = shards
-        self.gflop = 0.0
+        self.gflop = gru_gflop(model, shards, part)
         self._operands = []
         for targets, rows in shards:
             operands = (List(), List(), List(), [])
-            shapes = product_shapes(model, targets, rows)
-            for m, k, n, count in (shapes if part is None else shapes[PARTS[part]]):
-                self.gflop += 2.0 * m * k * n * count / 1e9
+            for m, k, n, count in _part_shapes(model, targets, rows, part):
                 # values of activations' size: no denormals, as in the model
                 operands[0].append((0.1 * rng.standard_normal((max(m, 1), k))).astype(np.float32))
                 operands[1].append((0.1 * rng.standard_normal((k, n))).astype(np.float32))

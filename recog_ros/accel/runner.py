@@ -61,6 +61,8 @@ class GraphStage:
         on_cpu = next(model.parameters()).device.type == "cpu"
         self.compiled = (settings.compiled_graph and on_cpu and compiled_graph_applies(model))
         self._weights = weights.graph_part(model, LEAKY_SLOPE) if self.compiled else None
+        #: whether a runner with this graph part may take a lean ``graph.StarGraph`` batch
+        self.reads_star_graph = self.compiled or model.config.variant == "R"
 
     def describe(self) -> str:
         if self.model.config.variant == "R":
@@ -99,6 +101,7 @@ class PreparedModel:
             self._sparse_first = None
             if self.folded_map:
                 self._map = weights.fold_batch_norm(weights.stage(model, "map_encoder"))
+                self._map_out = weights.stage(model, "map_encoder.fc.out")
                 weight, bias, stride = self._map[0][0]
                 if settings.lit_first_conv and map_kernels.supports(tuple(weight.shape),
                                                                     tuple(stride)):
@@ -145,8 +148,8 @@ class PreparedModel:
 
     @property
     def reads_star_graph(self) -> bool:
-        """Whether ``graph`` may be a ``graph.StarGraph`` (the graph part runs compiled)."""
-        return self.graph.compiled or self.config.variant == "R"
+        """Whether ``graph`` may be a ``graph.StarGraph`` (``GraphStage.reads_star_graph``)."""
+        return self.graph.reads_star_graph
 
     # ------------------------------------------------------------------ history encoder
     def _encode_histories(self, histories: torch.Tensor) -> torch.Tensor:
@@ -189,7 +192,7 @@ class PreparedModel:
         for weight, bias, stride in convs:
             x = F.leaky_relu_(F.conv2d(x, weight, bias, stride), LEAKY_SLOPE)
         x = F.leaky_relu_(F.linear(x.flatten(1), fc_weight, fc_bias), LEAKY_SLOPE)
-        return F.leaky_relu(weights.stage(self.model, "map_encoder.fc.out")(x), LEAKY_SLOPE)
+        return F.leaky_relu(self._map_out(x), LEAKY_SLOPE)
 
     # ------------------------------------------------------------------ decoder
     def _decode(self, x: torch.Tensor) -> torch.Tensor:

@@ -19,13 +19,15 @@ import numpy as np
 import torch
 
 from .vehicle_rows import PendingHistories
-from ..accel.runner import PreparedModel, ReferenceModel
+from ..accel.runner import PreparedModel, ReferenceModel, STAGES
 from ..common.lit_patches import LitPatches
 from ..data.raster import MapRaster
 from ..model.graph import graph_batch, star_graph
 from ..model.network import INPUT_DIMS
 
 MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than they save
+#: what ``ShardedForward.last_stages`` times of shard 0: its inputs, then the runner's stages
+SHARD_STAGES = ("shard_inputs_ms",) + STAGES
 
 
 class PendingCrops:
@@ -101,7 +103,7 @@ class ShardedForward:
             inputs_ms = (time.perf_counter() - started) * 1e3
             paths = runner(graph).cpu().numpy()
             if k == 0:
-                self.last_stages = {"shard_inputs_ms": inputs_ms,
+                self.last_stages = {SHARD_STAGES[0]: inputs_ms,
                                     **getattr(runner, "stage_ms", dict)()}
             return paths
 

@@ -11,8 +11,9 @@ The scoring of earlier predictions (``Predictor.score_pending``), which the node
 message is out, is timed on its own (``score``). The same ticks also run through a per-target
 (unbatched) implementation to show what batching buys.
 
-Before and after each row's ticks the bench times the tick's own GRU products alone, with the
-last tick's shard shapes and counts on as many threads at once (``accel.floor``): the floor no
+After each row's ticks, and again after its compared passes, the bench times the tick's own GRU
+products alone, with the last tick's shard shapes and counts on as many threads at once
+(``accel.floor``): the floor no
 implementation of this network goes below on this host in that stretch. Each row states p95
 against that floor and, with ``--compare-reference``, against the eager reference of the same
 checkpoint timed on the same ticks, interleaved; ``TARGETS`` are the ratios docs/benchmarks.md
@@ -34,7 +35,7 @@ import numpy as np
 import torch
 
 from ..accel.floor import PARTS, ProductFloor
-from ..accel.runner import PreparedModel, STAGES
+from ..accel.runner import PreparedModel
 from ..common.frames import STEP_NS, target_heading, to_local
 from ..data.interaction import InteractionRoot, read_lanelet_map
 from ..data.interaction.lanelet_map import LaneletMap, MapWay
@@ -45,6 +46,7 @@ from ..model.checkpoint import load_checkpoint
 from ..model.graph import build_graph_batch
 from ..predictor.core import Predictor
 from ..predictor.factory import start_predictor
+from ..predictor.forward import SHARD_STAGES
 from ..predictor.parameters import Settings
 from ..predictor.runtime import configure_inference_threads
 from ..ros.process import tune_allocator
@@ -57,8 +59,6 @@ CPU_FEATURES = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16")
 #: many times the floor of the tick's own products, and at least this many times faster than
 #: the eager reference's p95
 TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0}
-#: shard 0's parts of the forward pass, timed in the tick (``ShardedForward.last_stages``)
-FORWARD_STAGES = ("shard_inputs_ms",) + STAGES
 
 
 def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
@@ -206,7 +206,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                                  "message_ms": message_ms + timings.get("output_ms", 0.0),
                                  "score_ms": score_ms,
                                  **{f"forward_{name}": timings.get(f"forward_{name}", 0.0)
-                                    for name in FORWARD_STAGES}})
+                                    for name in SHARD_STAGES}})
                 assert len(result.labels) == vehicles and not result.fallback.any()
     finally:
         for predictor in predictors:
@@ -260,7 +260,7 @@ def beyond_products(row: dict, stage_floors: dict[str, float]) -> dict[str, floa
     b = row["breakdown_ms"]
     beyond = {"buffers": b.get("buffers_ms", 0.0), "graph": b.get("graph_ms", 0.0),
               "map": b.get("map_ms", 0.0), "message": b.get("message_ms", 0.0)}
-    shard = {name[:-3]: b.get(f"forward_{name}", 0.0) for name in FORWARD_STAGES}
+    shard = {name[:-3]: b.get(f"forward_{name}", 0.0) for name in SHARD_STAGES}
     if not any(shard.values()):  # a runner that does not time its stages
         return {**beyond, "forward": b.get("forward_ms", 0.0) - sum(stage_floors.values())}
     beyond.update({"encoder": shard["encoder"] - stage_floors.get("encoder", 0.0),
