@@ -17,6 +17,13 @@ class AdapterError(RecogError):
 
     label = "?"  # the object's label where the message had one
 
+    @classmethod
+    def of(cls, label: str, text: str) -> "AdapterError":
+        """Make an error about the object ``label`` (``object 'label': text``), label kept."""
+        error = cls(f"object {label!r}: {text}")
+        error.label = label
+        return error
+
 
 @dataclass(frozen=True)
 class ObjectState:
@@ -49,9 +56,7 @@ def split_label(label: str, field: str = "child_frame_id") -> str:
 def check_finite(label: str, **values: float) -> None:
     for name, value in values.items():
         if not math.isfinite(value):
-            error = AdapterError(f"object {label!r}: {name} is {value} (not finite)")
-            error.label = label
-            raise error
+            raise AdapterError.of(label, f"{name} is {value} (not finite)")
 
 
 #: a quaternion whose squared length is this close to 1 is taken as unit length as it is
@@ -72,9 +77,7 @@ def orientation_yaw(label: str, qx: float, qy: float, qz: float, qw: float,
     if not abs(norm2 - 1.0) <= UNIT_TOLERANCE:
         scale = max(abs(qx), abs(qy), abs(qz), abs(qw))
         if scale == 0.0:
-            error = AdapterError(f"object {label!r}: {field} is the zero quaternion")
-            error.label = label
-            raise error
+            raise AdapterError.of(label, f"{field} is the zero quaternion")
         qx, qy, qz, qw = qx / scale, qy / scale, qz / scale, qw / scale
         norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
@@ -132,10 +135,8 @@ def _state(label: str, frame: str, stamp_ns: int, values: tuple,
         error.label = label or "?"
         raise
     if frame != expected_frame:
-        error = AdapterError(f"object {label!r}: header.frame_id is {frame!r}, "
-                             f"expected {expected_frame!r} (no tf lookup is done)")
-        error.label = label
-        raise error
+        raise AdapterError.of(label, f"header.frame_id is {frame!r}, expected "
+                                     f"{expected_frame!r} (no tf lookup is done)")
     x, y, qx, qy, qz, qw, forward, left = values
     check_finite(label, **{"pose.position.x": x, "pose.position.y": y,
                            "pose.orientation.x": qx, "pose.orientation.y": qy,

@@ -108,10 +108,7 @@ class Predictor:
         s = self.settings
         model = model.to(s.device).eval()
         self.config = model.config
-        try:
-            check_settings_against_model(s, self.config)
-        except ValueError as error:
-            raise RecogError(str(error)) from None
+        check_settings_against_model(s, self.config)
         shards = threads or s.inference_threads or 1
         engine = engine or s.engine
         # each shard's engine call gets the cores the shards leave it (torch's intra-op count)
@@ -164,10 +161,7 @@ class Predictor:
 
     def update(self, name: str, value) -> None:
         """Apply a changed parameter at run time (the node's post-set callback)."""
-        try:
-            check_against_model(name, value, self.config)
-        except ValueError as error:
-            raise RecogError(str(error)) from None
+        check_against_model(name, value, self.config)
         setattr(self.settings, name, value)
         if name == "history_timeout_s":
             self.buffers.timeout_ns = int(self.settings.history_timeout_s * 1e9)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import math
 
 from ..accel.engines import NODE_ENGINES
+from ..common.errors import RecogError
 
 
 @dataclass(frozen=True)
@@ -109,16 +110,20 @@ def check(name: str, value):
     return value
 
 
+class ParameterError(RecogError, ValueError):
+    """A parameter value that does not fit the checkpoint (a ValueError for the on-set check)."""
+
+
 def check_against_model(name: str, value, config) -> None:
     """
-    Raise ValueError where a parameter's value does not fit the checkpoint's model ``config``.
+    Raise ParameterError where a parameter's value does not fit the checkpoint's ``config``.
 
     The rules between a parameter and the checkpoint live here, once: the node's on-set
     callback, the core's start-up and its run-time updates all call this.
     """
     if name == "min_history_steps" and value > config.th:
-        raise ValueError(f"min_history_steps {value} is more than the checkpoint's Th = "
-                         f"{config.th}: every target would get the fallback")
+        raise ParameterError(f"min_history_steps {value} is more than the checkpoint's Th = "
+                             f"{config.th}: every target would get the fallback")
 
 
 def check_settings_against_model(settings: "Settings", config) -> None:

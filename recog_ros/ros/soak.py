@@ -124,24 +124,21 @@ def run_soak(minutes: float, seed: int = 0, bag: Path = BUNDLED_BAG,
     for spinner in spinners:
         spinner.start()
     started = time.monotonic()
-    sent = 0
+    sent = 0  # cycles published
     try:
         while objects.get_subscription_count() == 0 and time.monotonic() - started < 30:
             time.sleep(0.1)
         start = time.monotonic()
-        k = 0
         while time.monotonic() - start < minutes * 60.0 and node.fatal is None:
-            due = start + 0.1 * k
-            time.sleep(max(0.0, due - time.monotonic()))
+            time.sleep(max(0.0, start + 0.1 * sent - time.monotonic()))
             stamp = node.get_clock().now().nanoseconds
             # the bag loops: its objects jump back to where they started, as a tracker's
             # reused ids may
-            for raw in cycles[k % len(cycles)]:
+            for raw in cycles[sent % len(cycles)]:
                 objects.publish(_restamp(raw, stamp))
-            for raw in _faulty(rng, stamp, k):
+            for raw in _faulty(rng, stamp, sent):
                 objects.publish(raw)
             sent += 1
-            k += 1
         time.sleep(1.0)
         health = node.health
         summary = {"minutes": minutes, "seed": seed, "cycles_sent": sent,
