@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -52,11 +53,14 @@ def _listen(node, records: dict) -> None:
 def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
                     extra_params: list[str] = (),
                     domain_id: int | None = None, timeout_s: float = 120.0,
-                    duration_s: float | None = None) -> dict:
+                    duration_s: float | None = None,
+                    during_replay: Callable[[subprocess.Popen], None] | None = None) -> dict:
     """
     Start the predictor, replay the bag into it, and return what a subscriber received.
 
-    ``duration_s`` replays only the bag's first seconds.
+    ``duration_s`` replays only the bag's first seconds. ``during_replay`` is called with the
+    predictor's process in a thread of its own as the replay starts (tests stall the process with
+    it, as an overloaded host would).
     """
     domain = domain_id if domain_id is not None else random.randint(1, 200)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
@@ -93,6 +97,8 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
                 raise RuntimeError("predictor did not come up in time")
             time.sleep(0.2)
         time.sleep(1.0)
+        if during_replay is not None:
+            threading.Thread(target=during_replay, args=(predictor,), daemon=True).start()
         published = player.play_once(duration_s=duration_s)
         time.sleep(1.5)
     finally:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -31,23 +33,41 @@ def replayed():
     return run_node_on_bag(BAG, rate=1.0, domain_id=domain, duration_s=WINDOW_S)
 
 
-def test_every_update_predicted_exactly_once_with_input_stamps_and_ids(replayed):
+def account_for_missed(replayed: dict, window_s: float) -> tuple[list, list, list, tuple]:
+    """
+    Check that every replayed frame without a prediction is counted, and return what was seen.
+
+    A frame goes unpredicted only as a skipped update (the node fell behind) or when every one of
+    its objects was rejected (a stalled node finds them too far behind its clock); rejections are
+    counted per observation, so the unexplained frames' objects must be among them.
+    Returns (missed frames, predicted stamps, replayed frames, the counters for a message).
+    """
     tracks, _ = read_bag(BAG)
-    predictions = [p for p in replayed["predictions"] if p[1]]
-    stamps = [s for s, _, _ in predictions]
+    stamps = [s for s, names, _ in replayed["predictions"] if names]
     first_log_ns = next(iter_bag_messages(BAG))[2]  # the player's window starts there
     frames = np.unique(tracks.timestamp_ms) * 1_000_000
-    replayed_frames = frames[frames < first_log_ns + WINDOW_S * 1e9].tolist()
+    replayed_frames = frames[frames < first_log_ns + window_s * 1e9].tolist()
     missed = sorted(set(replayed_frames) - set(stamps))
     last = replayed["diagnostics"][-1]
     counters = {k: last.get(k) for k in ("updates_skipped", "late_observations", "rejected_inputs",
                                          "ticks_skipped", "overruns", "rejected_detail")}
-    why = (missed[:10], len(stamps), len(replayed_frames), counters)
-    # none repeated, in order, none invented; a stalled host may make the node skip an update
-    # that waited too long (design: long ticks never starve input), but never silently: each
-    # missing frame is counted, and the node kept up with nearly all of them
+    why = (missed[:12], len(stamps), len(replayed_frames), counters)
+    # none repeated, in order, none invented
     assert stamps == sorted(set(stamps)) and set(stamps) <= set(replayed_frames), why
-    assert len(missed) == int(last["updates_skipped"]), why
+    skipped, rejected = int(last["updates_skipped"]), int(last["rejected_inputs"])
+    unexplained = len(missed) - skipped
+    assert unexplained >= 0, why
+    sizes = sorted(np.count_nonzero(tracks.timestamp_ms == m // 1_000_000) for m in missed)
+    assert sum(sizes[:unexplained]) <= rejected, why
+    return missed, stamps, replayed_frames, why
+
+
+def test_every_update_predicted_exactly_once_with_input_stamps_and_ids(replayed):
+    tracks, _ = read_bag(BAG)
+    predictions = [p for p in replayed["predictions"] if p[1]]
+    # a stalled host may make the node skip an update that waited too long (design: long ticks
+    # never starve input), but never silently, and the node kept up with nearly all of them
+    missed, stamps, replayed_frames, why = account_for_missed(replayed, WINDOW_S)
     assert len(missed) <= 0.05 * len(replayed_frames), why
     assert stamps[-1] == replayed_frames[-1], why  # no backlog left at the end
     input_stamps = set((tracks.timestamp_ms * 1_000_000).tolist())
@@ -104,3 +124,26 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     cv_ade = np.linalg.norm(local_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map,
                             axis=-1).mean()
     assert online_ade < cv_ade
+
+
+STALL_AT_S, STALL_S, STALL_WINDOW_S = 6.0, 1.6, 14.0
+
+
+def test_a_stalled_node_counts_what_it_dropped_and_catches_up():
+    """The node's process stopped for 1.6 s (an overloaded host): it names what it lost."""
+    def stall(process):
+        time.sleep(STALL_AT_S)
+        process.send_signal(signal.SIGSTOP)
+        time.sleep(STALL_S)
+        process.send_signal(signal.SIGCONT)
+
+    replayed = run_node_on_bag(BAG, rate=1.0, domain_id=231, duration_s=STALL_WINDOW_S,
+                               during_replay=stall)
+    missed, stamps, replayed_frames, why = account_for_missed(replayed, STALL_WINDOW_S)
+    first_s = replayed_frames[0] / 1e9
+    # the input queued during the stall is over the history timeout when the node gets to it
+    assert missed and "stale" in why[3]["rejected_detail"], why
+    # what is lost was stamped during the stall (within a second's margin for start-up jitter)
+    assert all(STALL_AT_S - 1 <= m / 1e9 - first_s <= STALL_AT_S + STALL_S + 1 for m in missed), why
+    assert stamps[-1] == replayed_frames[-1], why  # caught up: nothing left behind at the end
+    assert "dropped input (stale)" in replayed["log"], replayed["log"][-2000:]
