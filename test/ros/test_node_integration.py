@@ -144,6 +144,7 @@ def test_a_stalled_node_counts_what_it_dropped_and_catches_up():
     # the input queued during the stall is over the history timeout when the node gets to it
     assert missed and "stale" in why[3]["rejected_detail"], why
     # what is lost was stamped during the stall (within a second's margin for start-up jitter)
-    assert all(STALL_AT_S - 1 <= m / 1e9 - first_s <= STALL_AT_S + STALL_S + 1 for m in missed), why
+    offsets = [m / 1e9 - first_s for m in missed]
+    assert all(STALL_AT_S - 1 <= t <= STALL_AT_S + STALL_S + 1 for t in offsets), why
     assert stamps[-1] == replayed_frames[-1], why  # caught up: nothing left behind at the end
     assert "dropped input (stale)" in replayed["log"], replayed["log"][-2000:]
