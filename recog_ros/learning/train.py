@@ -10,6 +10,7 @@ import json
 import os
 from pathlib import Path
 import time
+from typing import Callable
 
 import numpy as np
 import torch
@@ -22,6 +23,7 @@ from ..model.graph import build_graph_batch
 from ..model.network import ade_loss, ModelConfig, ReCoG
 
 MILESTONES = (1, 2, 4, 6)
+LEARNING_RATE = 1e-3  # the paper's, from scratch
 
 
 def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, device="cpu",
@@ -91,12 +93,17 @@ def _distributed() -> tuple[int, int]:
     return rank, world
 
 
-def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_size: int = 64,
-          val: Path | None = None, seed: int = 0, device: str = "cpu", progress: bool = True,
-          max_samples: int | None = None, map_dropout: float = 0.0,
-          neighbour_dropout: float = 0.0, standing_share: float = 0.0) -> dict:
-    from tqdm import tqdm
+def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
+          batch_size: int = 64, val: Path | None = None, seed: int = 0, device: str = "cpu",
+          progress: bool = True, max_samples: int | None = None, map_dropout: float = 0.0,
+          neighbour_dropout: float = 0.0, standing_share: float = 0.0,
+          init: Path | None = None, lr: float = LEARNING_RATE) -> dict:
+    """
+    Train on a sample cache and write the best-on-validation checkpoint to ``out``.
 
+    ``init`` fine-tunes from a checkpoint: the architecture, Th and Tf are then the checkpoint's
+    (``config`` must be None), and samples of another Th / Tf are refused.
+    """
     rank, world = _distributed()
     if world > 1:
         import torch.distributed as dist
@@ -108,40 +115,100 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     samples = SampleSet.load(data)
-    if samples.th < config.th or samples.tf != config.tf:
-        raise RecogError(f"{data}: samples have Th={samples.th}, Tf={samples.tf}; the model needs "
-                         f"Th<={samples.th} and Tf={config.tf}")
+    if init is not None:
+        model, _ = initial_model(init, device)
+        config = model.config
+    check_samples_fit(config, samples, data)
     if val is not None:
         val_samples = SampleSet.load(val)
+        check_samples_fit(config, val_samples, val)
         train_index = np.arange(len(samples))
     else:
         train_index, val_index = split_train_val(samples)
         val_samples = samples.subset(val_index)
     if max_samples:
         train_index = rng.permutation(train_index)[:max_samples]
-    model = ReCoG(config).to(device)
+    if init is None:
+        model = ReCoG(config).to(device)
+    summary = {"train_data": str(data), "val_data": str(val or data),
+               "train_samples": int(len(train_index)), "val_samples": len(val_samples),
+               "scenarios": samples.scenarios, "stride_s": samples.meta.get("stride_s"),
+               "epochs": epochs, "batch_size": batch_size, "seed": seed, "lr": lr,
+               "init": str(init) if init is not None else None,
+               "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
+               "standing_share": standing_share, "output": config.output, "world_size": world}
+
+    def improved(model: ReCoG, best: float, history: list) -> None:
+        if rank == 0:
+            save_checkpoint(out, model, summary, {"best_val_ade": best, "history": history})
+
+    result = fit(model, samples, train_index, val_samples, improved, epochs, batch_size, lr, rng,
+                 device, progress and not rank, augmentation={
+                     "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
+                     "standing_share": standing_share}, rank=rank, world=world)
+    if world > 1:
+        import torch.distributed as dist
+        dist.destroy_process_group()
+    return result
+
+
+def initial_model(path: Path, device: str = "cpu") -> tuple[ReCoG, dict]:
+    """Load the model a fine-tuning starts from (in training mode) and its whole checkpoint."""
+    from ..model.checkpoint import load_checkpoint
+    model, payload = load_checkpoint(path, device)
+    return model.train(), payload
+
+
+def check_samples_fit(config: ModelConfig, samples: SampleSet, where) -> None:
+    """Refuse samples whose Th / Tf the model cannot use (one line naming both)."""
+    if samples.th < config.th or samples.tf != config.tf:
+        raise RecogError(f"{where}: samples have Th={samples.th}, Tf={samples.tf}; the model "
+                         f"reads Th={config.th} history frames and predicts Tf={config.tf} "
+                         f"(`recog dataset --th {config.th} --tf {config.tf}` makes such samples)")
+
+
+def validation_ade(model: ReCoG, samples: SampleSet, device: str = "cpu") -> float:
+    """Mean displacement over the horizon, in metres, of the model on these samples."""
+    prediction = predict(model, samples, device=device)
+    return float(np.linalg.norm(prediction - samples.future, axis=-1).mean())
+
+
+def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: SampleSet,
+        improved: Callable[[ReCoG, float, list], None], epochs: int, batch_size: int, lr: float,
+        rng: np.random.Generator, device: str = "cpu", progress: bool = True,
+        augmentation: dict | None = None, best: float = float("inf"), rank: int = 0,
+        world: int = 1) -> dict:
+    """
+    Run the paper's schedule over ``train_index``; call ``improved`` at each new best val ADE.
+
+    ``best`` is the validation ADE to beat (a fine-tuning passes its starting model's, so that
+    an epoch that does not beat it is never taken).
+    """
+    from tqdm import tqdm
+
     wrapped = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
         devices = None if device == "cpu" else [torch.cuda.current_device()]
         wrapped = DistributedDataParallel(model, device_ids=devices)
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    augmentation = augmentation or {}
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
     schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(MILESTONES),
                                                     gamma=0.5)
-    history, best, started = [], float("inf"), time.time()
+    history, started = [], time.time()
     for epoch in range(1, epochs + 1):
         model.train()
         order = rng.permutation(train_index)[rank::world]
         # every rank runs the same number of steps (DDP needs matching collectives)
         steps = len(train_index) // world // batch_size or 1
         running, bar = 0.0, tqdm(range(steps), desc=f"epoch {epoch}/{epochs}",
-                                 disable=not progress or rank)
+                                 disable=not progress)
         for step in bar:
             index = order[step * batch_size:(step + 1) * batch_size]
             if index.size == 0:
                 index = order[:batch_size]
-            graph, future = make_batch(samples, index, config, device, map_dropout, rng,
-                                       neighbour_dropout, standing_share)
+            graph, future = make_batch(samples, index, model.config, device, rng=rng,
+                                       **augmentation)
             loss = ade_loss(wrapped(graph), future)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -149,25 +216,12 @@ def train(data: Path, out: Path, config: ModelConfig, epochs: int = 10, batch_si
             running = loss.item() if step == 0 else 0.98 * running + 0.02 * loss.item()
             bar.set_postfix(loss=f"{running:.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
         schedule.step()
-        val_prediction = predict(model, val_samples, device=device)
-        val_ade = float(np.linalg.norm(val_prediction - val_samples.future, axis=-1).mean())
+        val_ade = validation_ade(model, val_samples, device)
         history.append({"epoch": epoch, "train_ade": running, "val_ade": val_ade,
                         "seconds": round(time.time() - started, 1)})
         if rank == 0:
             print(json.dumps(history[-1]), flush=True)
-            if val_ade < best:
-                best = val_ade
-                summary = {"train_data": str(data), "val_data": str(val or data),
-                           "train_samples": int(len(train_index)), "val_samples": len(val_samples),
-                           "scenarios": samples.scenarios,
-                           "stride_s": samples.meta.get("stride_s"),
-                           "epochs": epochs, "batch_size": batch_size, "seed": seed,
-                           "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
-                           "standing_share": standing_share,
-                           "output": config.output,
-                           "world_size": world}
-                save_checkpoint(out, model, summary, {"best_val_ade": best, "history": history})
-    if world > 1:
-        import torch.distributed as dist
-        dist.destroy_process_group()
+        if val_ade < best:
+            best = val_ade
+            improved(model, best, history)
     return {"best_val_ade": best, "history": history, "seconds": round(time.time() - started, 1)}

@@ -8,6 +8,7 @@ names (``network.LEGACY_LAYER_NAMES``).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 import zipfile
 
@@ -27,11 +28,23 @@ PACKAGED_NO_MAP = PACKAGED_DIR / "recog_gr_gru_gat_d4_th30_tf50.pt"
 
 def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
                     metrics: dict | None = None) -> None:
+    """
+    Write a checkpoint whole or not at all.
+
+    It is written beside ``path`` and renamed over it: a reader (a node restarting, another
+    process loading the site model) sees the old file or the new one, never half of one.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    torch.save({"format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
-                "state_dict": state, "data_summary": data_summary, "metrics": metrics or {}}, path)
+    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        torch.save({"format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
+                    "state_dict": state, "data_summary": data_summary,
+                    "metrics": metrics or {}}, partial)
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tuple[ReCoG, dict]:

@@ -141,18 +141,30 @@ def _add_dataset(sub):
     p.set_defaults(func=_cmd_dataset)
 
 
+ARCHITECTURE = {"variant": "GH", "rnn": "gru", "gnn": "gat", "inputs": "d4", "th": None,
+                "output": "cv_offset"}  # flags and their defaults; with --init the checkpoint's
+
+
 def _cmd_train(args) -> int:
     from ..learning.samples import SampleSet
-    from ..learning.train import train
+    from ..learning.train import LEARNING_RATE, train
     from ..model.network import ModelConfig
-    th = args.th or SampleSet.load(args.data).th
-    tf = SampleSet.load(args.data).tf
-    config = ModelConfig(variant=args.variant, rnn=args.rnn, gnn=args.gnn, inputs=args.inputs,
-                         th=th, tf=tf, output=args.output)
+    given = [name for name in ARCHITECTURE if getattr(args, name) is not None]
+    if args.init is not None and given:
+        flags = ", ".join(f"--{name}" for name in given)
+        raise RecogError(f"--init {args.init}: the architecture, Th and Tf come from the "
+                         f"checkpoint; drop {flags}")
+    config = None
+    if args.init is None:
+        chosen = {name: getattr(args, name) or default for name, default in ARCHITECTURE.items()}
+        samples = SampleSet.load(args.data)
+        chosen["th"] = chosen["th"] or samples.th
+        config = ModelConfig(**chosen, tf=samples.tf)
     result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed,
                    args.device, max_samples=args.max_samples, map_dropout=args.map_dropout,
                    neighbour_dropout=args.neighbour_dropout,
-                   standing_share=args.standing_share)
+                   standing_share=args.standing_share, init=args.init,
+                   lr=args.lr or LEARNING_RATE)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
@@ -162,13 +174,17 @@ def _add_train(sub):
     p = sub.add_parser("train", help="train a ReCoG variant (torchrun-aware)")
     p.add_argument("--data", required=True, type=Path, help="sample cache of `recog dataset`")
     p.add_argument("--val", type=Path, help="validation cache; default: hold out whole recordings")
-    p.add_argument("--variant", default="GH", choices=("R", "GR", "GH"))
-    p.add_argument("--rnn", default="gru", choices=("gru", "lstm"))
-    p.add_argument("--gnn", default="gat", choices=("gat", "gcn"))
-    p.add_argument("--inputs", default="d4", choices=("d2", "d4", "d5"))
+    p.add_argument("--init", type=Path,
+                   help="fine-tune this checkpoint (its architecture, Th and Tf) instead of "
+                        "training from scratch")
+    p.add_argument("--variant", choices=("R", "GR", "GH"), help="default GH")
+    p.add_argument("--rnn", choices=("gru", "lstm"), help="default gru")
+    p.add_argument("--gnn", choices=("gat", "gcn"), help="default gat")
+    p.add_argument("--inputs", choices=("d2", "d4", "d5"), help="default d4")
     p.add_argument("--th", type=int, help="history frames used (default: the cache's Th)")
-    p.add_argument("--output", default="cv_offset", choices=("positions", "cv_offset"),
-                   help="what the decoder emits: the path, or its offset from constant velocity")
+    p.add_argument("--output", choices=("positions", "cv_offset"),
+                   help="what the decoder emits: the path, or its offset from constant velocity "
+                        "(default cv_offset)")
     p.add_argument("--map-dropout", type=float, default=0.15,
                    help="share of training map patches blanked (GH)")
     p.add_argument("--neighbour-dropout", type=float, default=0.1,
@@ -176,12 +192,71 @@ def _add_train(sub):
     p.add_argument("--standing-share", type=float, default=0.02,
                    help="share of training targets made a lone car that stood and stays")
     p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--lr", type=float, help="Adam's first learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--max-samples", type=int, help="train on a random subset of this size")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--out", required=True, type=Path, help="checkpoint file to write")
     p.set_defaults(func=_cmd_train)
+
+
+def _cmd_adapt(args) -> int:
+    from ..learning import adaptation
+    if (args.bag is None) == (args.root is None):
+        raise RecogError("give the recordings with --bag BAG or with --root ROOT [--scenario ...]")
+    if args.bag is not None and args.scenario:
+        raise RecogError("--scenario names scenarios of a --root; a bag is one recording")
+    recordings = (adaptation.bag_recordings(args.bag) if args.bag is not None
+                  else adaptation.root_recordings(args.root, args.scenario))
+    report = adaptation.adapt(recordings, args.out, args.init, args.epochs, args.lr,
+                              args.batch_size, args.seed, args.stride, args.held_out)
+    text = json.dumps(report, indent=2)
+    if args.json:
+        args.json.write_text(text + "\n")
+    print(text)
+    print(f"held-out ADE: constant velocity {report['held_out_cv_ade_m']:.3f} m, before "
+          f"{report['held_out_ade_before_m']:.3f} m, after {report['held_out_ade_after_m']:.3f} m "
+          f"({report['samples']['held_out']} samples; epoch {report['chosen_epoch']} kept)")
+    return 0
+
+
+def _add_adapt(sub):
+    from ..learning import adaptation
+    p = sub.add_parser("adapt", help="fine-tune a site model on a site's own recordings")
+    p.add_argument("--bag", type=Path, help="a bag of the node's topics (tracks, map)")
+    p.add_argument("--root", type=Path, help="an INTERACTION root")
+    p.add_argument("--scenario", nargs="+", help="with --root: the site(s); default: all")
+    p.add_argument("--init", type=Path,
+                   help="checkpoint to start from (default: the packaged model; the no-map one "
+                        "for a bag without a map)")
+    p.add_argument("--epochs", type=int, default=adaptation.EPOCHS)
+    p.add_argument("--lr", type=float, default=adaptation.LEARNING_RATE)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--stride", type=float, default=adaptation.STRIDE_S,
+                   help="seconds between anchor frames")
+    p.add_argument("--held-out", type=float, default=adaptation.HELD_OUT_SHARE,
+                   help="share of each recording, its last part in time, scored and never "
+                        "trained on")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, help="also write the report here")
+    p.add_argument("--out", required=True, type=Path, help="checkpoint file to write")
+    p.set_defaults(func=_cmd_adapt)
+
+
+def _cmd_mirror(args) -> int:
+    from ..data.interaction.mirror import mirror_root
+    for line in mirror_root(args.root, args.out, args.scenario):
+        print(json.dumps(line))
+    return 0
+
+
+def _add_mirror(sub):
+    p = sub.add_parser("mirror", help="an INTERACTION root as recorded where traffic keeps left")
+    p.add_argument("--root", required=True, type=Path)
+    p.add_argument("--scenario", nargs="+", help="default: every scenario")
+    p.add_argument("--out", required=True, type=Path, help="root to write the mirrored copy to")
+    p.set_defaults(func=_cmd_mirror)
 
 
 def _cmd_eval(args) -> int:
@@ -301,7 +376,8 @@ def _add_soak(sub):
     p.set_defaults(func=_cmd_soak)
 
 
-_PARSERS = [_add_synth, _add_bag, _add_plot, _add_dataset, _add_train, _add_eval, _add_replay,
+_PARSERS = [_add_synth, _add_mirror, _add_bag, _add_plot, _add_dataset, _add_train,
+            _add_adapt, _add_eval, _add_replay,
             _add_demo, _add_bench, _add_soak, _add_params]
 
 
