@@ -20,7 +20,7 @@ ALLOWED = {
     "learning": {"common", "data", "model", "accel"},
     "predictor": {"common", "data", "model", "accel"},
     "msg_adapters": {"common", "data", "predictor"},
-    "ros": {"common", "data", "model", "accel", "predictor", "msg_adapters"},
+    "ros": {"common", "data", "model", "accel", "learning", "predictor", "msg_adapters"},
     "tools": {"common", "data", "model", "accel", "learning", "predictor", "msg_adapters", "ros"},
 }
 ROS_ONLY = ("rclpy",)

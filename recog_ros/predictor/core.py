@@ -134,6 +134,10 @@ class Predictor:
         self._unscored_ns: int | None = None  # the last tick's update time, until scored
         self.inputs = InputJudge(self.settings, self.buffers, self.updates,
                                  on_reset=self.score.clear_pending)
+        self._engine, self._engine_threads = engine, engine_threads
+        # accepted observations (label, agent, stamp, x, y, vx, vy, yaw) for live adaptation;
+        # None while nobody takes them
+        self.recorded: list | None = None
 
     def describe(self) -> str:
         """One line for the log: the model and the inference paths it takes."""
@@ -180,8 +184,35 @@ class Predictor:
     def observe(self, label: str, agent: str, stamp_ns: int, x, y, vx, vy, yaw,
                 clock_ns: int | None = None, received_s: float | None = None) -> str:
         """Judge and store one observation (``judgement.InputJudge.observe``)."""
-        return self.inputs.observe(label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns,
-                                   received_s)
+        verdict = self.inputs.observe(label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns,
+                                      received_s)
+        recorded = self.recorded
+        if recorded is not None and verdict == "ok":
+            recorded.append((label, agent, stamp_ns, x, y, vx, vy, yaw))
+        return verdict
+
+    def prepare_runner(self, model: ReCoG):
+        """
+        Make the runner of a replacement for the main model, on the caller's thread.
+
+        It must be the main model's variant with its Th and Tf; it runs on the same engine.
+        """
+        c, n = self.config, model.config
+        if (n.variant, n.th, n.tf) != (c.variant, c.th, c.tf):
+            raise RecogError(f"a replacement model must be {c.variant} with Th={c.th} and "
+                             f"Tf={c.tf}, got {n.variant} Th={n.th} Tf={n.tf}")
+        runner, _ = runner_with_fallback(model.to(self.settings.device).eval(), self._engine,
+                                         self._engine_threads)
+        return runner
+
+    def swap_runner(self, runner) -> None:
+        """
+        Put a prepared runner in the main model's place: one assignment, between two ticks.
+
+        A tick takes the runner once (``_runner``), so it runs on the old model or the new one,
+        never on a mixture; the online scores and the guard go on, now judging the new model.
+        """
+        self.forward.runner = runner
 
     def check_clock(self, clock_ns: int | None) -> bool:
         """Reset everything when the node clock jumps back (a bag looped); True if it did."""

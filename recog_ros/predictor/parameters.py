@@ -74,6 +74,17 @@ PARAMETERS: tuple[Parameter, ...] = (
               "engages the guard; it releases once the model is better again", (0.0, 10.0)),
     Parameter("score_window", 500, "scored predictions in the rolling realized ADE of "
               "diagnostics and of the model guard", (10, 100000)),
+    Parameter("adaptation", False, "learn the site's traffic: a worker process fine-tunes the "
+              "model on the node's own realized futures and swaps in a candidate only when it "
+              "beats the live model on the newest samples (docs/interface.md); off stops the "
+              "worker and keeps the live model"),
+    Parameter("adaptation_dir", "~/.ros/recog_ros/adaptation", "where accepted site models "
+              "are written (site.pt, site.json); with adaptation on, the node starts from the "
+              "one there", read_only=True),
+    Parameter("adaptation_memory_mb", 256, "memory cap of the adaptation sample store; the "
+              "oldest samples are evicted first", (16, 65536), read_only=True),
+    Parameter("adaptation_margin", 0.02, "how much better (a fraction of the live model's "
+              "validation ADE) a candidate must be to go live", (0.0, 0.5), read_only=True),
     Parameter("max_map_cells", 50_000_000, "maps with more cells are refused (a float32 raster of "
               "this many cells is 200 MB)", (1, 1_000_000_000)),
 )

@@ -72,7 +72,8 @@ class NodeHealth:
         self.stats["failed_ticks"] += 1
         self.last_failure = (now_s, repr(error))
 
-    def status(self, core, maps, clock_running: bool, inbox: int) -> tuple[bytes, str, dict]:
+    def status(self, core, maps, clock_running: bool, inbox: int, adaptation=None
+               ) -> tuple[bytes, str, dict]:
         """(level, message, values) of ``/diagnostics``: the worst condition wins the level."""
         now_s = time.monotonic()
         s = core.settings
@@ -105,6 +106,8 @@ class NodeHealth:
         if core.guard.engaged:
             problems.append((WARN, "model guard: publishing constant velocity, "
                              + core.guard.state.describe()))
+        if adaptation is not None and adaptation.problem():
+            problems.append((WARN, adaptation.problem()))
         level = max((p[0] for p in problems), default=OK)
         message = "; ".join(text for _, text in sorted(problems, key=lambda p: -p[0][0])) or "ok"
         values = {"tracks_held": held, **self._result_values(),
@@ -123,6 +126,8 @@ class NodeHealth:
                   "model_guard": ("engaged" if core.guard.engaged
                                   else "on" if core.guard.enabled else "off"),
                   "guard_switches": core.guard.state.switches, **_score_values(core.score)}
+        if adaptation is not None:
+            values.update(adaptation.values())
         if self.last_result is not None:
             values.update({f"time_{k}": f"{v:.2f}"
                            for k, v in self.last_result.timings_ms.items()})

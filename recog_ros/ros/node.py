@@ -45,6 +45,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
+from .adaptation import adapted_checkpoint, LiveAdaptation, resume_adapted
 from .descriptors import descriptor
 from .diagnostics import DIAGNOSTIC_NAME, DIAGNOSTICS_PERIOD_S, NodeHealth
 from .map_worker import MapWorker
@@ -82,10 +83,19 @@ class PredictorNode(Node):
             from ..data.interaction import read_lanelet_map
             raster = MapRaster.from_lanelet_map(read_lanelet_map(settings.map_file))
             raster.lit_pixels()
-        startup = start_predictor(settings, raster)
-        self.core = startup.predictor
         log = self.get_logger()
-        log.info(f"{startup.info[0]}; from {settings.checkpoint or 'the packaged checkpoint'}; "
+        checkpoint = settings.checkpoint or None
+        adapted = adapted_checkpoint(settings.adaptation_dir) if settings.adaptation else None
+        model = None
+        if adapted is not None:
+            model, why_not = resume_adapted(adapted, checkpoint, settings.device)
+            if model is None:
+                log.warning(why_not)
+            else:
+                checkpoint = str(adapted)
+        startup = start_predictor(settings, raster, model=model)
+        self.core = startup.predictor
+        log.info(f"{startup.info[0]}; from {checkpoint or 'the packaged checkpoint'}; "
                  f"map: {'map_file' if raster else 'waiting for /map'}")
         for line in startup.info[1:]:
             log.info(line)
@@ -129,8 +139,11 @@ class PredictorNode(Node):
         self.timer = self.create_timer(self.loop.period_s, self.loop.request)
         self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics,
                                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.adaptation = LiveAdaptation(self.core, settings, checkpoint, log)
         if start_worker:
             self.loop.start()
+        if settings.adaptation:
+            self.adaptation.start()
 
     # ---------------------------------------------------------------- parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -156,6 +169,8 @@ class PredictorNode(Node):
             spec = parameters.BY_NAME.get(param.name)
             if spec is not None and not spec.read_only:
                 core.update(param.name, param.value)
+            if param.name == "adaptation" and hasattr(self, "adaptation"):
+                (self.adaptation.start if param.value else self.adaptation.stop)()
 
     # ---------------------------------------------------------------- inputs (executor thread)
     def clock_ns(self) -> int | None:
@@ -215,7 +230,7 @@ class PredictorNode(Node):
     def status(self) -> tuple[bytes, str, dict]:
         """(level, message, values) of ``/diagnostics`` (``diagnostics.NodeHealth.status``)."""
         return self.health.status(self.core, self.maps, self.clock_ns() is not None,
-                                  len(self._inbox))
+                                  len(self._inbox), self.adaptation)
 
     def _on_fatal(self, reason: str) -> None:
         """Note that a worker cannot go on: say so, and let ``main`` end the process non-zero."""
@@ -242,6 +257,9 @@ class PredictorNode(Node):
         if loop is not None:
             loop.stop(timeout_s=1.5)
             self.maps.close()
+        adaptation = getattr(self, "adaptation", None)
+        if adaptation is not None:
+            adaptation.stop(timeout_s=1.0)
         core = getattr(self, "core", None)
         if core is not None:
             core.close()
