@@ -5,7 +5,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab
+.PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab site-left \
+	adapt-left adapt-left-live
 
 setup: $(STAMP)
 
@@ -72,3 +73,23 @@ standing-ab: setup
 	    --out out/models/GH_no_standing.pt
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt \
 	    out/models/GH_no_standing.pt --out out/eval/standing_ab --json out/eval/standing_ab.json
+
+# Site adaptation on a world the packaged models never saw (docs/model.md): the three families
+# at seed 300, 10 minutes each, mirrored so that traffic keeps left; recog adapt fine-tunes the
+# packaged GH on them and scores the last 20 % of each recording before and after.
+site-left: setup
+	for family in roundabout intersection merge; do \
+	  $(BIN)/recog synth --family $$family --seed 300 --minutes 10 --out data/site_base || exit 1; done
+	$(BIN)/recog mirror --root data/site_base --out data/site_left
+	$(BIN)/recog synth --family roundabout --seed 301 --minutes 16 --out data/live_base
+	$(BIN)/recog mirror --root data/live_base --out data/live_left
+	$(BIN)/recog bag --root data/live_left --scenario SUMO_Roundabout_s301 --file 0 \
+	    --duration 900 --out data/bags/left_roundabout_s301_15min
+
+adapt-left: site-left
+	$(BIN)/recog adapt --root data/site_left --out out/adapt/left_gh.pt --json out/adapt/left_gh.json
+
+# the node learning the left-hand roundabout live: 15 minutes at 1x, adaptation on and off
+adapt-left-live: site-left
+	$(BIN)/recog demo --adapt --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_adapt
+	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_zero

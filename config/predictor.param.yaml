@@ -5,25 +5,29 @@
 # Use: predictor --ros-args --params-file config/predictor.param.yaml
 /**:
   ros__parameters:
-    checkpoint: ""                  # model checkpoint file; empty = the packaged GH model (read-only)
-    no_map_checkpoint: ""           # model used while no map is loaded (a GR or R checkpoint); empty = the packaged GR model; 'none' = the main model on an empty map (read-only)
-    rate_hz: 10.0                   # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
-    neighbour_radius_m: 0.0         # neighbours within this distance join a target's graph; 0 = the checkpoint's radius (the one its training graphs had) [0.0, 100.0]
-    history_timeout_s: 1.0          # forget objects unseen for this long, by message stamps [0.1, 30.0]
-    min_history_steps: 10           # 0.1 s steps of history a target needs for the model; fewer get the fallback [1, 100]
-    fallback: constant_velocity     # for targets the model does not cover: constant_velocity | none
-    device: cpu                     # torch device: cpu | cuda (read-only)
-    engine: auto                    # inference engine of the model's encoders and decoder; auto = torch with the compiled kernels (docs/benchmarks.md); one that cannot run here falls back to torch: auto | torch | reference | openvino | onnxruntime | torch_compile (read-only)
-    max_targets: 0                  # model targets per tick, most recently updated first; 0 = all [0, 10000]
-    target_agent_types: ["car"]     # agent types that are predicted (the part of child_frame_id before the id)
-    map_file: ""                    # Lanelet2 OSM to rasterize instead of waiting for /map (read-only)
-    map_frame: map                  # the only accepted input frame_id (read-only)
-    inference_threads: 0            # CPU threads running the model, one shard of the targets each; 0 = one per core, at most 4 [0, 256] (read-only)
-    input_timeout_s: 1.0            # no input for this long (steady time): diagnostics WARN [0.1, 600.0]
-    future_tolerance_s: 0.5         # stamps further ahead of the node clock are dropped [0.0, 60.0]
-    max_abs_position_m: 10000000.0  # positions beyond +- this in map are dropped [1.0, 1000000000.0]
-    max_speed_mps: 100.0            # speeds above this are dropped [1.0, 1000.0]
-    model_guard: true               # publish constant velocity while the model's realized ADE is worse than constant velocity's by guard_margin (the model runs on in the shadow)
-    guard_margin: 0.1               # how much worse (a fraction of constant velocity's ADE) engages the guard; it releases once the model is better again [0.0, 10.0]
-    score_window: 500               # scored predictions in the rolling realized ADE of diagnostics and of the model guard [10, 100000]
-    max_map_cells: 50000000         # maps with more cells are refused (a float32 raster of this many cells is 200 MB) [1, 1000000000]
+    checkpoint: ""                               # model checkpoint file; empty = the packaged GH model (read-only)
+    no_map_checkpoint: ""                        # model used while no map is loaded (a GR or R checkpoint); empty = the packaged GR model; 'none' = the main model on an empty map (read-only)
+    rate_hz: 10.0                                # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
+    neighbour_radius_m: 0.0                      # neighbours within this distance join a target's graph; 0 = the checkpoint's radius (the one its training graphs had) [0.0, 100.0]
+    history_timeout_s: 1.0                       # forget objects unseen for this long, by message stamps [0.1, 30.0]
+    min_history_steps: 10                        # 0.1 s steps of history a target needs for the model; fewer get the fallback [1, 100]
+    fallback: constant_velocity                  # for targets the model does not cover: constant_velocity | none
+    device: cpu                                  # torch device: cpu | cuda (read-only)
+    engine: auto                                 # inference engine of the model's encoders and decoder; auto = torch with the compiled kernels (docs/benchmarks.md); one that cannot run here falls back to torch: auto | torch | reference | openvino | onnxruntime | torch_compile (read-only)
+    max_targets: 0                               # model targets per tick, most recently updated first; 0 = all [0, 10000]
+    target_agent_types: ["car"]                  # agent types that are predicted (the part of child_frame_id before the id)
+    map_file: ""                                 # Lanelet2 OSM to rasterize instead of waiting for /map (read-only)
+    map_frame: map                               # the only accepted input frame_id (read-only)
+    inference_threads: 0                         # CPU threads running the model, one shard of the targets each; 0 = one per core, at most 4 [0, 256] (read-only)
+    input_timeout_s: 1.0                         # no input for this long (steady time): diagnostics WARN [0.1, 600.0]
+    future_tolerance_s: 0.5                      # stamps further ahead of the node clock are dropped [0.0, 60.0]
+    max_abs_position_m: 10000000.0               # positions beyond +- this in map are dropped [1.0, 1000000000.0]
+    max_speed_mps: 100.0                         # speeds above this are dropped [1.0, 1000.0]
+    model_guard: true                            # publish constant velocity while the model's realized ADE is worse than constant velocity's by guard_margin (the model runs on in the shadow)
+    guard_margin: 0.1                            # how much worse (a fraction of constant velocity's ADE) engages the guard; it releases once the model is better again [0.0, 10.0]
+    score_window: 500                            # scored predictions in the rolling realized ADE of diagnostics and of the model guard [10, 100000]
+    adaptation: false                            # learn the site's traffic: a worker process fine-tunes the model on the node's own realized futures and swaps in a candidate only when it beats the live model on the newest samples (docs/interface.md); off stops the worker and keeps the live model
+    adaptation_dir: ~/.ros/recog_ros/adaptation  # where accepted site models are written (site.pt, site.json); with adaptation on, the node starts from the one there (read-only)
+    adaptation_memory_mb: 256                    # memory cap of the adaptation sample store; the oldest samples are evicted first [16, 65536] (read-only)
+    adaptation_margin: 0.02                      # how much better (a fraction of the live model's validation ADE) a candidate must be to go live [0.0, 0.5] (read-only)
+    max_map_cells: 50000000                      # maps with more cells are refused (a float32 raster of this many cells is 200 MB) [1, 1000000000]

@@ -43,7 +43,7 @@ SAMPLE_EVERY_S = 2.0       # how often the recorder is asked for finished sample
 
 
 def agent_index(agent: str) -> int:
-    """The dataset's agent type of a node agent type: cars are targets, the rest neighbours."""
+    """Return the dataset's agent type of a node agent type (cars are targets, others not)."""
     return CAR if agent == "car" else AGENT_TYPES.index("pedestrian/bicycle")
 
 
@@ -81,6 +81,13 @@ class SampleRecorder:
         # keep what the histories of the next anchors still need
         self._chunks = [rows[frames >= self.next_anchor - self.th + 1]]
         return arrays if arrays["target_hist"].shape[0] else None
+
+
+def recording_rows(tracks: Tracks) -> np.ndarray:
+    """Observation rows of a recording, frame by frame, as a tracker would send them."""
+    order = np.lexsort((tracks.track_id, tracks.frame_id))
+    return np.stack([tracks.frame_id, tracks.track_id, tracks.agent_type, tracks.x, tracks.y,
+                     tracks.vx, tracks.vy, tracks.headings], 1)[order].astype(np.float64)
 
 
 def rows_to_tracks(rows: np.ndarray) -> Tracks:
@@ -154,9 +161,25 @@ def accept(candidate_ade: float, live_ade: float, margin: float = MARGIN) -> boo
     return bool(np.isfinite(candidate_ade) and candidate_ade < live_ade * (1.0 - margin))
 
 
+def start_worker(setup: dict):
+    """
+    Start :func:`worker_main` in a process of its own: (process, inbox, outbox).
+
+    ``spawn``, not fork: the caller may hold DDS and inference threads a fork would copy
+    half-way.
+    """
+    import multiprocessing
+    context = multiprocessing.get_context("spawn")
+    inbox, outbox = context.Queue(), context.Queue()
+    process = context.Process(target=worker_main, name="recog_adaptation",
+                              args=(inbox, outbox, setup), daemon=True)
+    process.start()
+    return process, inbox, outbox
+
+
 def worker_main(inbox, outbox, setup: dict) -> None:
     """
-    The adaptation process: samples, rounds, accepted checkpoints (see the module).
+    Run the adaptation process: samples, rounds, accepted checkpoints (see the module).
 
     ``setup``: ``live`` (the checkpoint to start from), ``folder`` (where accepted ones go),
     ``cap_bytes``, ``margin``, ``site``. Messages in: ``("rows", array)``, ``("raster",

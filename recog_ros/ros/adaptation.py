@@ -1,8 +1,8 @@
 """
 The node's side of live adaptation: feeds the worker process, takes in what it accepts.
 
-The worker (``learning.live.worker_main``) runs in a process of its own, started with ``spawn``
-(a fork would copy the DDS threads), at the lowest priority with one thread of arithmetic, so a
+The worker (``learning.live.worker_main``) runs in a process of its own (``start_worker``),
+at the lowest priority with one thread of arithmetic, so a
 tick never waits on it. Every second the accepted observations the core recorded go to it as
 rows. An accepted checkpoint is loaded and prepared on this module's thread and swapped in with
 one assignment (``Predictor.swap_runner``). A worker that dies is reported in diagnostics and
@@ -10,7 +10,6 @@ restarted after ``RESTART_S``; the node predicts on with the live model meanwhil
 """
 from __future__ import annotations
 
-import multiprocessing
 from pathlib import Path
 import queue
 import threading
@@ -19,7 +18,7 @@ import time
 import numpy as np
 
 from ..common.errors import RecogError
-from ..learning.live import agent_index, MODEL_FILE, ROW_FIELDS, worker_main
+from ..learning.live import agent_index, MODEL_FILE, ROW_FIELDS, start_worker
 from ..model.checkpoint import load_checkpoint, PACKAGED
 
 SEND_EVERY_S = 1.0
@@ -27,7 +26,7 @@ RESTART_S = 10.0
 
 
 def adapted_checkpoint(folder: str) -> Path | None:
-    """The site model a previous run accepted in ``folder``, if there is one."""
+    """Return the site model a previous run accepted in ``folder``, if there is one."""
     path = Path(folder).expanduser() / MODEL_FILE
     return path if path.is_file() else None
 
@@ -61,7 +60,6 @@ class LiveAdaptation:
         self.setup = {"live": str(live_checkpoint or PACKAGED), "folder": str(self.folder),
                       "cap_bytes": int(settings.adaptation_memory_mb) << 20,
                       "margin": float(settings.adaptation_margin), "site": site}
-        self._context = multiprocessing.get_context("spawn")
         self.process = None
         self._inbox = self._outbox = None
         self._ids: dict[str, int] = {}
@@ -99,11 +97,7 @@ class LiveAdaptation:
         self._end_process(timeout_s)
 
     def _spawn(self) -> None:
-        self._inbox, self._outbox = self._context.Queue(), self._context.Queue()
-        self.process = self._context.Process(target=worker_main, name="recog_adaptation",
-                                             args=(self._inbox, self._outbox, self.setup),
-                                             daemon=True)
-        self.process.start()
+        self.process, self._inbox, self._outbox = start_worker(self.setup)
         if self._raster is not None:
             self._inbox.put(("raster", self._raster))
         self.logger.info(f"adaptation: worker started (pid {self.process.pid}), from "
@@ -152,7 +146,7 @@ class LiveAdaptation:
         self._inbox.put(("rows", self.rows(taken)))
 
     def rows(self, observations: list) -> np.ndarray:
-        """Observation tuples as worker rows (``ROW_FIELDS``); labels become stable integers."""
+        """Turn observation tuples into worker rows of ``ROW_FIELDS`` (labels become integers)."""
         ids = self._ids
         out = np.empty((len(observations), len(ROW_FIELDS)), np.float64)
         for i, (label, agent, stamp_ns, x, y, vx, vy, yaw) in enumerate(observations):
@@ -202,7 +196,7 @@ class LiveAdaptation:
 
     # ------------------------------------------------------------ diagnostics
     def problem(self) -> str | None:
-        """A line for diagnostics while the worker is down, else None."""
+        """Return a line for diagnostics while the worker is down, else None."""
         if self.running and self.process is None:
             return f"adaptation worker died ({self.last_death}), restarting"
         return None

@@ -21,14 +21,19 @@ holds the code to.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
 import platform
+import queue
 import resource
+import shutil
+import signal
 import tempfile
 import time
+from typing import Callable
 
 from msg_adapters.trajectory import encode_predictions_cdr
 import numpy as np
@@ -36,13 +41,14 @@ import torch
 
 from ..accel.floor import PARTS, ProductFloor
 from ..accel.runner import PreparedModel
+from ..common.errors import RecogError
 from ..common.frames import STEP_NS, target_heading, to_local
 from ..data.interaction import InteractionRoot, read_lanelet_map
 from ..data.interaction.lanelet_map import LaneletMap, MapWay
 from ..data.raster import MapRaster
 from ..learning.samples import build_recording_samples, SampleSet
 from ..learning.train import predict
-from ..model.checkpoint import load_checkpoint
+from ..model.checkpoint import load_checkpoint, PACKAGED
 from ..model.graph import build_graph_batch
 from ..predictor.core import Predictor
 from ..predictor.factory import start_predictor
@@ -58,7 +64,7 @@ CPU_FEATURES = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16")
 #: what docs/benchmarks.md holds the tick to, as ratios measured in one run: p95 at most this
 #: many times the floor of the tick's own products, and at least this many times faster than
 #: the eager reference's p95
-TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0}
+TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0, "p95_training_vs_alone": 1.25}
 
 
 def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
@@ -152,13 +158,15 @@ class Variant:
 
 
 def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str,
-                naive_ticks: int, variants: list[Variant], seed: int = 0) -> list[dict]:
+                naive_ticks: int, variants: list[Variant], seed: int = 0,
+                before_turn: Callable[[int], None] = lambda variant: None) -> list[dict]:
     """
     Measure the tick latency of each variant on the same scene.
 
     The variants take turns tick by tick, so a slow phase of a shared host hits all of them
     alike; the per-target implementation runs ``naive_ticks`` times after them with the first
-    variant's settings.
+    variant's settings. ``before_turn`` is called with a variant's index before its tick (the
+    adaptation pass stops and continues the training worker there).
     """
     rng = np.random.default_rng(seed)
     th = model.config.th
@@ -177,6 +185,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
             stamp = (k + 1) * STEP_NS
             for i, (variant, predictor) in enumerate(zip(variants, predictors)):
                 torch.set_num_threads(variant.torch_threads)
+                before_turn(i)
                 t0 = time.perf_counter()
                 # the Odometry callback's work, minus message parsing
                 for v, label in enumerate(labels):
@@ -323,11 +332,73 @@ def _latency_summary(row: dict) -> dict:
             "forward_ms": row["breakdown_ms"]["forward_ms"]}
 
 
+@contextmanager
+def training_worker(checkpoint, tracks, lanelet_map, timeout_s: float = 300.0):
+    """
+    Run the node's adaptation worker, training round after round on the bench's scene.
+
+    It is the worker the node starts (``learning.live``, lowest priority, one thread), given
+    the scene's recording at once and no pause between rounds; this yields its process once
+    its first round trains.
+    """
+    from ..learning import live
+    folder = Path(tempfile.mkdtemp(prefix="recog_bench_adapt_"))
+    setup = {"live": str(checkpoint or PACKAGED), "folder": str(folder), "cap_bytes": 256 << 20,
+             "margin": live.MARGIN, "min_samples": 200, "new_samples": 0}
+    process, inbox, outbox = live.start_worker(setup)
+    try:
+        inbox.put(("raster", MapRaster.from_lanelet_map(lanelet_map)))
+        inbox.put(("rows", live.recording_rows(tracks)))
+        deadline = time.monotonic() + timeout_s
+        state = ""
+        while state != "training":
+            if time.monotonic() > deadline or not process.is_alive():
+                raise RecogError(f"the adaptation worker did not start training "
+                                 f"(state {state!r}, alive {process.is_alive()})")
+            try:
+                message = outbox.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            if message[0] == "status":
+                state = message[1].get("state", "")
+        yield process
+    finally:
+        if process.is_alive():
+            os.kill(process.pid, signal.SIGCONT)
+            process.terminate()
+        process.join(timeout=10)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def adaptation_pass(row: dict, model, checkpoint, tracks, lanelet_map, ticks: int, device: str,
+                    node: Variant) -> None:
+    """
+    Time the node's ticks with the worker stopped and training, taking turns tick by tick.
+
+    The worker is stopped (SIGSTOP) before each tick of the first turn and continued before
+    each of the second, so both halves see the same host minute.
+    """
+    with training_worker(checkpoint, tracks, lanelet_map) as worker:
+        def turn(index: int) -> None:
+            os.kill(worker.pid, signal.SIGSTOP if index == 0 else signal.SIGCONT)
+
+        alone, training = bench_ticks(model, tracks, lanelet_map, row["vehicles"], ticks,
+                                      device, 0, [node, node], before_turn=turn)
+    row["adaptation"] = {"alone": _latency_summary(alone),
+                         "training": _latency_summary(training)}
+    ratio = round(training["p95_ms"] / alone["p95_ms"], 3)
+    limit = TARGETS["p95_training_vs_alone"]
+    row["adaptation"]["p95_training_vs_alone"] = ratio
+    row.setdefault("verdicts", []).append(
+        f"p95 while the adaptation worker trains {ratio}x the p95 without it: "
+        + ("met" if ratio <= limit else "missed") + f" (target {limit}x)")
+
+
 def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=None,
               naive_ticks: int = 3,
               json_path: Path | None = None, compare_reference: bool = False,
               inference_threads: int = 0, engine: str = "auto",
-              compare_engines: tuple[str, ...] = ()) -> dict:
+              compare_engines: tuple[str, ...] = (), adapt: bool = False) -> dict:
     """
     Time the node's tick (``engine``) alone, then, with ``compare_engines``, engines side by side.
 
@@ -376,6 +447,8 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
                 stage_floors = {part: ProductFloor(model, row["shards"], part=part).measure()
                                 for part in PARTS}
             add_ratios(row, floors, None if floor is None else floor.gflop, stage_floors)
+            if adapt:
+                adaptation_pass(row, model, checkpoint, tracks, lanelet_map, ticks, device, node)
             rows.append(row)
         # offline evaluation: one big batch at a time, every core
         torch.set_num_threads(default_torch_threads)
@@ -436,6 +509,14 @@ def format_table(result: dict) -> str:
                 ran = name if e["ran"] == name else f"{name} (ran {e['ran']})"
                 lines.append(f"| {r['vehicles']} | {ran} | {e['p50_ms']} | {e['p95_ms']} | "
                              f"{e['p99_ms']} | {e['forward_ms']} |")
+    if any("adaptation" in r for r in result["ticks"]):
+        lines += ["", "| vehicles | alone p50 ms | alone p95 ms | training p50 ms | "
+                  "training p95 ms | p95 training / alone |", "|" + "---|" * 6]
+        for r in (r for r in result["ticks"] if "adaptation" in r):
+            a = r["adaptation"]
+            lines.append(f"| {r['vehicles']} | {a['alone']['p50_ms']} | {a['alone']['p95_ms']} | "
+                         f"{a['training']['p50_ms']} | {a['training']['p95_ms']} | "
+                         f"{a['p95_training_vs_alone']}x |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
                  f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
     machine = result["machine"]

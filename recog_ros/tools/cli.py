@@ -105,7 +105,7 @@ def _add_plot(sub):
 
 def _cmd_demo(args) -> int:
     from .demo import run_demo
-    return run_demo(args.bag, args.out, args.rate, args.checkpoint)
+    return run_demo(args.bag, args.out, args.rate, args.checkpoint, args.adapt)
 
 
 def _add_demo(sub):
@@ -114,6 +114,8 @@ def _add_demo(sub):
     p.add_argument("--out", type=Path, default=Path("out/demo"))
     p.add_argument("--rate", type=float, default=2.0, help="replay speed")
     p.add_argument("--checkpoint", help="default: the packaged model")
+    p.add_argument("--adapt", action="store_true",
+                   help="live adaptation on (from a fresh site); reports realized ADE by thirds")
     p.set_defaults(func=_cmd_demo)
 
 
@@ -317,7 +319,7 @@ def _cmd_bench(args) -> int:
     counts = [int(v) for v in args.vehicles.split(",")]
     result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks,
                        args.json, args.compare_reference, args.inference_threads, args.engine,
-                       tuple(e for e in args.compare_engines.split(",") if e))
+                       tuple(e for e in args.compare_engines.split(",") if e), args.adapt)
     print(format_table(result))
     return 0
 
@@ -347,6 +349,9 @@ def _add_bench(sub):
                         "inference paths) "
                         "and, with several inference threads, as one forward pass at torch's "
                         "default threads")
+    p.add_argument("--adapt", action="store_true",
+                   help="also time the ticks while the adaptation worker trains, taking turns "
+                        "with ticks while it is stopped")
     p.set_defaults(func=_cmd_bench)
 
 

@@ -36,11 +36,70 @@ def summarise(records: dict) -> dict:
             "fallbacks_last_tick": int(last.get("fallbacks", 0))}
 
 
-def run_demo(bag: Path, out: Path, rate: float = 2.0, checkpoint: str | None = None) -> int:
+def realized_by_part(records: dict, bag: Path, parts: int = 3) -> list[dict]:
+    """
+    Realized ADE of the published paths and of constant velocity, per part of the replay.
+
+    Each prediction is scored against what the bag's vehicles then did, over the steps the bag
+    holds; the parts split the predictions by stamp into equal spans of time. It is the
+    measure of ``--adapt``: the last part against the first shows what learning the site gave.
+    """
+    from ..data.bag import read_bag
+    from ..learning.samples import dense_states
+    from ..data.interaction.tracks import parse_track_label
+
+    tracks, _ = read_bag(bag)
+    grid, ids, _, first = dense_states(tracks)
+    predictions = [p for p in records["predictions"] if p[1]]
+    if not predictions:
+        return []
+    stamps = np.array([s for s, _, _ in predictions], np.int64)
+    edges = np.linspace(stamps.min(), stamps.max() + 1, parts + 1)
+    sums = np.zeros((parts, 3))  # model error, cv error, points
+    for stamp, labels, paths in predictions:
+        frame = int(round(stamp / 1e8)) - int(first)
+        track = np.searchsorted(ids, [parse_track_label(label.rpartition("/")[2])
+                                      for label in labels])
+        steps = np.arange(1, paths.shape[1])
+        columns = frame + steps
+        inside = columns < grid.shape[1]
+        steps, columns = steps[inside], columns[inside]
+        truth = grid[track[:, None], columns[None, :], :2]
+        now = grid[track, frame]
+        cv = now[:, None, :2] + now[:, None, 2:4] * (steps * 0.1)[None, :, None]
+        valid = np.isfinite(truth).all(-1) & np.isfinite(now[:, :4]).all(-1)[:, None]
+        part = min(int(np.searchsorted(edges, stamp, side="right")) - 1, parts - 1)
+        sums[part] += (np.linalg.norm(paths[:, steps] - truth, axis=-1)[valid].sum(),
+                       np.linalg.norm(cv - truth, axis=-1)[valid].sum(), valid.sum())
+    return [{"part": i + 1, "from_s": round((edges[i] - edges[0]) / 1e9, 1),
+             "ade_m": round(float(m / n), 4) if n else None,
+             "cv_ade_m": round(float(c / n), 4) if n else None, "points": int(n)}
+            for i, (m, c, n) in enumerate(sums)]
+
+
+def run_demo(bag: Path, out: Path, rate: float = 2.0, checkpoint: str | None = None,
+             adapt: bool = False) -> int:
     out.mkdir(parents=True, exist_ok=True)
-    print(f"replaying {bag} into the predictor at {rate}x (use_sim_time) ...", flush=True)
-    records = run_node_on_bag(bag, rate, checkpoint)
+    print(f"replaying {bag} into the predictor at {rate}x (use_sim_time"
+          f"{', adaptation on' if adapt else ''}) ...", flush=True)
+    extra = []
+    if adapt:  # a fresh site: what an earlier demo accepted is not resumed
+        folder = out / "adaptation"
+        for name in ("site.pt", "site.json"):
+            (folder / name).unlink(missing_ok=True)
+        extra = ["-p", "adaptation:=true", "-p", f"adaptation_dir:={folder.resolve()}"]
+    records = run_node_on_bag(bag, rate, checkpoint, extra_params=extra)
     summary = {"bag": str(bag), **summarise(records)}
+    thirds = realized_by_part(records, bag)
+    summary["realized_by_third"] = thirds
+    summary["last_third_vs_first"] = (round(thirds[-1]["ade_m"] / thirds[0]["ade_m"], 3)
+                                      if thirds and thirds[0]["ade_m"] else None)
+    if adapt:
+        last = records["diagnostics"][-1] if records["diagnostics"] else {}
+        summary["adaptation"] = {key: int(last.get(f"adaptation_{key}", 0)) for key in (
+            "swaps", "rounds", "samples", "evicted", "worker_deaths")}
+        summary["adaptation"]["last_swap_validation_ade_m"] = last.get(
+            "adaptation_swap_validation_ade_m", "")
     summary["picture"] = str(plot_replay_predictions(bag, records, out / "predictions.png"))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "predictor.log").write_text(records["log"])

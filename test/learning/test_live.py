@@ -6,8 +6,8 @@ from pathlib import Path
 import queue
 
 import numpy as np
-from recog_ros.learning.live import (accept, rows_to_tracks, SampleRecorder, SampleStore,
-                                     worker_main)
+from recog_ros.learning.live import (accept, recording_rows, rows_to_tracks, SampleRecorder,
+                                     SampleStore, worker_main)
 from recog_ros.learning.samples import build_recording_samples
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
@@ -15,13 +15,6 @@ from scenes import toy_tracks
 import torch
 
 TH, TF = 10, 10
-
-
-def tracks_rows(tracks) -> np.ndarray:
-    """Observation rows of a recording, in the order a tracker sends them (frame by frame)."""
-    order = np.lexsort((tracks.track_id, tracks.frame_id))
-    return np.stack([tracks.frame_id, tracks.track_id, tracks.agent_type, tracks.x, tracks.y,
-                     tracks.vx, tracks.vy, tracks.headings], 1)[order].astype(np.float64)
 
 
 def streamed(rows: np.ndarray, chunk: int, th=TH, tf=TF, stride_s=0.5) -> dict:
@@ -43,7 +36,7 @@ def test_a_recording_streamed_in_gives_the_dataset_samples():
     counts = everything["neighbour_count"]
     expected = {k: v[np.repeat(seen, counts)] if k in ("neighbour_hist", "neighbour_mask")
                 else v[seen] for k, v in everything.items()}
-    rows = tracks_rows(tracks)
+    rows = recording_rows(tracks)
     for chunk in (7, 40, 1000):  # samples come out as their futures are seen, whatever the pace
         got = streamed(rows, chunk)
         assert got["target_hist"].shape[0] == expected["target_hist"].shape[0] > 50
@@ -52,7 +45,7 @@ def test_a_recording_streamed_in_gives_the_dataset_samples():
 
 
 def test_a_duplicate_observation_keeps_the_last():
-    rows = tracks_rows(toy_tracks(frames=40))
+    rows = recording_rows(toy_tracks(frames=40))
     twice = np.concatenate([rows[:10], rows[:10] + [0, 0, 0, 1, 0, 0, 0, 0]])
     tracks = rows_to_tracks(twice)
     assert len(tracks) == 10
@@ -60,7 +53,7 @@ def test_a_duplicate_observation_keeps_the_last():
 
 
 def test_the_store_evicts_the_oldest_within_its_cap():
-    rows = tracks_rows(toy_tracks(frames=300))
+    rows = recording_rows(toy_tracks(frames=300))
     samples = streamed(rows, 40)
     parts = [{k: v[i::6] for k, v in samples.items() if k not in (
         "neighbour_hist", "neighbour_mask")} for i in range(6)]
@@ -93,7 +86,7 @@ def test_the_worker_accepts_a_better_model_and_writes_it_whole(tmp_path):
     process = context.Process(target=worker_main, args=(inbox, outbox, setup), daemon=True)
     process.start()
     try:
-        inbox.put(("rows", tracks_rows(toy_tracks(frames=300))))
+        inbox.put(("rows", recording_rows(toy_tracks(frames=300))))
         accepted = None
         while accepted is None:
             message = outbox.get(timeout=120)
