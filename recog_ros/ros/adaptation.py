@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 import queue
+import tempfile
 import threading
 import time
 
@@ -29,6 +30,19 @@ def adapted_checkpoint(folder: str) -> Path | None:
     """Return the site model a previous run accepted in ``folder``, if there is one."""
     path = Path(folder).expanduser() / MODEL_FILE
     return path if path.is_file() else None
+
+
+def check_folder(folder: str) -> Path:
+    """Return the adaptation folder, made if need be; RecogError (one line) if it is unwritable."""
+    path = Path(folder).expanduser()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write_test."):
+            pass
+    except OSError as error:
+        raise RecogError(f"adaptation_dir {folder}: cannot write there "
+                         f"({error.strerror or error})") from None
+    return path
 
 
 def resume_adapted(adapted: Path, checkpoint: str | None, device: str = "cpu"):
@@ -80,8 +94,10 @@ class LiveAdaptation:
         return self._thread is not None and self._thread.is_alive()
 
     def start(self) -> None:
+        """Start the worker; RecogError if ``adaptation_dir`` cannot be written."""
         if self.running:
             return
+        check_folder(str(self.folder))
         self._stop.clear()
         self.core.recorded = []
         self._spawn()

@@ -45,7 +45,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from .adaptation import adapted_checkpoint, LiveAdaptation, resume_adapted
+from .adaptation import adapted_checkpoint, check_folder, LiveAdaptation, resume_adapted
 from .descriptors import descriptor
 from .diagnostics import DIAGNOSTIC_NAME, DIAGNOSTICS_PERIOD_S, NodeHealth
 from .map_worker import MapWorker
@@ -156,7 +156,9 @@ class PredictorNode(Node):
                 value = parameters.check(param.name, param.value)
                 if core is not None:
                     parameters.check_against_model(param.name, value, core.config)
-            except ValueError as error:
+                if core is not None and param.name == "adaptation" and value:  # run time
+                    check_folder(self.get_parameter("adaptation_dir").value)
+            except (ValueError, RecogError) as error:
                 return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 

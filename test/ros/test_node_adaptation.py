@@ -9,6 +9,8 @@ import time
 from msg_adapters import ObjectState, state_to_odometry
 from node_harness import BASE, frame, send, set_clock, status
 import numpy as np
+import rclpy
+from recog_ros.common.errors import RecogError
 from recog_ros.learning.live import SampleRecorder
 from recog_ros.learning.samples import build_recording_samples
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
@@ -135,3 +137,20 @@ def test_turning_adaptation_off_stops_the_worker_and_keeps_the_live_model(make_n
     assert not process.is_alive() and node.adaptation.process is None
     assert node.core.forward.runner is runner and node.core.recorded is None
     assert status(node)[2]["adaptation"] == "off"
+
+
+def test_an_unwritable_adaptation_dir_is_refused_in_one_line(make_node, tmp_path):
+    from rclpy.parameter import Parameter
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    try:
+        make_node("adaptation:=true", f"adaptation_dir:={blocker / 'site'}")
+    except RecogError as error:
+        assert "cannot write there" in str(error) and "\n" not in str(error)
+    else:
+        raise AssertionError("a node started with an unwritable adaptation_dir")
+    rclpy.try_shutdown()
+    node = make_node(f"adaptation_dir:={blocker / 'site'}")
+    result, = node.set_parameters([Parameter("adaptation", value=True)])
+    assert not result.successful and "cannot write there" in result.reason
+    assert not node.adaptation.running
