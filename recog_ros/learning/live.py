@@ -21,6 +21,7 @@ import json
 import os
 from pathlib import Path
 import queue
+import signal
 import threading
 import time
 
@@ -195,6 +196,8 @@ def worker_main(inbox, outbox, setup: dict) -> None:
         os.nice(19)
     except OSError:
         pass
+    # the node stops it; a Ctrl-C to the terminal's process group must not print a traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
     live, payload = load_checkpoint(setup["live"])
     config = live.config

@@ -67,9 +67,11 @@ def resume_adapted(adapted: Path, checkpoint: str | None, device: str = "cpu"):
 class LiveAdaptation:
     """Starts, feeds, watches and stops the adaptation worker (see the module)."""
 
-    def __init__(self, core, settings, live_checkpoint: str | None, logger, site: str = ""):
+    def __init__(self, core, settings, live_checkpoint: str | None, logger,
+                 on_failure=lambda error: None, site: str = ""):
         self.core = core
         self.logger = logger
+        self.on_failure = on_failure  # the node's supervision: logged once, counted
         self.folder = Path(settings.adaptation_dir).expanduser()
         self.setup = {"live": str(live_checkpoint or PACKAGED), "folder": str(self.folder),
                       "cap_bytes": int(settings.adaptation_memory_mb) << 20,
@@ -144,13 +146,17 @@ class LiveAdaptation:
     def _work(self) -> None:
         sent_at = time.monotonic()
         while not self._stop.is_set():
-            if self.core.raster is not None and self.core.raster is not self._raster:
-                self.set_raster(self.core.raster)  # a map arrived or changed
-            self._receive(timeout_s=0.2)
-            if time.monotonic() - sent_at >= SEND_EVERY_S:
-                sent_at = time.monotonic()
-                self._send()
-            self._watch()
+            try:
+                if self.core.raster is not None and self.core.raster is not self._raster:
+                    self.set_raster(self.core.raster)  # a map arrived or changed
+                self._receive(timeout_s=0.2)
+                if time.monotonic() - sent_at >= SEND_EVERY_S:
+                    sent_at = time.monotonic()
+                    self._send()
+                self._watch()
+            except Exception as error:  # supervised: that second's rows are lost, counted
+                self.on_failure(error)
+                time.sleep(0.2)
 
     def _send(self) -> None:
         # the list the core fills is swapped for a fresh one; the one taken a second ago is

@@ -20,7 +20,7 @@ from ..predictor.core import REASONS, TickResult
 DIAGNOSTIC_NAME = "recog_ros/predictor"
 DIAGNOSTICS_PERIOD_S = 1.0
 #: the node's threads whose failures are counted (``NodeHealth.worker_failed``)
-WORKERS = ("tick", "map", "diagnostics", "executor")
+WORKERS = ("tick", "map", "diagnostics", "executor", "adaptation")
 
 
 class NodeHealth:

@@ -139,7 +139,9 @@ class PredictorNode(Node):
         self.timer = self.create_timer(self.loop.period_s, self.loop.request)
         self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics,
                                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.adaptation = LiveAdaptation(self.core, settings, checkpoint, log)
+        self.adaptation = LiveAdaptation(
+            self.core, settings, checkpoint, log,
+            lambda error: self.health.worker_failed("adaptation", error, log))
         if start_worker:
             self.loop.start()
         if settings.adaptation:
@@ -261,7 +263,7 @@ class PredictorNode(Node):
             self.maps.close()
         adaptation = getattr(self, "adaptation", None)
         if adaptation is not None:
-            adaptation.stop(timeout_s=1.0)
+            adaptation.stop(timeout_s=0.5)  # a round in progress is dropped: nothing accepted is
         core = getattr(self, "core", None)
         if core is not None:
             core.close()

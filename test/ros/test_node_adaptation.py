@@ -154,3 +154,20 @@ def test_an_unwritable_adaptation_dir_is_refused_in_one_line(make_node, tmp_path
     result, = node.set_parameters([Parameter("adaptation", value=True)])
     assert not result.successful and "cannot write there" in result.reason
     assert not node.adaptation.running
+
+
+def test_a_failure_in_the_adaptation_thread_is_caught_counted_and_survived(make_node, tmp_path,
+                                                                          monkeypatch):
+    node = make_node("adaptation:=true", f"adaptation_dir:={tmp_path / 'site'}")
+
+    def broken(observations):
+        raise ValueError("an injected fault")
+
+    monkeypatch.setattr(node.adaptation, "rows", broken)
+    for k in range(5):
+        frame(node, k, CARS)
+        node.step()
+    wait_for(lambda: node.health.failures.get("adaptation", 0) >= 1)
+    assert node.adaptation.running
+    level, message, values = status(node)
+    assert values["adaptation_thread_failures"] >= 1 and "adaptation thread failed" in message

@@ -41,13 +41,15 @@ def start_node(checkpoint, domain: int, *params: str) -> subprocess.Popen:
                             text=True)
 
 
-@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
-                         ids=["SIGINT", "SIGTERM"])
-def test_a_signal_while_input_flows_stops_cleanly_within_two_seconds(checkpoint, signal_number,
-                                                                     monkeypatch):
+@pytest.mark.parametrize("signal_number, adaptation",
+                         [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGINT, True)],
+                         ids=["SIGINT", "SIGTERM", "SIGINT-adaptation-worker"])
+def test_a_signal_while_input_flows_stops_cleanly_within_two_seconds(
+        checkpoint, signal_number, adaptation, monkeypatch, tmp_path):
     domain = random.randint(1, 200)
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-    node = start_node(checkpoint, domain)
+    params = ["adaptation:=true", f"adaptation_dir:={tmp_path / 'site'}"] if adaptation else []
+    node = start_node(checkpoint, domain, *params)
     rclpy.init()
     peer = rclpy.create_node("recog_shutdown_peer")
     reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
