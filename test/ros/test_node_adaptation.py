@@ -156,8 +156,8 @@ def test_an_unwritable_adaptation_dir_is_refused_in_one_line(make_node, tmp_path
     assert not node.adaptation.running
 
 
-def test_a_failure_in_the_adaptation_thread_is_caught_counted_and_survived(make_node, tmp_path,
-                                                                          monkeypatch):
+def test_a_failure_in_the_adaptation_thread_is_caught_counted_and_survived(
+        make_node, tmp_path, monkeypatch):
     node = make_node("adaptation:=true", f"adaptation_dir:={tmp_path / 'site'}")
 
     def broken(observations):
