@@ -178,6 +178,26 @@ def start_worker(setup: dict):
     return process, inbox, outbox
 
 
+def lowest_priority() -> str:
+    """
+    Put this process below every other: SCHED_IDLE where Linux has it, else nice 19.
+
+    An idle-class thread runs only on a core nothing else wants, and is preempted at once when
+    the node's tick wakes; a nice 19 one still takes its share of a busy core. Threads made
+    afterwards (the inbox reader, torch's) inherit it. Returns which one was applied.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return "SCHED_IDLE"
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.nice(19)
+        return "nice 19"
+    except OSError:
+        return "default"
+
+
 def worker_main(inbox, outbox, setup: dict) -> None:
     """
     Run the adaptation process: samples, rounds, accepted checkpoints (see the module).
@@ -192,10 +212,7 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     from .train import fit, validation_ade
     from ..model.checkpoint import load_checkpoint, save_checkpoint
 
-    try:
-        os.nice(19)
-    except OSError:
-        pass
+    lowest_priority()
     # the node stops it; a Ctrl-C to the terminal's process group must not print a traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
