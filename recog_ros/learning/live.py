@@ -203,9 +203,10 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     Run the adaptation process: samples, rounds, accepted checkpoints (see the module).
 
     ``setup``: ``live`` (the checkpoint to start from), ``folder`` (where accepted ones go),
-    ``cap_bytes``, ``margin``, ``site``. Messages in: ``("rows", array)``, ``("raster",
-    MapRaster)``, ``("stop", None)``. Messages out: ``("status", dict)`` after each sampling and
-    round, ``("accepted", path, summary)``.
+    ``cap_bytes``, ``margin``, ``site`` (and, for tests and the bench, the round sizes). Messages
+    in: ``("rows", array)``, ``("raster", MapRaster)``, ``("reset", None)`` (the node's time base
+    changed: sampling starts again), ``("stop", None)``. Messages out: ``("status", dict)`` after
+    each sampling and round, ``("accepted", path, summary)``.
     """
     import torch
 
@@ -226,6 +227,8 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     lock = threading.Lock()
     folder = Path(setup["folder"])
     folder.mkdir(parents=True, exist_ok=True)
+    for partial in folder.glob(f".{MODEL_FILE}.*.partial"):  # a save cut short by a kill
+        partial.unlink(missing_ok=True)
     status = {"samples": 0, "rounds": 0, "accepted": 0, "evicted": 0,
               "last_live_ade_m": None, "last_candidate_ade_m": None, "state": "collecting"}
 
@@ -240,6 +243,8 @@ def worker_main(inbox, outbox, setup: dict) -> None:
                     recorder.add(value)
                 elif kind == "raster":
                     state["raster"] = value
+                elif kind == "reset":  # the node's time base changed (a bag loop, a new clock)
+                    recorder.__init__(config.th, config.tf, setup.get("stride_s", STRIDE_S))
                 elif kind == "stop":
                     state["stop"] = True
 

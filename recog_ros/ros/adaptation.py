@@ -81,6 +81,7 @@ class LiveAdaptation:
         self._ids: dict[str, int] = {}
         self._raster = None
         self._pending: list = []
+        self._resets = core.resets  # the core's history resets seen (a bag loop, a new clock)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.worker_status: dict = {}
@@ -163,7 +164,16 @@ class LiveAdaptation:
         # sent now, when no tick can still be appending to it
         taken, self._pending = self._pending, self.core.recorded
         self.core.recorded = []
-        if not taken or self.process is None or not self.process.is_alive():
+        alive = self.process is not None and self.process.is_alive()
+        if self.core.resets != self._resets:
+            # the time base changed: the rows of the last seconds mix both, and the recorder
+            # must start again (the samples it made are kept)
+            self._resets = self.core.resets
+            self._pending, self._ids = [], {}
+            if alive:
+                self._inbox.put(("reset", None))
+            return
+        if not taken or not alive:
             return
         self._inbox.put(("rows", self.rows(taken)))
 

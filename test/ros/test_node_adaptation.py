@@ -171,3 +171,36 @@ def test_a_failure_in_the_adaptation_thread_is_caught_counted_and_survived(
     assert node.adaptation.running
     level, message, values = status(node)
     assert values["adaptation_thread_failures"] >= 1 and "adaptation thread failed" in message
+
+
+class _Alive:
+    pid = 0
+
+    def is_alive(self) -> bool:
+        return True
+
+
+class _Inbox(list):
+    def put(self, item) -> None:
+        self.append(item)
+
+
+def test_a_history_reset_restarts_the_workers_sampling(make_node):
+    """After a bag loop the rows of the last second mix two time bases: none is sent."""
+    node = make_node()
+    adaptation = node.adaptation
+    adaptation.process, adaptation._inbox = _Alive(), _Inbox()
+    node.core.recorded = []
+    for k in range(3):
+        frame(node, k, CARS)
+        node.step()
+    adaptation._send()  # takes this second's rows
+    adaptation._send()  # sends them
+    assert [kind for kind, _ in adaptation._inbox] == ["rows"]
+    frame(node, 3, CARS)
+    node.step()
+    node.core.reset()
+    adaptation._send()
+    assert [kind for kind, _ in adaptation._inbox] == ["rows", "reset"]
+    assert adaptation._pending == [] and adaptation._ids == {}
+    adaptation.process = None
