@@ -96,7 +96,7 @@ def calibration(modes: np.ndarray, probabilities: np.ndarray, future: np.ndarray
     hit = top == fde.argmin(1)
     edges = np.linspace(0.0, 1.0, bins + 1)
     index = np.clip(np.searchsorted(edges, p_top, side="right") - 1, 0, bins - 1)
-    return [{"p_from": float(edges[b]), "p_to": float(edges[b + 1]),
+    return [{"p_from": round(float(edges[b]), 3), "p_to": round(float(edges[b + 1]), 3),
              "n": int((index == b).sum()),
              "mean_p": float(p_top[index == b].mean()) if (index == b).any() else None,
              "best_share": float(hit[index == b].mean()) if (index == b).any() else None}
