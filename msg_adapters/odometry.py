@@ -144,8 +144,11 @@ def _state(label: str, frame: str, stamp_ns: int, values: tuple,
                            "twist.linear.x": forward, "twist.linear.y": left})
     yaw = orientation_yaw(label, qx, qy, qz, qw)
     c, s = math.cos(yaw), math.sin(yaw)
-    return ObjectState(label, agent, stamp_ns, float(x), float(y), c * forward - s * left,
-                       s * forward + c * left, yaw)
+    vx, vy = c * forward - s * left, s * forward + c * left
+    # two finite components near the largest float can sum past it in the rotation
+    check_finite(label, **{"twist.linear rotated into map (x)": vx,
+                           "twist.linear rotated into map (y)": vy})
+    return ObjectState(label, agent, stamp_ns, float(x), float(y), vx, vy, yaw)
 
 
 def state_to_odometry(state: ObjectState, frame_id: str = MAP_FRAME) -> Odometry:

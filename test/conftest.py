@@ -5,6 +5,7 @@ import os
 from pathlib import Path
 import sys
 
+from hypothesis import settings
 import numpy as np
 import pytest
 
@@ -14,6 +15,13 @@ sys.path[:0] = [str(Path(__file__).resolve().parents[1]), str(Path(__file__).par
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 from scenes import write_toy_root  # noqa: E402
+
+# the property tests draw the same examples on every run, so that the suite that gates a change
+# is reproducible; `HYPOTHESIS_PROFILE=explore pytest test/msg_adapters` draws new ones to look
+# for failures, and whatever it finds is added to the test as an @example
+settings.register_profile("default", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 @pytest.fixture

@@ -280,10 +280,11 @@ def worker_main(inbox, outbox, setup: dict) -> None:
         candidate = copy.deepcopy(live).train()
         steps = min(setup.get("round_steps", ROUND_STEPS), max(len(train) // 64, 1))
         index = rng.permutation(len(train))[:steps * 64]
-        fit(candidate, train, index, validation, lambda *_: None, 1, 64,
-            setup.get("lr", LEARNING_RATE), rng, progress=False, augmentation=augmentation)
+        result = fit(candidate, train, index, validation, lambda *_: None, 1, 64,
+                     setup.get("lr", LEARNING_RATE), rng, progress=False,
+                     augmentation=augmentation)
         candidate.eval()
-        candidate_ade = validation_ade(candidate, validation)
+        candidate_ade = result["history"][-1]["val_ade"]  # scored by fit on this slice
         status.update(rounds=status["rounds"] + 1, last_live_ade_m=round(live_ade, 4),
                       last_candidate_ade_m=round(candidate_ade, 4),
                       last_round_train=len(train), last_round_validation=len(validation))

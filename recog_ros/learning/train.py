@@ -219,7 +219,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: 
         val_ade = validation_ade(model, val_samples, device)
         history.append({"epoch": epoch, "train_ade": running, "val_ade": val_ade,
                         "seconds": round(time.time() - started, 1)})
-        if rank == 0:
+        if rank == 0 and progress:
             print(json.dumps(history[-1]), flush=True)
         if val_ade < best:
             best = val_ade

@@ -27,8 +27,8 @@ class NodeHealth:
     """The node's counters and notes for diagnostics (see the module)."""
 
     def __init__(self):
-        self.stats = {"ticks": 0, "ticks_skipped": 0, "overruns": 0, "predictions": 0,
-                      "failed_ticks": 0}
+        self.stats = {"ticks": 0, "ticks_skipped": 0, "stalls": 0, "overruns": 0,
+                      "predictions": 0, "failed_ticks": 0}
         self.last_tick_ms = 0.0
         self.last_latency_ms = math.nan
         self.last_result: TickResult | None = None

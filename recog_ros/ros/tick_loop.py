@@ -29,6 +29,7 @@ from ..predictor.judgement import RejectedObservation
 from ..predictor.updates import MAX_WAITING
 
 MAX_FAILED_STEPS = 50  # steps failed in a row (5 s at 10 Hz): the loop cannot go on
+STALL_PERIODS = 3  # the worker woke this many periods late: the process did not run
 
 
 class TickLoop:
@@ -88,20 +89,25 @@ class TickLoop:
 
     def _work(self) -> None:
         try:
+            last_s = time.monotonic()
             while not self.stopping.is_set():
                 self.requested.wait(timeout=self.period_s)
                 self.requested.clear()
+                # the worker waits a period at most after a step: a longer gap means this process
+                # did not run (an overloaded host, a stopped process), not that input was quiet
+                stalled = time.monotonic() - last_s > STALL_PERIODS * self.period_s
                 if not self.stopping.is_set():
-                    self.supervised_step()
+                    self.supervised_step(stalled)
+                last_s = time.monotonic()
         except BaseException as error:  # nothing ends this thread unnoticed
             if not self.stopping.is_set():
                 self.health.worker_failed("tick", error, self.logger)
                 self.on_fatal(f"the tick thread ended: {error!r}")
 
-    def supervised_step(self) -> TickResult | None:
+    def supervised_step(self, stalled: bool = False) -> TickResult | None:
         """:meth:`step`, with whatever it raises caught, counted and logged (see the module)."""
         try:
-            result = self.step()
+            result = self.step(stalled)
         except Exception as error:
             if self.stopping.is_set():  # shutting down: the publishers may be gone already
                 return None
@@ -112,17 +118,24 @@ class TickLoop:
         return result
 
     # ---------------------------------------------------------------- one step
-    def step(self) -> TickResult | None:
-        """Drain the queued inputs, predict the newest complete update and publish it once."""
+    def step(self, stalled: bool = False) -> TickResult | None:
+        """
+        Drain the queued inputs, predict the newest complete update and publish it once.
+
+        ``stalled``: the worker itself did not run for several periods. Input that arrived in
+        that time may still be on its way through the executor, so this step does not call the
+        input quiet: no object is forgotten and no update closed for want of input until a step
+        has seen what came.
+        """
         with self._step_lock:
             self.busy = True
             started = time.perf_counter()
             try:
-                return self._step(started)
+                return self._step(started, stalled)
             finally:
                 self.busy = False
 
-    def _step(self, started: float) -> TickResult | None:
+    def _step(self, started: float, stalled: bool = False) -> TickResult | None:
         clock = self.clock_ns()
         if clock is None and self.waiting_for_clock():
             self.warn_once("clock", "use_sim_time is true and no /clock has arrived: waiting "
@@ -134,6 +147,9 @@ class TickLoop:
         # input counts as quiet from its last arrival, or from the end of the last step that had
         # work to do (while that one ran, input may have waited to be taken)
         quiet_since = max(self.health.last_input_s or 0.0, self._work_end_s)
+        if stalled:
+            quiet_since = time.monotonic()
+            self.health.stats["stalls"] += 1
         results = []
         while True:
             now_s = time.monotonic()

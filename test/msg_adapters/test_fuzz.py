@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from msg_adapters import AdapterError
 from msg_adapters.markers import marker_array_to_states, marker_id, predictions_to_markers
@@ -52,6 +52,9 @@ def odometry(label: str, frame: str, stamp: tuple, pose: tuple, linear: tuple) -
 @settings(max_examples=EXAMPLES, deadline=None)
 @given(label=LABELS, frame=st.one_of(st.just("map"), st.text(max_size=8)), stamp=STAMPS,
        pose=st.tuples(*[ANY_FLOAT] * 6), linear=st.tuples(ANY_FLOAT, ANY_FLOAT))
+# found by a CI run: two finite components near the largest float overflowed in the rotation
+@example(label="car/9", frame="map", stamp=(0, 0), pose=(0.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+         linear=(1.7976931348623157e+308, 8.148636451441761e+307))
 def test_any_odometry_is_a_finite_state_or_an_adapter_error_naming_it(
         label, frame, stamp, pose, linear):
     try:

@@ -148,3 +148,5 @@ def test_a_stalled_node_counts_what_it_dropped_and_catches_up():
     assert all(STALL_AT_S - 1 <= t <= STALL_AT_S + STALL_S + 1 for t in offsets), why
     assert stamps[-1] == replayed_frames[-1], why  # caught up: nothing left behind at the end
     assert "dropped input (stale)" in replayed["log"], replayed["log"][-2000:]
+    # the tick worker saw that it had not run: that step forgot no object for want of input
+    assert int(replayed["diagnostics"][-1]["stalls"]) >= 1, why
