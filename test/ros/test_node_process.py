@@ -125,7 +125,7 @@ def test_a_bad_checkpoint_is_one_line_naming_the_file_and_exit_two(tmp_path):
 def test_a_worker_that_cannot_go_on_ends_the_process_non_zero(checkpoint):
     """Every tick failing: logged, then the process exits 1 for a respawning launch."""
     code = ("import sys; from recog_ros.ros import tick_loop; tick_loop.MAX_FAILED_STEPS = 5\n"
-            "def broken(self): raise RuntimeError('injected: every tick fails')\n"
+            "def broken(self, *args): raise RuntimeError('injected: every tick fails')\n"
             "tick_loop.TickLoop.step = broken\n"
             "from recog_ros.ros.node import main; main(sys.argv[1:])\n")
     run = subprocess.run([sys.executable, "-c", code, "--ros-args", "-p",
