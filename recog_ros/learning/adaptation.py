@@ -23,9 +23,9 @@ import time
 
 import numpy as np
 
-from .evaluate import constant_velocity
+from .evaluate import constant_velocity, displacement_metrics
 from .samples import build_recording_samples, SampleSet
-from .train import fit, initial_model, validation_ade
+from .train import augmentation_of, fit, initial_model, validation_ade
 from ..common.errors import RecogError
 from ..common.frames import STEP_S
 from ..data.interaction import InteractionRoot, read_lanelet_map, Tracks
@@ -138,21 +138,27 @@ def _select(arrays: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.nda
             for k, v in arrays.items()}
 
 
+def writable_folder(folder: Path, what: str) -> Path:
+    """Make ``folder`` if need be and write a file in it; RecogError naming ``what`` if not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write_test."):
+            pass
+    except OSError as error:
+        raise RecogError(f"{what}: cannot write there ({error.strerror or error})") from None
+    return folder
+
+
 def check_writable(out: Path) -> None:
     """Refuse an --out that cannot be written before any work is done (one line, the reason)."""
     if out.is_dir():
         raise RecogError(f"--out {out}: is a folder; name the checkpoint file to write")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.name}."):
-            pass
-    except OSError as error:
-        raise RecogError(f"--out {out}: cannot write there ({error.strerror or error})") from None
+    writable_folder(out.parent, f"--out {out}")
 
 
 def cv_ade(samples: SampleSet) -> float:
-    prediction = constant_velocity(samples.target_hist, samples.tf)
-    return float(np.linalg.norm(prediction - samples.future, axis=-1).mean())
+    return displacement_metrics(constant_velocity(samples.target_hist, samples.tf),
+                                samples.future)["ADE"]
 
 
 def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
@@ -188,10 +194,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     def improved(model, best, history) -> None:
         kept.update(state=weights(), epoch=history[-1]["epoch"])
 
-    # the training augmentations are the starting model's
-    init_summary = payload.get("data_summary", {})
-    augmentation = {k: float(init_summary.get(k, 0.0))
-                    for k in ("map_dropout", "neighbour_dropout", "standing_share")}
+    augmentation = augmentation_of(payload)  # the starting model's
     result = fit(model, train, np.arange(len(train)), validation, improved, epochs, batch_size,
                  lr, np.random.default_rng(seed), progress=progress, augmentation=augmentation,
                  best=before["validation_ade_m"])

@@ -210,7 +210,7 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     """
     import torch
 
-    from .train import fit, validation_ade
+    from .train import augmentation_of, fit, validation_ade
     from ..model.checkpoint import load_checkpoint, save_checkpoint
 
     lowest_priority()
@@ -219,8 +219,7 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     torch.set_num_threads(1)
     live, payload = load_checkpoint(setup["live"])
     config = live.config
-    augmentation = {k: float(payload.get("data_summary", {}).get(k, 0.0))
-                    for k in ("map_dropout", "neighbour_dropout", "standing_share")}
+    augmentation = augmentation_of(payload)
     recorder = SampleRecorder(config.th, config.tf, setup.get("stride_s", STRIDE_S))
     store = SampleStore(setup["cap_bytes"])
     state = {"raster": None, "stop": False}

@@ -152,6 +152,15 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     return result
 
 
+AUGMENTATIONS = ("map_dropout", "neighbour_dropout", "standing_share")  # make_batch's
+
+
+def augmentation_of(payload: dict) -> dict[str, float]:
+    """Return the augmentations a checkpoint was trained with (``make_batch``'s; 0 if unset)."""
+    summary = payload.get("data_summary", {})
+    return {name: float(summary.get(name, 0.0)) for name in AUGMENTATIONS}
+
+
 def initial_model(path: Path, device: str = "cpu") -> tuple[ReCoG, dict]:
     """Load the model a fine-tuning starts from (in training mode) and its whole checkpoint."""
     from ..model.checkpoint import load_checkpoint

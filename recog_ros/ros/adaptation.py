@@ -12,13 +12,13 @@ from __future__ import annotations
 
 from pathlib import Path
 import queue
-import tempfile
 import threading
 import time
 
 import numpy as np
 
 from ..common.errors import RecogError
+from ..learning.adaptation import writable_folder
 from ..learning.live import agent_index, MODEL_FILE, ROW_FIELDS, start_worker
 from ..model.checkpoint import load_checkpoint, PACKAGED
 
@@ -34,15 +34,7 @@ def adapted_checkpoint(folder: str) -> Path | None:
 
 def check_folder(folder: str) -> Path:
     """Return the adaptation folder, made if need be; RecogError (one line) if it is unwritable."""
-    path = Path(folder).expanduser()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".write_test."):
-            pass
-    except OSError as error:
-        raise RecogError(f"adaptation_dir {folder}: cannot write there "
-                         f"({error.strerror or error})") from None
-    return path
+    return writable_folder(Path(folder).expanduser(), f"adaptation_dir {folder}")
 
 
 def resume_adapted(adapted: Path, checkpoint: str | None, device: str = "cpu"):
