@@ -84,27 +84,41 @@ def marker_id(label: str) -> int:
 
 
 def predictions_to_markers(stamp_ns: int, frame_id: str, labels, paths: np.ndarray,
-                           fallback: np.ndarray) -> MarkerArray:
-    """DELETEALL, then per target a LINE_STRIP (ns ``recog``) and a TEXT (ns ``recog_label``)."""
+                           fallback: np.ndarray, modes: np.ndarray | None = None,
+                           probabilities: np.ndarray | None = None,
+                           counts: np.ndarray | None = None) -> MarkerArray:
+    """
+    DELETEALL, then per target a LINE_STRIP (ns ``recog``) and a TEXT (ns ``recog_label``).
+
+    With ``modes`` (N, K, P, 2), ``probabilities`` (N, K) and ``counts`` (N,), each object's
+    mode k >= 1 is one more LINE_STRIP (ns ``recog_mode_<k>``, same id), and every mode's line
+    has its probability as alpha (the one path of a single-mode object: 1).
+    """
     clear = Marker(action=Marker.DELETEALL)
     clear.header.frame_id = frame_id
     markers = [clear]
     stamp = ns_to_stamp(stamp_ns)
     for i, label in enumerate(labels):
         ident = marker_id(label)
-        line = Marker(ns="recog", id=ident, type=Marker.LINE_STRIP, action=Marker.ADD)
-        line.header.frame_id, line.header.stamp = frame_id, stamp
-        line.scale.x = 0.3
-        line.color.a, line.color.r, line.color.g = 1.0, float(fallback[i]), 0.6
-        line.pose.orientation.w = 1.0
-        line.points = [Point(x=x, y=y) for x, y in paths[i, ::MARKER_POINT_STRIDE].tolist()]
+        count = 1 if counts is None else int(counts[i])
+        for k in range(count):
+            line = Marker(ns="recog" if k == 0 else f"recog_mode_{k}", id=ident,
+                          type=Marker.LINE_STRIP, action=Marker.ADD)
+            line.header.frame_id, line.header.stamp = frame_id, stamp
+            line.scale.x = 0.3 if k == 0 else 0.2
+            line.color.a = 1.0 if probabilities is None else float(probabilities[i, k])
+            line.color.r, line.color.g = float(fallback[i]), 0.6
+            line.pose.orientation.w = 1.0
+            points = paths[i] if k == 0 or modes is None else modes[i, k]
+            line.points = [Point(x=x, y=y) for x, y in points[::MARKER_POINT_STRIDE].tolist()]
+            markers.append(line)
         text = Marker(ns="recog_label", id=ident, type=Marker.TEXT_VIEW_FACING, action=Marker.ADD)
-        text.header = line.header
+        text.header.frame_id, text.header.stamp = frame_id, stamp
         text.pose.position.x, text.pose.position.y = float(paths[i, 0, 0]), float(paths[i, 0, 1])
         text.pose.position.z = 2.0
         text.pose.orientation.w = 1.0
         text.scale.z = 1.5
         text.color.a = text.color.r = text.color.g = text.color.b = 1.0
         text.text = label + (" (cv)" if fallback[i] else "")
-        markers += [line, text]
+        markers.append(text)
     return MarkerArray(markers=markers)

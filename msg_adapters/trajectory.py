@@ -12,7 +12,6 @@ unset, so its bytes are not compared).
 """
 from __future__ import annotations
 
-import functools
 import struct
 
 from builtin_interfaces.msg import Duration
@@ -22,9 +21,8 @@ from numpy.lib.stride_tricks import as_strided
 from recog_ros.common.frames import STEP_NS
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
+from .cdr import CDR_LE, string_block, Writer
 from .time import ns_to_stamp
-
-_CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
 
 
 def point_arrays(paths: np.ndarray, yaws: np.ndarray, velocities: np.ndarray):
@@ -69,38 +67,6 @@ def predictions_to_trajectory(stamp_ns: int, frame_id: str, labels, paths, yaws,
     return msg
 
 
-class _Writer:
-    """Little-endian CDR with alignment relative to the end of the encapsulation header."""
-
-    def __init__(self):
-        self.parts = [_CDR_LE]
-        self.size = 0
-
-    def align(self, n: int) -> None:
-        pad = (-self.size) % n
-        if pad:
-            self.parts.append(b"\x00" * pad)
-            self.size += pad
-
-    def raw(self, data: bytes, alignment: int) -> None:
-        self.align(alignment)
-        self.parts.append(data)
-        self.size += len(data)
-
-    def u32(self, value: int) -> None:
-        self.raw(struct.pack("<I", value), 4)
-
-    def getvalue(self) -> bytes:
-        return b"".join(self.parts)
-
-
-@functools.lru_cache(maxsize=65536)
-def _string_block(text: str) -> bytes:
-    """Return the CDR string of text at a 4-aligned offset, zero-padded to the next field."""
-    data = text.encode() + b"\x00"
-    return struct.pack("<I", len(data)) + data + b"\x00" * (-len(data) % 4)
-
-
 # one trajectory point's fields: (alignment, size in bytes per object, fixed size)
 _POINT_FIELDS = ((4, 0, 4),    # transforms count
                  (8, 56, 0),   # transforms: 7 float64 each
@@ -122,11 +88,11 @@ def _point_layout(start: int, count: int) -> tuple[list[int], int]:
 
 def encode_predictions_cdr(stamp_ns: int, frame_id: str, labels, paths, yaws, velocities) -> bytes:
     """CDR bytes of the MultiDOFJointTrajectory that :func:`predictions_to_trajectory` builds."""
-    w = _Writer()
+    w = Writer()
     w.raw(struct.pack("<iI", stamp_ns // 10**9, stamp_ns % 10**9), 4)
-    w.raw(_string_block(frame_id), 4)  # a 4-aligned count follows: its padding is the block's
+    w.raw(string_block(frame_id), 4)  # a 4-aligned count follows: its padding is the block's
     w.u32(len(labels))
-    w.raw(b"".join(map(_string_block, labels)), 4)
+    w.raw(b"".join(map(string_block, labels)), 4)
     if not len(labels) or paths is None or np.shape(paths)[1] == 0:
         w.u32(0)
         return w.getvalue()
@@ -140,10 +106,10 @@ def encode_predictions_cdr(stamp_ns: int, frame_id: str, labels, paths, yaws, ve
     # layout: point k > 0 starts at start + first_size + (k - 1) * size
     rest, size = _point_layout(start + first_size, count)
     end = start + first_size + size * (points - 1)
-    out = np.zeros(len(_CDR_LE) + end + 8, np.uint8)  # the spare bytes allow whole-word views
+    out = np.zeros(len(CDR_LE) + end + 8, np.uint8)  # the spare bytes allow whole-word views
     head = w.getvalue()
     out[:len(head)] = np.frombuffer(head, np.uint8)
-    body = out[len(_CDR_LE):]
+    body = out[len(CDR_LE):]
     words = body[:end // 4 * 4 + 4].view(np.uint32)
     doubles = body[:end // 8 * 8 + 8].view(np.float64)
     transforms, twists = point_arrays(paths.transpose(1, 0, 2), yaws.T,
@@ -166,4 +132,4 @@ def encode_predictions_cdr(stamp_ns: int, frame_id: str, labels, paths, yaws, ve
             else:  # float64 arrays, one row of all objects per point
                 as_strided(doubles[at // 8:], (n, value[0].size), (step, 8))[:] = (
                     value[k:k + n].reshape(n, -1))
-    return out[:len(_CDR_LE) + end].tobytes()
+    return out[:len(CDR_LE) + end].tobytes()

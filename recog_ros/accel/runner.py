@@ -7,7 +7,9 @@ the network's own stages and, on the CPU, swaps four of them for kernels
 (:class:`settings.KernelSettings` turns each one off):
 
 - the history encoder's and the decoder's GRU step loops run compiled (``gru_kernels``); the
-  decoder's input is the same at every step, so layer 1's input product is computed once;
+  decoder's input is the same at every step, so layer 1's input product is computed once; a
+  K-mode model's decoder rows (``ReCoG.decoder_rows``: B, or K x B with mode embeddings) run as
+  one batch, and its mode scores are the network's own small head;
 - the graph part (both GAT layers and FC3) is one compiled call over ReCoG's star graphs that
   releases the GIL (``graph_kernels``);
 - each eval-mode BatchNorm of the map encoder is folded into the next layer's weights, and its
@@ -120,8 +122,8 @@ class PreparedModel:
         return (f"engine torch: {gru}; map encoder: {cnn}; graph layers: "
                 f"{self.graph.describe()}")
 
-    def __call__(self, graph: Batch) -> torch.Tensor:
-        """(B, Tf, 2) paths in each target's frame, the numbers of ``ReCoG.forward``."""
+    def __call__(self, graph: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, K, Tf, 2) paths in each target's frame and (B, K) logits: ``ReCoG.forward``'s."""
         model = self.model
         clock = [time.perf_counter()]
         with torch.inference_mode():
@@ -138,9 +140,10 @@ class PreparedModel:
             decoded = (self._decode(decoder_input) if self.gru_kernels
                        else model.decode(decoder_input))
             paths = model.paths(graph, decoded)
+            logits = model.score_modes(decoder_input, paths)
         clock.append(time.perf_counter())
         self._local.ms = dict(zip(STAGES, (1e3 * (b - a) for a, b in zip(clock, clock[1:]))))
-        return paths
+        return paths, logits
 
     def stage_ms(self) -> dict[str, float]:
         """Milliseconds of each of ``STAGES`` in the calling thread's last call."""
@@ -201,10 +204,10 @@ class PreparedModel:
 
         Its input is the same at every step, so layer 1's input projection is computed once;
         layer 1's recurrent product and layer 2's input product (both of layer 1's new state)
-        are one matrix product.
+        are one matrix product. All modes' rows are one batch.
         """
         w = self._decoder
-        gi0 = torch.addmm(w["bias0"], x, w["w_ih0"])
+        gi0 = torch.addmm(w["bias0"], self.model.decoder_rows(x), w["w_ih0"])
         states = gru_kernels.gru2_constant_input(gi0.numpy(), w["w_shared"], w["bias1"],
                                                  w["w_hh1"], w["b_hn0"], w["b_hn1"],
                                                  self.config.tf)
@@ -229,6 +232,6 @@ class ReferenceModel:
     def describe(self) -> str:
         return "engine reference: torch's nn modules"
 
-    def __call__(self, graph: Batch) -> torch.Tensor:
+    def __call__(self, graph: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.inference_mode():
             return self.model(graph)

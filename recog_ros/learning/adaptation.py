@@ -25,7 +25,7 @@ import numpy as np
 
 from .evaluate import constant_velocity, displacement_metrics
 from .samples import build_recording_samples, SampleSet
-from .train import augmentation_of, fit, initial_model, validation_ade
+from .train import augmentation_of, fit, initial_model, top_weight_of, validation_ade
 from ..common.errors import RecogError
 from ..common.frames import STEP_S
 from ..data.interaction import InteractionRoot, read_lanelet_map, Tracks
@@ -194,10 +194,11 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     def improved(model, best, history) -> None:
         kept.update(state=weights(), epoch=history[-1]["epoch"])
 
-    augmentation = augmentation_of(payload)  # the starting model's
+    augmentation = augmentation_of(payload)  # the starting model's, and its loss
+    top_weight = top_weight_of(payload)
     result = fit(model, train, np.arange(len(train)), validation, improved, epochs, batch_size,
                  lr, np.random.default_rng(seed), progress=progress, augmentation=augmentation,
-                 best=before["validation_ade_m"])
+                 best=before["validation_ade_m"], top_weight=top_weight)
     model.load_state_dict(kept["state"])
     model.eval()
     after = {"held_out_ade_m": validation_ade(model, held),
@@ -215,7 +216,8 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
               "history": result["history"], "seconds": round(time.time() - started, 1)}
     summary = {k: report[k] for k in ("init", "site", "recordings", "samples", "epochs", "lr",
                                       "chosen_epoch")}
-    save_checkpoint(out, model, {**summary, **augmentation, "output": config.output,
+    save_checkpoint(out, model, {**summary, **augmentation, "top_mode_weight": top_weight,
+                                 "output": config.output,
                                  "stride_s": stride_s, "held_out_share": held_out},
                     {k: v for k, v in report.items() if k.endswith("_m")}
                     | {"history": result["history"]})

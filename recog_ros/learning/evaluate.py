@@ -1,7 +1,11 @@
 """
 ``recog eval``: DE at 1..5 s, ADE and FDE per scenario and overall, with constant velocity.
 
-Errors are in metres, root of squared error, laid out like the paper's appendix table.
+Errors are in metres, root of squared error, laid out like the paper's appendix table; a
+multi-mode model is scored there by its most likely mode, so single- and multi-mode models
+compare on one line. Beside it, every model is scored as the INTERACTION benchmark scores: over
+all its modes (minADE_K, minFDE_K, miss rate, brier-minFDE) at 3 s and 5 s, the calibration of
+its top mode's probability, and how far apart its modes are (``mode_spread``).
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import numpy as np
 
 from .samples import SampleSet
 from ..common.frames import step_offsets, STEP_S
+from ..common.metrics import misses
 
 STEPS_PER_S = int(round(1 / STEP_S))
 BENCHMARK_HORIZONS_S = (3, 5)  # the INTERPRET horizon, and the packaged models' own
@@ -33,37 +38,6 @@ def displacement_metrics(prediction: np.ndarray, future: np.ndarray) -> dict[str
         if seconds * STEPS_PER_S <= error.shape[1]:
             out[f"DE@{seconds}s"] = float(error[:, seconds * STEPS_PER_S - 1].mean())
     return out
-
-
-# INTERPRET's miss: the final-step error in the ground truth's final heading
-MISS_LATERAL_M = 1.0
-MISS_LONGITUDINAL_M = ((1.4, 1.0), (11.0, 2.0))  # (speed m/s, limit m): linear between, flat out
-STANDING_STEP_M = 0.01  # a last step shorter than this has no heading of its own
-
-
-def miss_limits(speed: np.ndarray) -> np.ndarray:
-    """Longitudinal limit (m) of a miss at the ground truth's final speed (m/s)."""
-    (low_v, low_m), (high_v, high_m) = MISS_LONGITUDINAL_M
-    return np.interp(speed, [low_v, high_v], [low_m, high_m])
-
-
-def misses(modes: np.ndarray, future: np.ndarray) -> np.ndarray:
-    """
-    (N, K) bool: mode k of sample i misses at the last step of ``future`` (INTERPRET's rule).
-
-    The error is rotated into the ground truth's final heading (that of its last step; a
-    standing vehicle keeps its own frame's heading, +x); a miss is lateral over 1 m or
-    longitudinal over the speed-dependent limit of :func:`miss_limits`.
-    """
-    last = future[:, -1] - future[:, -2]
-    step = np.linalg.norm(last, axis=-1)
-    heading = np.where(step > STANDING_STEP_M, np.arctan2(last[:, 1], last[:, 0]), 0.0)
-    error = modes[:, :, -1] - future[:, None, -1]
-    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
-    longitudinal = error[..., 0] * c + error[..., 1] * s
-    lateral = -error[..., 0] * s + error[..., 1] * c
-    limit = miss_limits(step / STEP_S)[:, None]
-    return (np.abs(lateral) > MISS_LATERAL_M) | (np.abs(longitudinal) > limit)
 
 
 def benchmark_metrics(modes: np.ndarray, probabilities: np.ndarray, future: np.ndarray,
@@ -103,8 +77,38 @@ def calibration(modes: np.ndarray, probabilities: np.ndarray, future: np.ndarray
             for b in range(bins)]
 
 
+def benchmark_table(modes: np.ndarray, probabilities: np.ndarray,
+                    future: np.ndarray) -> dict[str, dict]:
+    """``benchmark_metrics`` and ``calibration`` at each of ``BENCHMARK_HORIZONS_S`` in reach."""
+    table = {}
+    for seconds in BENCHMARK_HORIZONS_S:
+        steps = seconds * STEPS_PER_S
+        if steps <= future.shape[1]:
+            table[f"{seconds}s"] = {
+                **benchmark_metrics(modes, probabilities, future, steps),
+                "calibration": calibration(modes[:, :, :steps], probabilities, future[:, :steps])}
+    return table
+
+
+def mode_spread(modes: np.ndarray) -> dict[str, float]:
+    """
+    How far apart a model's modes are: mean distance of the modes' last points (m).
+
+    ``pairwise_m``: over every pair of modes of a sample; ``from_top_m``: of each other mode from
+    the most likely one. Modes collapsed into one path give 0.
+    """
+    k = modes.shape[1]
+    if k == 1:
+        return {"pairwise_m": 0.0, "from_top_m": 0.0}
+    last = modes[:, :, -1]
+    distance = np.linalg.norm(last[:, :, None] - last[:, None, :], axis=-1)  # (N, K, K)
+    upper = np.triu_indices(k, 1)
+    return {"pairwise_m": float(distance[:, upper[0], upper[1]].mean()),
+            "from_top_m": float(distance[:, 0, 1:].mean())}
+
+
 def method_name(config, taken: set[str]) -> str:
-    name = config.variant
+    name = config.variant if config.modes == 1 else f"{config.variant}-K{config.modes}"
     if name in taken:
         name = f"{config.variant}-{config.rnn}-{config.gnn}-{config.inputs}"
     k = 2
@@ -116,10 +120,11 @@ def method_name(config, taken: set[str]) -> str:
 
 def evaluate(data: Path, checkpoints: list[Path | None], device: str = "cpu") -> list[dict]:
     from ..model.checkpoint import load_checkpoint
-    from .train import predict
+    from .train import predict_modes
 
     samples = SampleSet.load(data)
-    methods = [("CV", constant_velocity(samples.target_hist, samples.tf))]
+    single = constant_velocity(samples.target_hist, samples.tf)
+    methods = [("CV", single[:, None], np.ones((len(single), 1)))]
     taken = {"CV"}
     for path in checkpoints:
         model, _ = load_checkpoint(path, device)
@@ -131,23 +136,21 @@ def evaluate(data: Path, checkpoints: list[Path | None], device: str = "cpu") ->
                                   f"Th={samples.th}, Tf={samples.tf}")
         name = method_name(model.config, taken)
         taken.add(name)
-        methods.append((name, predict(model, samples, device=device)))
+        methods.append((name, *predict_modes(model, samples, device=device)))
     rows = []
-    for name, prediction in methods:
+    for name, modes, probabilities in methods:
+        prediction = modes[:, 0]  # the most likely mode
         for s, scenario in enumerate(samples.scenarios):
             pick = samples.scenario_index == s
             if pick.any():
                 rows.append({"method": name, "scenario": scenario,
                              **displacement_metrics(prediction[pick], samples.future[pick])})
-        modes, probabilities = prediction[:, None], np.ones((len(prediction), 1))
         rows.append({"method": name, "scenario": "ALL",
                      **displacement_metrics(prediction, samples.future),
                      # as the INTERACTION benchmark scores (a single path: K = 1, p = 1)
-                     "benchmark": {f"{seconds}s": benchmark_metrics(
-                         modes, probabilities, samples.future, seconds * STEPS_PER_S)
-                         for seconds in BENCHMARK_HORIZONS_S
-                         if seconds * STEPS_PER_S <= samples.tf},
-                     "calibration": calibration(modes, probabilities, samples.future)})
+                     "benchmark": benchmark_table(modes, probabilities, samples.future),
+                     "calibration": calibration(modes, probabilities, samples.future),
+                     "mode_spread": mode_spread(modes)})
     return rows
 
 
@@ -176,6 +179,22 @@ def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | No
                 lines.append(f"| {r['method']} | {horizon} | {b['K']} | {b['n']} | "
                              f"{b['minADE']:.3f} | {b['minFDE']:.3f} | {b['miss_rate']:.3f} | "
                              f"{b['brier_minFDE']:.3f} |")
+        several = [r for r in scored if r["benchmark"] and
+                   next(iter(r["benchmark"].values()))["K"] > 1]
+        if several:
+            lines += ["", "| method | horizon | top-mode p | n | mean p | share best |",
+                      "|---|---|---|---|---|---|"]
+            for r in several:
+                for horizon, b in r["benchmark"].items():
+                    for c in b["calibration"]:
+                        mean_p = "-" if c["mean_p"] is None else f"{c['mean_p']:.3f}"
+                        share = "-" if c["best_share"] is None else f"{c['best_share']:.3f}"
+                        lines.append(f"| {r['method']} | {horizon} | {c['p_from']:.1f}-"
+                                     f"{c['p_to']:.1f} | {c['n']} | {mean_p} | {share} |")
+            lines += ["", "| method | modes' end points apart, pairwise (m) | from the top "
+                      "mode (m) |", "|---|---|---|"]
+            lines += [f"| {r['method']} | {r['mode_spread']['pairwise_m']:.3f} | "
+                      f"{r['mode_spread']['from_top_m']:.3f} |" for r in several]
     markdown = "\n".join(lines) + "\n"
     if out_prefix is not None:
         out_prefix.parent.mkdir(parents=True, exist_ok=True)

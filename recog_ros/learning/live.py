@@ -210,7 +210,7 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     """
     import torch
 
-    from .train import augmentation_of, fit, validation_ade
+    from .train import augmentation_of, fit, top_weight_of, validation_ade
     from ..model.checkpoint import load_checkpoint, save_checkpoint
 
     lowest_priority()
@@ -281,7 +281,7 @@ def worker_main(inbox, outbox, setup: dict) -> None:
         index = rng.permutation(len(train))[:steps * 64]
         result = fit(candidate, train, index, validation, lambda *_: None, 1, 64,
                      setup.get("lr", LEARNING_RATE), rng, progress=False,
-                     augmentation=augmentation)
+                     augmentation=augmentation, top_weight=top_weight_of(payload))
         candidate.eval()
         candidate_ade = result["history"][-1]["val_ade"]  # scored by fit on this slice
         status.update(rounds=status["rounds"] + 1, last_live_ade_m=round(live_ade, 4),

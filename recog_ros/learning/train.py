@@ -6,6 +6,7 @@ nccl on CUDA), each rank on its share of the samples, rank 0 writing the best-on
 """
 from __future__ import annotations
 
+from dataclasses import replace
 import json
 import os
 from pathlib import Path
@@ -20,7 +21,7 @@ from ..accel.runner import PreparedModel
 from ..common.errors import RecogError
 from ..model.checkpoint import save_checkpoint
 from ..model.graph import build_graph_batch
-from ..model.network import ade_loss, ModelConfig, ReCoG
+from ..model.network import ModelConfig, multimodal_loss, ranked_modes, ReCoG
 
 MILESTONES = (1, 2, 4, 6)
 LEARNING_RATE = 1e-3  # the paper's, from scratch
@@ -64,15 +65,30 @@ def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, devic
     return graph, torch.from_numpy(future).to(device)
 
 
-def predict(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu") -> np.ndarray:
-    """(N, Tf, 2) predictions in each sample's local frame."""
-    runner = PreparedModel(model)
-    out = []
+def predict_modes(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu",
+                  runner=None) -> tuple[np.ndarray, np.ndarray]:
+    """
+    (N, K, Tf, 2) paths in each sample's local frame and (N, K) probabilities.
+
+    Most likely first (``ranked_modes``); ``runner`` defaults to the model prepared here.
+    """
+    runner = runner if runner is not None else PreparedModel(model)
+    paths, probabilities = [], []
     for start in range(0, len(samples), batch_size):
         index = np.arange(start, min(start + batch_size, len(samples)))
         graph, _ = make_batch(samples, index, model.config, device)
-        out.append(runner(graph).cpu().numpy())
-    return np.concatenate(out) if out else np.zeros((0, samples.tf, 2), np.float32)
+        ranked = ranked_modes(*runner(graph))
+        paths.append(ranked[0].cpu().numpy())
+        probabilities.append(ranked[1].cpu().numpy())
+    if not paths:
+        k = model.config.modes
+        return np.zeros((0, k, samples.tf, 2), np.float32), np.zeros((0, k), np.float32)
+    return np.concatenate(paths), np.concatenate(probabilities)
+
+
+def predict(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu") -> np.ndarray:
+    """(N, Tf, 2) predictions in each sample's local frame: the most likely mode."""
+    return predict_modes(model, samples, batch_size, device)[0][:, 0]
 
 
 def split_train_val(samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
@@ -97,12 +113,14 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
           batch_size: int = 64, val: Path | None = None, seed: int = 0, device: str = "cpu",
           progress: bool = True, max_samples: int | None = None, map_dropout: float = 0.0,
           neighbour_dropout: float = 0.0, standing_share: float = 0.0,
-          init: Path | None = None, lr: float = LEARNING_RATE) -> dict:
+          init: Path | None = None, lr: float = LEARNING_RATE, modes: int | None = None,
+          mode_decoder: str | None = None, top_mode_weight: float = 0.0) -> dict:
     """
     Train on a sample cache and write the best-on-validation checkpoint to ``out``.
 
     ``init`` fine-tunes from a checkpoint: the architecture, Th and Tf are then the checkpoint's
-    (``config`` must be None), and samples of another Th / Tf are refused.
+    (``config`` must be None), and samples of another Th / Tf are refused; ``modes`` with it
+    starts a multi-mode model from a single-mode one (``initial_model``).
     """
     rank, world = _distributed()
     if world > 1:
@@ -116,7 +134,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     rng = np.random.default_rng(seed)
     samples = SampleSet.load(data)
     if init is not None:
-        model, _ = initial_model(init, device)
+        model, _ = initial_model(init, device, modes, mode_decoder)
         config = model.config
     check_samples_fit(config, samples, data)
     if val is not None:
@@ -136,7 +154,8 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
                "epochs": epochs, "batch_size": batch_size, "seed": seed, "lr": lr,
                "init": str(init) if init is not None else None,
                "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
-               "standing_share": standing_share, "output": config.output, "world_size": world}
+               "standing_share": standing_share, "output": config.output, "modes": config.modes,
+               "top_mode_weight": top_mode_weight, "world_size": world}
 
     def improved(model: ReCoG, best: float, history: list) -> None:
         if rank == 0:
@@ -145,7 +164,8 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     result = fit(model, samples, train_index, val_samples, improved, epochs, batch_size, lr, rng,
                  device, progress and not rank, augmentation={
                      "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
-                     "standing_share": standing_share}, rank=rank, world=world)
+                     "standing_share": standing_share}, rank=rank, world=world,
+                 top_weight=top_mode_weight)
     if world > 1:
         import torch.distributed as dist
         dist.destroy_process_group()
@@ -161,11 +181,38 @@ def augmentation_of(payload: dict) -> dict[str, float]:
     return {name: float(summary.get(name, 0.0)) for name in AUGMENTATIONS}
 
 
-def initial_model(path: Path, device: str = "cpu") -> tuple[ReCoG, dict]:
-    """Load the model a fine-tuning starts from (in training mode) and its whole checkpoint."""
+def top_weight_of(payload: dict) -> float:
+    """Return the weight of the top mode's ADE a checkpoint was trained with (0 if unset)."""
+    return float(payload.get("data_summary", {}).get("top_mode_weight", 0.0))
+
+
+def initial_model(path: Path, device: str = "cpu", modes: int | None = None,
+                  mode_decoder: str | None = None) -> tuple[ReCoG, dict]:
+    """
+    Load the model a fine-tuning starts from (in training mode) and its whole checkpoint.
+
+    ``modes`` K > 1 of a single-mode checkpoint starts a K-mode model from it: every weight of
+    the same name and shape is the checkpoint's (encoders, graph, RNN_dec); the mode heads (FC4
+    of K outputs, the scores, the embeddings) start from their own initialisation, so the modes
+    differ from the first step. Anything else than widening a single-mode model is refused.
+    """
     from ..model.checkpoint import load_checkpoint
     model, payload = load_checkpoint(path, device)
-    return model.train(), payload
+    if modes is None or modes == model.config.modes:
+        if mode_decoder is not None and mode_decoder != model.config.mode_decoder:
+            raise RecogError(f"--init {path}: its modes are decoded by "
+                             f"{model.config.mode_decoder!r}; drop --mode-decoder")
+        return model.train(), payload
+    if model.config.modes != 1:
+        raise RecogError(f"--init {path}: a model of {model.config.modes} modes cannot become one "
+                         f"of {modes}; only a single-mode model starts a multi-mode one")
+    config = replace(model.config, modes=modes, mode_decoder=mode_decoder or "heads")
+    widened = ReCoG(config).to(device)
+    own = widened.state_dict()
+    taken = {name: value for name, value in model.state_dict().items()
+             if name in own and own[name].shape == value.shape}
+    widened.load_state_dict(taken, strict=False)
+    return widened.train(), payload
 
 
 def check_samples_fit(config: ModelConfig, samples: SampleSet, where) -> None:
@@ -177,7 +224,11 @@ def check_samples_fit(config: ModelConfig, samples: SampleSet, where) -> None:
 
 
 def validation_ade(model: ReCoG, samples: SampleSet, device: str = "cpu") -> float:
-    """Mean displacement over the horizon, in metres, of the model on these samples."""
+    """
+    Mean displacement over the horizon, in metres, of the model's most likely mode.
+
+    What a checkpoint is chosen by: the path ``~/predictions`` carries.
+    """
     prediction = predict(model, samples, device=device)
     return float(np.linalg.norm(prediction - samples.future, axis=-1).mean())
 
@@ -186,12 +237,12 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: 
         improved: Callable[[ReCoG, float, list], None], epochs: int, batch_size: int, lr: float,
         rng: np.random.Generator, device: str = "cpu", progress: bool = True,
         augmentation: dict | None = None, best: float = float("inf"), rank: int = 0,
-        world: int = 1) -> dict:
+        world: int = 1, top_weight: float = 0.0) -> dict:
     """
     Run the paper's schedule over ``train_index``; call ``improved`` at each new best val ADE.
 
     ``best`` is the validation ADE to beat (a fine-tuning passes its starting model's, so that
-    an epoch that does not beat it is never taken).
+    an epoch that does not beat it is never taken). ``top_weight``: ``multimodal_loss``'s.
     """
     from tqdm import tqdm
 
@@ -218,7 +269,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: 
                 index = order[:batch_size]
             graph, future = make_batch(samples, index, model.config, device, rng=rng,
                                        **augmentation)
-            loss = ade_loss(wrapped(graph), future)
+            loss = multimodal_loss(*wrapped(graph), future, top_weight)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

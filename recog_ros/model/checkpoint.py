@@ -4,7 +4,9 @@ Checkpoints: one file with weights, the full model config and the training data 
 Loading rebuilds the architecture from the stored config, so Th, Tf and the input variant
 always come from the checkpoint. Every failure is a CheckpointError naming the file. Version 1
 files (the map encoder's layers by position) load too: their keys are renamed to the layers'
-names (``network.LEGACY_LAYER_NAMES``).
+names (``network.LEGACY_LAYER_NAMES``). A multi-mode model (K > 1) is written as version 3, so
+that a recog_ros from before modes refuses it in one line (its version check) instead of
+loading a network it cannot run; a single-mode model is still written as version 2.
 """
 from __future__ import annotations
 
@@ -19,11 +21,37 @@ from ..common.errors import CheckpointError
 
 FORMAT = "recog_ros-checkpoint"
 VERSION = 2
-READABLE_VERSIONS = (1, 2)
+MULTIMODE_VERSION = 3  # K > 1 modes (network.ModelConfig.modes)
+READABLE_VERSIONS = (1, 2, 3)
 PACKAGED_DIR = Path(__file__).parent / "packaged"
 PACKAGED = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
 # the vehicle-graph model the node predicts with while it has no map
 PACKAGED_NO_MAP = PACKAGED_DIR / "recog_gr_gru_gat_d4_th30_tf50.pt"
+# the six-mode models (docs/model.md): the main one and its no-map partner
+PACKAGED_MODES = PACKAGED_DIR / "recog_gh_k6_gru_gat_d4_th30_tf50.pt"
+PACKAGED_MODES_NO_MAP = PACKAGED_DIR / "recog_gr_k6_gru_gat_d4_th30_tf50.pt"
+
+
+def packaged_no_map(modes: int) -> Path:
+    """Name the packaged no-map model for a main model of ``modes`` modes (its K if packaged)."""
+    return PACKAGED_MODES_NO_MAP if modes > 1 and PACKAGED_MODES_NO_MAP.is_file() \
+        else PACKAGED_NO_MAP
+
+
+def resolve(path: str | Path | None) -> Path:
+    """
+    Name the file a checkpoint argument means: ``None`` the packaged model, else the path.
+
+    A bare file name that is not a file here but one of the packaged models (``ls
+    recog_ros/model/packaged``) names that packaged model, so ``checkpoint:=recog_gh_k6_...pt``
+    works from any folder.
+    """
+    if path is None:
+        return PACKAGED
+    path = Path(path)
+    if not path.exists() and path.name == str(path) and (PACKAGED_DIR / path).is_file():
+        return PACKAGED_DIR / path
+    return path
 
 
 def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
@@ -39,7 +67,8 @@ def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
     try:
-        torch.save({"format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
+        version = VERSION if model.config.modes == 1 else MULTIMODE_VERSION
+        torch.save({"format": FORMAT, "version": version, "config": model.config.to_dict(),
                     "state_dict": state, "data_summary": data_summary,
                     "metrics": metrics or {}}, partial)
         os.replace(partial, path)
@@ -48,8 +77,8 @@ def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
 
 
 def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tuple[ReCoG, dict]:
-    """(model in eval mode, the whole checkpoint dict). ``None`` loads the packaged model."""
-    path = Path(path) if path is not None else PACKAGED
+    """(model in eval mode, the whole checkpoint dict) of the file ``resolve`` names."""
+    path = resolve(path)
     if path.is_dir():
         raise CheckpointError(path, "is a folder, not a checkpoint file")
     if not path.is_file():

@@ -5,6 +5,13 @@ Variants (the paper's ablation): ``R`` (target RNN only), ``GR`` (vehicle-only g
 (vehicles + one map node = ReCoG). Encoders are swappable: RNN ``gru``/``lstm``, GNN
 ``gat``/``gcn``, inputs ``d2`` (x, y), ``d4`` (+ vx, vy), ``d5`` (+ psi).
 
+``modes`` K > 1 makes the decoder emit K futures per target and a head score them (a
+probability each, by softmax). The encoders and the graph are shared by the modes; the decoder
+is one of ``MODE_DECODERS``: ``heads`` runs RNN_dec once and FC4 emits K positions per step (a
+shared GRU with mode-specific heads, as MTP does); ``embedding`` adds a learned embedding of
+each mode to the decoder's input and runs RNN_dec over K x B rows. K = 1 is the paper's network,
+parameter for parameter. Training is winner-takes-all (``multimodal_loss``).
+
 The network is written as its four stages (history encoder, map encoder, interaction, decoder);
 ``forward`` is the composition and nothing else. Every layer has a name (``conv.conv1``,
 ``fc.hidden``, ``fc3``, ...): the accelerator layer (``recog_ros.accel``) reads the weights by
@@ -34,6 +41,8 @@ OUTPUTS = ("positions", "cv_offset")
 LEAKY_SLOPE = 0.1  # the paper's only activation: LeakyReLU(0.1)
 # a graph node's features end with its type as a one-hot, in this column order
 NODE_TYPES = ("map", "vehicle")
+#: how K > 1 modes leave the decoder (see the module)
+MODE_DECODERS = ("heads", "embedding")
 
 
 @dataclass(frozen=True)
@@ -52,23 +61,34 @@ class ModelConfig:
     output: str = "positions"
     # the radius the training graphs were built with: the node builds its graphs with it too
     neighbour_radius_m: float = NEIGHBOUR_RADIUS_M
+    # futures per target (K) and how the decoder makes them; K = 1: the single-path network
+    modes: int = 1
+    mode_decoder: str = "heads"
 
     def __post_init__(self):
         checks = {"variant": (self.variant, VARIANTS), "rnn": (self.rnn, ("gru", "lstm")),
                   "gnn": (self.gnn, ("gat", "gcn")), "inputs": (self.inputs, tuple(INPUT_DIMS)),
-                  "output": (self.output, OUTPUTS)}
+                  "output": (self.output, OUTPUTS), "mode_decoder": (self.mode_decoder,
+                                                                     MODE_DECODERS)}
         for name, (value, allowed) in checks.items():
             if value not in allowed:
                 raise ValueError(f"model config: {name} must be one of {allowed}, got {value!r}")
         if self.th < 1 or self.tf < 1:
             raise ValueError(f"model config: th and tf must be positive, got th={self.th} "
                              f"tf={self.tf}")
+        if isinstance(self.modes, bool) or not isinstance(self.modes, int) or self.modes < 1:
+            raise ValueError(f"model config: modes must be a whole number of at least 1, got "
+                             f"{self.modes!r}")
         if not self.neighbour_radius_m > 0:
             raise ValueError(f"model config: neighbour_radius_m must be positive, got "
                              f"{self.neighbour_radius_m}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Return the config as stored; a single-mode one without the mode fields, as before."""
+        stored = asdict(self)
+        if self.modes == 1:
+            del stored["modes"], stored["mode_decoder"]
+        return stored
 
 
 def _rnn(kind: str, size_in: int, hidden: int, layers: int) -> nn.Module:
@@ -134,7 +154,17 @@ class ReCoG(nn.Module):
         else:
             decoder_in = c.feature
         self.decoder = _rnn(c.rnn, decoder_in, c.dec_hidden, 2)
-        self.fc4 = nn.Linear(c.dec_hidden, 2)
+        heads = c.modes if c.mode_decoder == "heads" else 1
+        self.fc4 = nn.Linear(c.dec_hidden, 2 * heads)
+        if c.modes > 1:
+            if c.mode_decoder == "embedding":
+                self.mode_embedding = nn.Embedding(c.modes, decoder_in)
+            # each mode's score from the decoder's input and that mode's own path (so it can
+            # judge where the mode goes against what the target sees): FC, LeakyReLU, FC, ...
+            self.mode_scores = nn.Sequential(OrderedDict([
+                ("hidden", nn.Linear(decoder_in + 2 * c.tf, c.feature)), ("act1", _act()),
+                ("hidden2", nn.Linear(c.feature, c.feature)), ("act2", _act()),
+                ("out", nn.Linear(c.feature, 1))]))
         self.act = _act()
 
     def type_column(self, node_type: str) -> int:
@@ -171,25 +201,57 @@ class ReCoG(nn.Module):
         return torch.cat([g, target_features], dim=1)
 
     def positions(self, decoder_states: torch.Tensor) -> torch.Tensor:
-        """FC4: (B, Tf, dec_hidden) decoder states -> (B, Tf, 2) positions in metres."""
-        return self.fc4(decoder_states) * OUTPUT_SCALE
+        """
+        FC4: (R, Tf, dec_hidden) decoder states -> (B, K, Tf, 2) positions in metres.
+
+        R = B rows, or K x B mode rows (mode-major) with the ``embedding`` decoder.
+        """
+        c = self.config
+        out = self.fc4(decoder_states) * OUTPUT_SCALE
+        if c.modes == 1:
+            return out.unsqueeze(1)
+        if c.mode_decoder == "heads":  # (B, Tf, K * 2): K positions per step
+            return out.view(out.shape[0], c.tf, c.modes, 2).transpose(1, 2)
+        return out.view(c.modes, -1, c.tf, 2).transpose(0, 1)
+
+    def decoder_rows(self, decoder_input: torch.Tensor) -> torch.Tensor:
+        """Make the decoder's input rows: (B, D), or (K x B, D) mode-major with the embeddings."""
+        if self.config.modes == 1 or self.config.mode_decoder == "heads":
+            return decoder_input
+        return (decoder_input.unsqueeze(0) + self.mode_embedding.weight.unsqueeze(1)).flatten(0, 1)
 
     def decode(self, decoder_input: torch.Tensor) -> torch.Tensor:
-        """RNN_dec on the same input at every step, then FC4: (B, D) -> (B, Tf, 2)."""
-        states, _ = self.decoder(decoder_input.unsqueeze(1).expand(-1, self.config.tf, -1))
+        """RNN_dec on the same input at every step, then FC4: (B, D) -> (B, K, Tf, 2)."""
+        rows = self.decoder_rows(decoder_input)
+        states, _ = self.decoder(rows.unsqueeze(1).expand(-1, self.config.tf, -1))
         return self.positions(states)
 
+    def score_modes(self, decoder_input: torch.Tensor, paths: torch.Tensor) -> torch.Tensor:
+        """
+        (B, D) decoder input, (B, K, Tf, 2) paths -> (B, K) the modes' logits (K = 1: zeros).
+
+        The paths enter as given (the scores do not move them: the regression alone does).
+        """
+        if self.config.modes == 1:
+            return decoder_input.new_zeros(decoder_input.shape[0], 1)
+        b, k = paths.shape[:2]
+        per_mode = torch.cat([decoder_input.unsqueeze(1).expand(-1, k, -1),
+                              paths.detach().flatten(2) * INPUT_SCALE], dim=2)
+        return self.mode_scores(per_mode).squeeze(2)
+
     def paths(self, graph: Batch, decoded: torch.Tensor) -> torch.Tensor:
-        """Turn the decoder output (B, Tf, 2) into paths: itself, or an offset from CV."""
+        """Turn the decoder output (B, K, Tf, 2) into paths: itself, or an offset from CV."""
         if self.config.output == "positions":
             return decoded
-        return decoded + constant_velocity(graph.histories[graph.target_vehicle], self.config.tf)
+        return decoded + constant_velocity(graph.histories[graph.target_vehicle],
+                                           self.config.tf).unsqueeze(1)
 
-    def forward(self, graph: Batch) -> torch.Tensor:
-        """Predicted future positions of every target, (B, Tf, 2) in each target's local frame."""
+    def forward(self, graph: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every target's K futures, (B, K, Tf, 2) in its local frame, and their (B, K) logits."""
         map_features = self.map_encoder(graph.patches) if self.config.variant == "GH" else None
-        return self.paths(graph, self.decode(self.interact(
-            graph, self.encode_histories(graph.histories), map_features)))
+        decoder_input = self.interact(graph, self.encode_histories(graph.histories), map_features)
+        paths = self.paths(graph, self.decode(decoder_input))
+        return paths, self.score_modes(decoder_input, paths)
 
 
 def constant_velocity(histories: torch.Tensor, tf: int) -> torch.Tensor:
@@ -207,3 +269,44 @@ def constant_velocity(histories: torch.Tensor, tf: int) -> torch.Tensor:
 def ade_loss(prediction: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
     """Mean over samples and steps of the Euclidean displacement (the paper's ADE)."""
     return torch.linalg.vector_norm(prediction - future, dim=-1).mean()
+
+
+def most_likely(paths: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    """(B, K, Tf, 2) paths and (B, K) logits -> (B, Tf, 2): each target's most likely mode."""
+    best = logits.argmax(dim=1)
+    return paths[torch.arange(paths.shape[0], device=paths.device), best]
+
+
+def ranked_modes(paths: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, K, Tf, 2) paths, (B, K) logits -> paths and probabilities, most likely first."""
+    probabilities = torch.softmax(logits.float(), dim=1)
+    order = torch.argsort(probabilities, dim=1, descending=True, stable=True)
+    return (paths.gather(1, order[:, :, None, None].expand_as(paths)),
+            probabilities.gather(1, order))
+
+
+#: the weight of the cross-entropy on which mode was best against the best mode's ADE (metres)
+MODE_SCORE_WEIGHT = 1.0
+
+
+def multimodal_loss(paths: torch.Tensor, logits: torch.Tensor, future: torch.Tensor,
+                    top_weight: float = 0.0) -> torch.Tensor:
+    """
+    Winner-takes-all: the ADE of each sample's best mode, + cross-entropy on which mode that was.
+
+    Only the best mode (least ADE) is pulled toward the future, so the modes spread over the
+    futures instead of each averaging them (HiVT, QCNet train the same way, on a Laplace NLL);
+    the scores learn how often each mode wins. ``top_weight`` adds the ADE of the mode scored
+    most likely, the path ``~/predictions`` carries. With K = 1 this is ``ade_loss``, bit for
+    bit (the cross-entropy of one mode is 0).
+    """
+    if paths.shape[1] == 1:
+        return ade_loss(paths[:, 0], future)
+    errors = torch.linalg.vector_norm(paths - future.unsqueeze(1), dim=-1).mean(dim=-1)  # (B, K)
+    best = errors.argmin(dim=1)
+    loss = (errors.gather(1, best.unsqueeze(1)).mean()
+            + MODE_SCORE_WEIGHT * nn.functional.cross_entropy(logits, best))
+    if top_weight:
+        top = logits.detach().argmax(dim=1, keepdim=True)
+        loss = loss + top_weight * errors.gather(1, top).mean()
+    return loss

@@ -51,6 +51,19 @@ class TickResult:
     reason: np.ndarray       # (K,) int: index into REASONS, MODEL for the model's own paths
     timings_ms: dict[str, float] = field(default_factory=dict)
     tracks_held: int = 0
+    # every object's futures, most likely first: (K, M, Tf + 1, 2) map frame, mode 0 = paths;
+    # (K, M) probabilities, 0 past an object's mode count; (K,) modes of each object (the
+    # model's M, or 1 for constant velocity). None: one mode each, ``paths`` with probability 1
+    modes: np.ndarray | None = None
+    mode_probabilities: np.ndarray | None = None
+    mode_counts: np.ndarray | None = None
+
+    def all_modes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(modes, probabilities, counts) as the fields say, also where they are None."""
+        if self.modes is not None:
+            return self.modes, self.mode_probabilities, self.mode_counts
+        count = len(self.labels)
+        return (self.paths[:, None], np.ones((count, 1)), np.ones(count, np.int64))
 
     @property
     def fallback(self) -> np.ndarray:
@@ -320,10 +333,11 @@ class Predictor:
         return np.flatnonzero(reason == MODEL), reason
 
     def _model_paths(self, history: np.ndarray, valid: np.ndarray, heading: np.ndarray,
-                     targets: np.ndarray, timer: _StageTimer) -> np.ndarray:
-        """(len(targets), Tf, 2) model paths in each target's frame."""
+                     targets: np.ndarray, timer: _StageTimer) -> tuple[np.ndarray, np.ndarray]:
+        """(len(targets), K, Tf, 2) model modes in each target's frame, and (len(targets), K)."""
         if targets.size == 0:
-            return np.zeros((0, self.config.tf, 2))
+            k = self._runner().config.modes
+            return np.zeros((0, k, self.config.tf, 2)), np.zeros((0, k))
         with timer.stage("graph"):  # the vehicle rows themselves are made in the shards
             present = np.flatnonzero(valid[:, -1])
             current = history[:, -1, :2]
@@ -341,18 +355,29 @@ class Predictor:
                            if self.raster is not None
                            else np.zeros((targets.size, PATCH_PX, PATCH_PX), np.float32))
         with timer.stage("forward"):
-            paths = self.forward(histories, patches, runner).astype(np.float64)
+            paths, probabilities = self.forward(histories, patches, runner)
         timer.ms.update({f"forward_{name}": ms for name, ms in self.forward.last_stages.items()})
-        return paths
+        return paths.astype(np.float64), probabilities.astype(np.float64)
 
     def _result(self, stamp_ns: int, labels: np.ndarray, current: np.ndarray, heading: np.ndarray,
-                targets: np.ndarray, reason: np.ndarray, local_paths: np.ndarray) -> TickResult:
-        """Paths in ``map`` (model first, then constant velocity), kinematics, and scoring."""
-        model = local_to_map(local_paths, current[targets, :2], heading[targets])
-        finite = np.isfinite(model).all(axis=(1, 2))
+                targets: np.ndarray, reason: np.ndarray,
+                local_modes: tuple[np.ndarray, np.ndarray]) -> TickResult:
+        """
+        Paths in ``map`` (model first, then constant velocity), kinematics, modes, and scoring.
+
+        The path of a model target is its most likely mode; guard and scoring judge that one.
+        """
+        local, probabilities = local_modes
+        count, k, tf = local.shape[:3]
+        model_modes = local_to_map(local.reshape(count, k * tf, 2), current[targets, :2],
+                                   heading[targets]).reshape(count, k, tf, 2)
+        finite = (np.isfinite(model_modes).all(axis=(1, 2, 3))
+                  & np.isfinite(probabilities).all(axis=1))
         if not finite.all():  # the model's output is never published unless finite
             reason[targets[~finite]] = NON_FINITE
-            targets, model = targets[finite], model[finite]
+            targets, model_modes = targets[finite], model_modes[finite]
+            probabilities = probabilities[finite]
+        model = model_modes[:, 0]
         others = np.flatnonzero(reason > MODEL)
         chosen = np.concatenate([targets, others])
         origin = current[chosen, :2]
@@ -366,9 +391,31 @@ class Predictor:
             published_reason[:targets.size] = GUARD
         result = TickResult(stamp_ns, labels[chosen].tolist(), paths, yaws, velocities,
                             published_reason, tracks_held=len(self.buffers))
-        self.score.add(stamp_ns, result.labels[:targets.size], model, cv[:targets.size])
+        if k > 1:
+            self._attach_modes(result, origin[:targets.size], model_modes, probabilities,
+                               guarded)
+        self.score.add(stamp_ns, result.labels[:targets.size], model, cv[:targets.size],
+                       model_modes if k > 1 else None)
         self._unscored_ns = stamp_ns
         return result
+
+    @staticmethod
+    def _attach_modes(result: TickResult, origin: np.ndarray, model_modes: np.ndarray,
+                      probabilities: np.ndarray, guarded: bool) -> None:
+        """Give ``result`` every object's modes: the model's, or its one published path."""
+        count, k = len(result.labels), model_modes.shape[1]
+        modes = np.zeros((count, k) + result.paths.shape[1:])
+        modes[:, 0] = result.paths
+        weights = np.zeros((count, k))
+        weights[:, 0] = 1.0
+        counts = np.ones(count, np.int64)
+        if not guarded:  # under the guard every object goes out as one constant-velocity mode
+            targets = len(origin)
+            modes[:targets, :, 0] = origin[:, None]
+            modes[:targets, :, 1:] = model_modes
+            weights[:targets] = probabilities
+            counts[:targets] = k
+        result.modes, result.mode_probabilities, result.mode_counts = modes, weights, counts
 
     def score_pending(self) -> str | None:
         """

@@ -19,7 +19,7 @@ from .runtime import configure_inference_threads
 from .vehicle_rows import PendingHistories
 from ..common.frames import PATCH_PX, RESOLUTION_M, STEP_NS
 from ..data.raster import MapRaster
-from ..model.checkpoint import load_checkpoint, PACKAGED_NO_MAP
+from ..model.checkpoint import load_checkpoint, packaged_no_map
 from ..model.network import ReCoG
 
 
@@ -37,13 +37,14 @@ def no_map_model(model: ReCoG, settings: Settings) -> tuple[ReCoG | None, str | 
     Load the model that predicts while there is no map, or say why there is none.
 
     ``no_map_checkpoint`` empty means the packaged GR model where it fits the main model's
-    Th and Tf (a custom GH checkpoint of other sizes then runs on an empty map, with a warning).
+    Th and Tf (a custom GH checkpoint of other sizes then runs on an empty map, with a warning),
+    of the main model's K where such a GR is packaged (``checkpoint.packaged_no_map``).
     """
     if model.config.variant != "GH" or settings.no_map_checkpoint == "none":
         return None, None
     if settings.no_map_checkpoint:
         return load_checkpoint(settings.no_map_checkpoint, settings.device)[0], None
-    packaged, _ = load_checkpoint(PACKAGED_NO_MAP, settings.device)
+    packaged, _ = load_checkpoint(packaged_no_map(model.config.modes), settings.device)
     c, p = model.config, packaged.config
     if (p.th, p.tf) != (c.th, c.tf):
         return None, (f"the packaged no-map model (Th={p.th}, Tf={p.tf}) does not fit this "

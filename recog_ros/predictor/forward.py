@@ -23,7 +23,7 @@ from ..accel.runner import PreparedModel, ReferenceModel, STAGES
 from ..common.lit_patches import LitPatches
 from ..data.raster import MapRaster
 from ..model.graph import graph_batch, star_graph
-from ..model.network import INPUT_DIMS
+from ..model.network import INPUT_DIMS, ranked_modes
 
 MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than they save
 #: what ``ShardedForward.last_stages`` times of shard 0: its inputs, then the runner's stages
@@ -53,7 +53,11 @@ class PendingCrops:
 
 
 class ShardedForward:
-    """(B, Tf, 2) model paths in each target's frame, the targets cut into per-thread shards."""
+    """
+    Every target's modes, the targets cut into per-thread shards.
+
+    (B, K, Tf, 2) paths in each target's frame, most likely first, and (B, K) probabilities.
+    """
 
     def __init__(self, runner: PreparedModel | ReferenceModel, device: str = "cpu",
                  threads: int = 1):
@@ -82,7 +86,7 @@ class ShardedForward:
         return np.linspace(0, targets, shards + 1).round().astype(np.int64)
 
     def __call__(self, histories: PendingHistories, patches: np.ndarray | PendingCrops | None,
-                 runner=None) -> np.ndarray:
+                 runner=None) -> tuple[np.ndarray, np.ndarray]:
         """Run ``runner`` (default: this one's) over the targets, shard by shard."""
         runner = runner if runner is not None else self.runner
         config = runner.config
@@ -93,7 +97,7 @@ class ShardedForward:
         build = star_graph if getattr(runner, "reads_star_graph", False) else graph_batch
         shapes = [(0, 0)] * shards
 
-        def forward(k: int) -> np.ndarray:
+        def forward(k: int) -> tuple[np.ndarray, np.ndarray]:
             started = time.perf_counter()
             lo, hi = bounds[k], bounds[k + 1]
             rows, counts = histories.rows(lo, hi, INPUT_DIMS[config.inputs], with_neighbours)
@@ -101,15 +105,16 @@ class ShardedForward:
             graph = build(config, rows, counts, None if patches is None else patches[lo:hi],
                           self.device)
             inputs_ms = (time.perf_counter() - started) * 1e3
-            paths = runner(graph).cpu().numpy()
+            paths, probabilities = ranked_modes(*runner(graph))
             if k == 0:
                 self.last_stages = {SHARD_STAGES[0]: inputs_ms,
                                     **getattr(runner, "stage_ms", dict)()}
-            return paths
+            return paths.cpu().numpy(), probabilities.cpu().numpy()
 
         self.last_shards = shapes
         if shards == 1:
             return forward(0)
         others = [self._pool.submit(forward, k) for k in range(1, shards)]
-        first = forward(0)
-        return np.concatenate([first] + [future.result() for future in others])
+        parts = [forward(0)] + [future.result() for future in others]
+        return (np.concatenate([part[0] for part in parts]),
+                np.concatenate([part[1] for part in parts]))

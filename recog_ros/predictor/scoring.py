@@ -4,6 +4,9 @@ The node scores its own predictions: realized ADE/FDE once each prediction's fut
 Every model prediction is kept, with the constant-velocity path for the same object, until Tf
 steps of message time have passed; then both are compared with what the object actually did
 (its history buffer), so the model and constant velocity are measured on the same objects.
+The model's path is its most likely mode; a multi-mode model's modes are scored too, as the
+benchmark scores them: the best mode's ADE / FDE (minADE_K, minFDE_K) and INTERPRET's miss rate
+(a prediction misses when every mode misses; a single path is one mode).
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ import numpy as np
 
 from .history import HistoryBuffers
 from ..common.frames import STEP_NS
+from ..common.metrics import misses
 
 
 class RollingAccuracy:
@@ -49,28 +53,42 @@ class OnlineScore:
         self.pending: deque[tuple[int, list[str], np.ndarray, np.ndarray]] = deque()
         self.model = RollingAccuracy(window)
         self.constant_velocity = RollingAccuracy(window)
+        self.best_mode = RollingAccuracy(window)  # minADE_K / minFDE_K of the model's modes
+        self.missed = deque(maxlen=window)         # 1.0 where every mode missed
 
     def resize(self, window: int) -> None:
         """Change the rolling window, keeping the newest scores."""
         self.window = window
-        for store in (self.model, self.constant_velocity):
+        for store in (self.model, self.constant_velocity, self.best_mode):
             store.ade = deque(store.ade, maxlen=window)
             store.fde = deque(store.fde, maxlen=window)
+        self.missed = deque(self.missed, maxlen=window)
+
+    def miss_rate(self) -> float:
+        """Share of the window's predictions whose every mode missed (nan before any)."""
+        return float(np.mean(self.missed)) if self.missed else math.nan
 
     def clear_pending(self) -> None:
         """Forget unscored predictions (their future can never be observed after a reset)."""
         self.pending.clear()
 
-    def add(self, stamp_ns: int, labels: list[str], predicted: np.ndarray, cv: np.ndarray) -> None:
-        """Keep (K, Tf, 2) model and constant-velocity paths (without point 0) made at stamp_ns."""
+    def add(self, stamp_ns: int, labels: list[str], predicted: np.ndarray, cv: np.ndarray,
+            modes: np.ndarray | None = None) -> None:
+        """
+        Keep the model's and constant velocity's paths made at stamp_ns until their future is in.
+
+        (N, Tf, 2) each, without point 0; ``modes`` (N, K, Tf, 2) all the model's modes (None:
+        the path is the only one).
+        """
         if labels:
-            self.pending.append((stamp_ns, labels, predicted, cv))
+            self.pending.append((stamp_ns, labels, predicted, cv,
+                                 predicted[:, None] if modes is None else modes))
 
     def score(self, now_ns: int, buffers: HistoryBuffers) -> None:
         """Score every pending prediction made Tf steps or more before now_ns."""
         tf = self.tf
         while self.pending and self.pending[0][0] + tf * STEP_NS <= now_ns:
-            stamp, labels, predicted, cv = self.pending.popleft()
+            stamp, labels, predicted, cv, modes = self.pending.popleft()
             slots_now = [buffers.slot_of.get(label) for label in labels]
             keep = [i for i, s in enumerate(slots_now) if s is not None]
             if not keep:
@@ -84,3 +102,7 @@ class OnlineScore:
             for store, paths in ((self.model, predicted), (self.constant_velocity, cv)):
                 error = np.linalg.norm(paths[rows] - truth[complete, :, :2], axis=-1)
                 store.add(error.mean(axis=1), error[:, -1])
+            truth_xy = truth[complete, :, :2]
+            error = np.linalg.norm(modes[rows] - truth_xy[:, None], axis=-1)  # (R, K, Tf)
+            self.best_mode.add(error.mean(axis=2).min(axis=1), error[:, :, -1].min(axis=1))
+            self.missed.extend(misses(modes[rows], truth_xy).all(axis=1).astype(float).tolist())

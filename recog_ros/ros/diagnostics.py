@@ -154,7 +154,11 @@ def _score_values(score) -> dict:
     cv_ade, cv_fde, _ = score.constant_velocity.summary()
     total_ade, total_fde, total_n = score.model.cumulative()
     total_cv_ade, total_cv_fde, _ = score.constant_velocity.cumulative()
+    min_ade, min_fde, _ = score.best_mode.summary()
     return {"realized_ade_m": f"{ade:.3f}", "realized_fde_m": f"{fde:.3f}",
+            # over all of the model's modes, as the benchmark scores (a single path: its own)
+            "realized_min_ade_k_m": f"{min_ade:.3f}", "realized_min_fde_k_m": f"{min_fde:.3f}",
+            "realized_miss_rate": f"{score.miss_rate():.3f}",
             "realized_samples": n,
             "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}",
             "cumulative_ade_m": f"{total_ade:.3f}", "cumulative_fde_m": f"{total_fde:.3f}",

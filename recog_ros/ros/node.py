@@ -28,6 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import AdapterError
 from msg_adapters.diagnostics import ERROR, status_array
 from msg_adapters.markers import predictions_to_markers
+from msg_adapters.modes import encode_modes_cdr
 from msg_adapters.odometry import odometry_cdr_to_state
 from msg_adapters.trajectory import encode_predictions_cdr
 from nav_msgs.msg import OccupancyGrid, Odometry
@@ -41,6 +42,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
@@ -133,6 +135,7 @@ class PredictorNode(Node):
                                      raw=raw)
         self.pub_predictions = self.create_publisher(MultiDOFJointTrajectory, "~/predictions",
                                                      outputs)
+        self.pub_modes = self.create_publisher(PointCloud2, "~/predictions/modes", outputs)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", outputs)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", outputs)
         self.pub_time = self.create_publisher(Float64, "~/debug/processing_time_ms", outputs)
@@ -225,10 +228,13 @@ class PredictorNode(Node):
         self.pub_predictions.publish(encode_predictions_cdr(
             result.stamp_ns, self.frame, result.labels, result.paths, result.yaws,
             result.velocities))
+        modes, probabilities, counts = result.all_modes()
+        self.pub_modes.publish(encode_modes_cdr(result.stamp_ns, self.frame, modes,
+                                                probabilities, counts))
         if self.pub_markers.get_subscription_count():  # visual only: skip when unwatched
-            self.pub_markers.publish(predictions_to_markers(result.stamp_ns, self.frame,
-                                                            result.labels, result.paths,
-                                                            result.fallback))
+            self.pub_markers.publish(predictions_to_markers(
+                result.stamp_ns, self.frame, result.labels, result.paths, result.fallback,
+                modes, probabilities, counts))
         self.pub_time.publish(Float64(data=(time.perf_counter() - started) * 1e3))
 
     def status(self) -> tuple[bytes, str, dict]:

@@ -17,7 +17,9 @@ products alone, with the last tick's shard shapes and counts on as many threads 
 implementation of this network goes below on this host in that stretch. Each row states p95
 against that floor and, with ``--compare-reference``, against the eager reference of the same
 checkpoint timed on the same ticks, interleaved; ``TARGETS`` are the ratios docs/benchmarks.md
-holds the code to.
+holds the code to. ``--compare-modes`` times K-mode checkpoints on the same ticks, interleaved
+with the main checkpoint, each publishing its ``~/predictions/modes`` message too
+(``encode_modes_cdr``): a column per K.
 """
 from __future__ import annotations
 
@@ -35,6 +37,7 @@ import tempfile
 import time
 from typing import Callable
 
+from msg_adapters.modes import encode_modes_cdr
 from msg_adapters.trajectory import encode_predictions_cdr
 import numpy as np
 import torch
@@ -64,7 +67,8 @@ CPU_FEATURES = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16")
 #: what docs/benchmarks.md holds the tick to, as ratios measured in one run: p95 at most this
 #: many times the floor of the tick's own products, and at least this many times faster than
 #: the eager reference's p95
-TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0, "p95_training_vs_alone": 1.25}
+TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0, "p95_training_vs_alone": 1.25,
+           "p95_modes_vs_single": 1.5}
 
 
 def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
@@ -155,6 +159,7 @@ class Variant:
     inference_threads: int
     torch_threads: int
     engine: str = "auto"
+    model: object = None  # another checkpoint's model than the bench's (``--compare-modes``)
 
 
 def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str,
@@ -176,8 +181,8 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
         torch.set_num_threads(variant.torch_threads)
         settings = Settings(min_history_steps=th, device=device, model_guard=False,
                             inference_threads=variant.inference_threads, no_map_checkpoint="none")
-        predictors.append(start_predictor(settings, raster, model, variant.engine,
-                                          configure_threads=False).predictor)
+        predictors.append(start_predictor(settings, raster, variant.model or model,
+                                          variant.engine, configure_threads=False).predictor)
     latencies = [[] for _ in variants]
     parts = [[] for _ in variants]
     try:
@@ -204,6 +209,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                 t1 = time.perf_counter()
                 encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws,
                                        result.velocities)
+                encode_modes_cdr(stamp, "map", *result.all_modes())
                 message_ms = (time.perf_counter() - t1) * 1e3
                 latencies[i].append(result.timings_ms["total_ms"] + message_ms)
                 timings = result.timings_ms
@@ -332,6 +338,32 @@ def _latency_summary(row: dict) -> dict:
             "forward_ms": row["breakdown_ms"]["forward_ms"]}
 
 
+def modes_pass(row: dict, model, mode_models: dict, tracks, lanelet_map, ticks: int,
+               device: str, node: Variant) -> None:
+    """
+    Time K-mode models on the row's ticks, taking turns with the bench's model: ``row["modes"]``.
+
+    Each column states p95 against the bench's model's p95 in the same pass; ``TARGETS`` holds
+    K-mode ticks to ``p95_modes_vs_single`` of it.
+    """
+    variants = [node] + [Variant(node.inference_threads, node.torch_threads, node.engine, other)
+                         for other in mode_models.values()]
+    compared = bench_ticks(model, tracks, lanelet_map, row["vehicles"], ticks, device, 0,
+                           variants)
+    single = compared[0]
+    columns = {f"K={model.config.modes}": {**_latency_summary(single), "checkpoint": "bench's"}}
+    limit = TARGETS["p95_modes_vs_single"]
+    for (path, other), timed in zip(mode_models.items(), compared[1:]):
+        ratio = round(timed["p95_ms"] / single["p95_ms"], 2)
+        name = f"K={other.config.modes} {other.config.mode_decoder}"
+        columns[name] = {**_latency_summary(timed), "checkpoint": path,
+                         "p95_vs_single": ratio}
+        row.setdefault("verdicts", []).append(
+            f"{name} ({Path(path).name}): p95 {ratio}x the K={model.config.modes} tick's "
+            f"({'met' if ratio <= limit else 'MISSED'}, limit {limit}x)")
+    row["modes"] = columns
+
+
 @contextmanager
 def training_worker(checkpoint, tracks, lanelet_map, timeout_s: float = 300.0):
     """
@@ -398,7 +430,8 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
               naive_ticks: int = 3,
               json_path: Path | None = None, compare_reference: bool = False,
               inference_threads: int = 0, engine: str = "auto",
-              compare_engines: tuple[str, ...] = (), adapt: bool = False) -> dict:
+              compare_engines: tuple[str, ...] = (), adapt: bool = False,
+              compare_modes: tuple[Path, ...] = ()) -> dict:
     """
     Time the node's tick (``engine``) alone, then, with ``compare_engines``, engines side by side.
 
@@ -422,6 +455,12 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
         if name != "reference"]
     try:
         model, _ = load_checkpoint(checkpoint, device)
+        mode_models = {str(path): load_checkpoint(path, device)[0] for path in compare_modes}
+        for path, other in mode_models.items():
+            if (other.config.th, other.config.tf) != (model.config.th, model.config.tf):
+                raise RecogError(f"--compare-modes {path}: Th={other.config.th}, "
+                                 f"Tf={other.config.tf}; the bench's checkpoint has "
+                                 f"Th={model.config.th}, Tf={model.config.tf}")
         tracks, lanelet_map = _scene()
         rows = []
         for n in vehicle_counts:
@@ -449,6 +488,8 @@ def run_bench(vehicle_counts: list[int], ticks: int, device: str, checkpoint=Non
             add_ratios(row, floors, None if floor is None else floor.gflop, stage_floors)
             if adapt:
                 adaptation_pass(row, model, checkpoint, tracks, lanelet_map, ticks, device, node)
+            if mode_models:
+                modes_pass(row, model, mode_models, tracks, lanelet_map, ticks, device, node)
             rows.append(row)
         # offline evaluation: one big batch at a time, every core
         torch.set_num_threads(default_torch_threads)
@@ -517,6 +558,17 @@ def format_table(result: dict) -> str:
             lines.append(f"| {r['vehicles']} | {a['alone']['p50_ms']} | {a['alone']['p95_ms']} | "
                          f"{a['training']['p50_ms']} | {a['training']['p95_ms']} | "
                          f"{a['p95_training_vs_alone']}x |")
+    if any("modes" in r for r in result["ticks"]):
+        names = list(dict.fromkeys(name for r in result["ticks"] for name in r.get("modes", {})))
+        lines += ["", "| vehicles | " + " | ".join(f"{name} p95 ms" for name in names)
+                  + " | " + " | ".join(f"{name} / first" for name in names[1:]) + " |",
+                  "|" + "---|" * (2 * len(names))]
+        for r in (r for r in result["ticks"] if "modes" in r):
+            columns = r["modes"]
+            lines.append(f"| {r['vehicles']} | " + " | ".join(
+                str(columns[name]["p95_ms"]) if name in columns else "-" for name in names)
+                + " | " + " | ".join(f"{columns[name]['p95_vs_single']}x" if name in columns
+                                     else "-" for name in names[1:]) + " |")
     lines.append(f"\noffline evaluation throughput: {result['eval_samples_per_s']} samples/s "
                  f"(torch at {result['machine'].get('eval_torch_threads', '?')} threads)")
     machine = result["machine"]

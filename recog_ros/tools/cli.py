@@ -147,6 +147,17 @@ ARCHITECTURE = {"variant": "GH", "rnn": "gru", "gnn": "gat", "inputs": "d4", "th
                 "output": "cv_offset"}  # flags and their defaults; with --init the checkpoint's
 
 
+def mode_count(text: str) -> int:
+    """Read ``--modes``: a whole number of at least 1 (argparse names the flag on error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number of at least 1, got {text!r}")
+    return value
+
+
 def _cmd_train(args) -> int:
     from ..learning.samples import SampleSet
     from ..learning.train import LEARNING_RATE, train
@@ -161,12 +172,14 @@ def _cmd_train(args) -> int:
         chosen = {name: getattr(args, name) or default for name, default in ARCHITECTURE.items()}
         samples = SampleSet.load(args.data)
         chosen["th"] = chosen["th"] or samples.th
-        config = ModelConfig(**chosen, tf=samples.tf)
+        config = ModelConfig(**chosen, tf=samples.tf, modes=args.modes or 1,
+                             mode_decoder=args.mode_decoder or "heads")
     result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed,
                    args.device, max_samples=args.max_samples, map_dropout=args.map_dropout,
                    neighbour_dropout=args.neighbour_dropout,
                    standing_share=args.standing_share, init=args.init,
-                   lr=args.lr or LEARNING_RATE)
+                   lr=args.lr or LEARNING_RATE, modes=args.modes, mode_decoder=args.mode_decoder,
+                   top_mode_weight=args.top_mode_weight)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
@@ -187,6 +200,15 @@ def _add_train(sub):
     p.add_argument("--output", choices=("positions", "cv_offset"),
                    help="what the decoder emits: the path, or its offset from constant velocity "
                         "(default cv_offset)")
+    p.add_argument("--modes", type=mode_count,
+                   help="futures per target, K (default 1: one path); with --init of a "
+                        "single-mode checkpoint, a K-mode model starts from it")
+    p.add_argument("--mode-decoder", choices=("heads", "embedding"),  # network.MODE_DECODERS
+                   help="how K > 1 modes are decoded: heads (one decoder run, K outputs per "
+                        "step; default) or embedding (a mode embedding, K x B decoder rows)")
+    p.add_argument("--top-mode-weight", type=float, default=0.0,
+                   help="K > 1: weight of the most likely mode's ADE in the loss, beside the "
+                        "best mode's (winner-takes-all) and the scores' cross-entropy")
     p.add_argument("--map-dropout", type=float, default=0.15,
                    help="share of training map patches blanked (GH)")
     p.add_argument("--neighbour-dropout", type=float, default=0.1,
@@ -319,7 +341,8 @@ def _cmd_bench(args) -> int:
     counts = [int(v) for v in args.vehicles.split(",")]
     result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks,
                        args.json, args.compare_reference, args.inference_threads, args.engine,
-                       tuple(e for e in args.compare_engines.split(",") if e), args.adapt)
+                       tuple(e for e in args.compare_engines.split(",") if e), args.adapt,
+                       tuple(args.compare_modes))
     print(format_table(result))
     return 0
 
@@ -352,6 +375,9 @@ def _add_bench(sub):
     p.add_argument("--adapt", action="store_true",
                    help="also time the ticks while the adaptation worker trains, taking turns "
                         "with ticks while it is stopped")
+    p.add_argument("--compare-modes", type=Path, nargs="+", default=[], metavar="CHECKPOINT",
+                   help="K-mode checkpoints timed on the same ticks, taking turns with "
+                        "--checkpoint's: a column per K, p95 against the first")
     p.set_defaults(func=_cmd_bench)
 
 

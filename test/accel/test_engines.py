@@ -50,7 +50,8 @@ def test_engine_paths_stay_within_the_bound_of_the_fp32_reference(engine, checkp
             index = np.arange(start, min(start + 256, len(samples)))
             graph, _ = make_batch(samples, index, model.config)
             with torch.inference_mode():
-                deviation = torch.linalg.vector_norm(runner(graph) - reference(graph), dim=-1)
+                deviation = torch.linalg.vector_norm(runner(graph)[0] - reference(graph)[0],
+                                                     dim=-1)
             worst = max(worst, float(deviation.max()))
     assert sum(len(s) for s in scene_samples) > 200
     assert worst <= CLOSENESS_M, f"{engine}: {worst:.4f} m from the FP32 reference"

@@ -55,8 +55,30 @@ def test_inference_paths_equal_the_training_modules(rng, lit):
         conv.weight = torch.nn.Parameter(conv.weight * 3.0)
         changed_reference = model(graph)
     changed = PreparedModel(model)(graph)
-    assert (changed - fast).abs().max() > 1e-3  # far beyond the 1e-5 the paths agree to
+    assert (changed[0] - fast[0]).abs().max() > 1e-3  # far beyond the 1e-5 the paths agree to
     torch.testing.assert_close(changed, changed_reference, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("decoder", ["heads", "embedding"])
+@pytest.mark.parametrize("engine", ["torch", "onnxruntime"])
+def test_k_modes_run_as_one_batch_with_the_training_modules_numbers(rng, decoder, engine):
+    """A K-mode model's decoder rows go through the compiled (or exported) decoder at once."""
+    from recog_ros.accel.engines import CLOSENESS_M, EngineUnavailable, make_runner
+    config = ModelConfig(variant="GH", th=5, tf=12, modes=4, mode_decoder=decoder)
+    model = _model_with_batch_statistics(config)
+    graph = random_graph_batch(config, rng)
+    graph.patches = (graph.patches < 0.02).float()
+    try:
+        runner = make_runner(model, engine)
+    except EngineUnavailable as error:
+        pytest.skip(str(error))
+    paths, logits = runner(graph)
+    with torch.no_grad():
+        reference = model(graph)
+    assert paths.shape == (3, 4, 12, 2) and logits.shape == (3, 4)
+    # the torch engine to rounding; an exported one to the engines' bound (test_engines.py)
+    tolerance = 1e-4 if engine == "torch" else CLOSENESS_M
+    torch.testing.assert_close((paths, logits), reference, rtol=0, atol=tolerance)
 
 
 @pytest.mark.parametrize("kernels", [KernelSettings(lit_first_conv=False),

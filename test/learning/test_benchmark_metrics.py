@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from recog_ros.learning.evaluate import (benchmark_metrics, calibration, evaluate, miss_limits,
-                                         misses, write_tables)
+from recog_ros.common.metrics import miss_limits, misses
+from recog_ros.learning.evaluate import benchmark_metrics, calibration, evaluate, write_tables
 from recog_ros.learning.samples import build_samples
 from recog_ros.model.checkpoint import save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG

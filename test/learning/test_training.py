@@ -9,7 +9,7 @@ from recog_ros.learning.evaluate import (constant_velocity, displacement_metrics
                                          write_tables)
 from recog_ros.learning.samples import build_recording_samples, build_samples
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
-from recog_ros.model.network import ade_loss, ModelConfig, ReCoG
+from recog_ros.model.network import ModelConfig, multimodal_loss, ReCoG
 from scenes import toy_tracks
 import torch
 
@@ -57,16 +57,16 @@ def test_tiny_dataset_is_overfit(toy_root, tmp_path):
     graph, future = make_batch(samples, index, config)
     model.eval()
     with torch.no_grad():
-        first = ade_loss(model(graph), future).item()
+        first = multimodal_loss(*model(graph), future).item()
     model.train()
     for _ in range(300):
-        loss = ade_loss(model(graph), future)
+        loss = multimodal_loss(*model(graph), future)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
     model.eval()
     with torch.no_grad():
-        last = ade_loss(model(graph), future).item()
+        last = multimodal_loss(*model(graph), future).item()
     assert last < first / 10
 
 

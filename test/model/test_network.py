@@ -19,13 +19,16 @@ def test_every_combination_predicts_the_right_shape_and_round_trips(tmp_path, rn
     model = ReCoG(config).eval()
     graph = random_graph_batch(config, rng)
     with torch.no_grad():
-        out = model(graph)
-    assert out.shape == (3, 6, 2) and torch.isfinite(out).all()
+        paths, logits = model(graph)
+    assert paths.shape == (3, 1, 6, 2) and torch.isfinite(paths).all()
+    assert torch.equal(logits, torch.zeros(3, 1))  # one mode, probability 1
     save_checkpoint(tmp_path / "m.pt", model, {"note": "test"})
     loaded, payload = load_checkpoint(tmp_path / "m.pt")
     assert loaded.config == config and payload["data_summary"] == {"note": "test"}
+    assert payload["version"] == 2 and "modes" not in payload["config"]  # as before modes
     with torch.no_grad():
-        assert torch.equal(loaded(graph), out)  # identical predictions after reload
+        again = loaded(graph)
+    assert torch.equal(again[0], paths) and torch.equal(again[1], logits)  # same after reload
 
 
 def test_graph_edges_equal_the_papers_edge_set(rng):
