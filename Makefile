@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab site-left \
-	adapt-left adapt-left-live
+	adapt-left adapt-left-live model-modes eval-modes decoder-ab bench-modes
 
 setup: $(STAMP)
 
@@ -58,6 +58,41 @@ model: setup
 	cp out/models/GR.pt recog_ros/model/packaged/recog_gr_gru_gat_d4_th30_tf50.pt
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt out/models/GR.pt out/models/R.pt \
 	    --out out/eval/ablation --json out/eval/ablation.json
+
+# The six-mode models (docs/model.md): each starts from its packaged single-mode model (every
+# weight but the mode heads), 4 epochs of winner-takes-all + the scores' cross-entropy + the
+# most likely mode's ADE; then recog eval of both kinds side by side on the held-out seeds.
+PACKAGED_DIR := recog_ros/model/packaged
+MODES_FLAGS := --modes 6 --top-mode-weight 1 --epochs 4 --seed 0
+model-modes: setup
+	$(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
+	    $(MODES_FLAGS) --out out/models/GH_k6.pt
+	$(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_gr_gru_gat_d4_th30_tf50.pt \
+	    $(MODES_FLAGS) --out out/models/GR_k6.pt
+	cp out/models/GH_k6.pt $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt
+	cp out/models/GR_k6.pt $(PACKAGED_DIR)/recog_gr_k6_gru_gat_d4_th30_tf50.pt
+	$(MAKE) eval-modes
+
+eval-modes: setup
+	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
+	    $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt $(PACKAGED_DIR)/recog_gr_gru_gat_d4_th30_tf50.pt \
+	    $(PACKAGED_DIR)/recog_gr_k6_gru_gat_d4_th30_tf50.pt --out out/eval/modes --json out/eval/modes.json
+
+# The A/B of the K-mode decoders (docs/model.md): the same start, loss, subset and epoch, the
+# heads decoder against the mode-embedding one (K x B decoder rows), scored on the held-out seeds
+decoder-ab: setup
+	for decoder in heads embedding; do \
+	  $(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
+	      --modes 6 --top-mode-weight 1 --epochs 1 --seed 0 --max-samples 20000 \
+	      --mode-decoder $$decoder --out out/models/GH_k6_$$decoder.pt || exit 1; done
+	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH_k6_heads.pt \
+	    out/models/GH_k6_embedding.pt --out out/eval/decoder_ab --json out/eval/decoder_ab.json
+
+# K = 6 against K = 1 in one bench run: both decoders, taking turns tick by tick (docs/benchmarks.md)
+bench-modes: setup
+	$(BIN)/recog bench --vehicles 50,200 --ticks 100 --naive-ticks 0 \
+	    --compare-modes $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt out/models/GH_k6_embedding.pt \
+	    --json out/bench/modes.json
 
 # The A/B of the decoder output (docs/model.md): GH trained on the paper's plain positions against
 # the packaged offset-from-constant-velocity form, same data, schedule and augmentations.

@@ -1,0 +1,86 @@
+"""``recog train --modes K``: the option, its refusals, and modes that do not collapse."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from recog_ros.learning.evaluate import mode_spread
+from recog_ros.learning.samples import build_samples
+from recog_ros.learning.train import predict_modes
+from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
+from recog_ros.model.network import ModelConfig, ReCoG
+from recog_ros.tools.cli import main as recog
+import torch
+
+TH, TF = 10, 10
+
+
+def one_error_line(capsys) -> str:
+    """Return the error line (argparse prints its usage before it), checking for no traceback."""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and "Traceback" not in "\n".join(err) and "error: " in err[-1], err
+    return err[-1]
+
+
+@pytest.fixture
+def cache(toy_root, tmp_path):
+    path = tmp_path / "cache"
+    build_samples(toy_root, None, th=TH, tf=TF, stride_s=0.2, progress=False).save(path)
+    return path
+
+
+@pytest.mark.parametrize("modes", ["0", "-2", "two"])
+def test_modes_below_one_are_refused_in_one_line(cache, tmp_path, capsys, modes):
+    with pytest.raises(SystemExit) as exit_info:
+        recog(["train", "--data", str(cache), "--modes", modes, "--out", str(tmp_path / "x.pt")])
+    assert exit_info.value.code == 2
+    assert "argument --modes: must be a whole number of at least 1" in one_error_line(capsys)
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_k_modes_trained_stay_apart(cache, tmp_path, capsys):
+    """Winner-takes-all on the toy road: the modes stay apart; the best is the most likely."""
+    out = tmp_path / "k3.pt"
+    assert recog(["train", "--data", str(cache), "--val", str(cache), "--modes", "3",
+                  "--variant", "GR", "--epochs", "3", "--out", str(out)]) == 0
+    capsys.readouterr()
+    model, payload = load_checkpoint(out)
+    assert model.config.modes == 3 and payload["data_summary"]["modes"] == 3
+    from recog_ros.learning.samples import SampleSet
+    samples = SampleSet.load(cache)
+    modes, probabilities = predict_modes(model, samples)
+    assert modes.shape == (len(samples), 3, TF, 2)
+    assert np.allclose(probabilities.sum(1), 1.0, atol=1e-5)
+    assert (np.diff(probabilities, axis=1) <= 0).all()
+    assert mode_spread(modes)["pairwise_m"] > 0.05  # not collapsed into one path
+    error = np.linalg.norm(modes - samples.future[:, None], axis=-1).mean(-1)
+    # one future per history on the toy road: the best mode is the one scored most likely
+    assert (error.argmin(1) == 0).mean() > 0.9
+    # recog eval reads K from the checkpoint and scores it as the benchmark does
+    assert recog(["eval", "--data", str(cache), "--checkpoint", str(out),
+                  "--json", str(tmp_path / "eval.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "| GR-K3 | 5s | 3 |" not in printed  # Tf = 1 s here: 3 s and 5 s are out of reach
+    rows = json.loads((tmp_path / "eval.json").read_text())["rows"]
+    mine = next(r for r in rows if r["method"] == "GR-K3" and r["scenario"] == "ALL")
+    assert mine["mode_spread"]["pairwise_m"] > 0.05
+    assert sum(b["n"] for b in mine["calibration"]) == len(samples)
+
+
+def test_a_single_mode_checkpoint_starts_a_k_mode_one_and_not_the_other_way(cache, tmp_path,
+                                                                            capsys):
+    torch.manual_seed(0)
+    single = tmp_path / "k1.pt"
+    save_checkpoint(single, ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)), {})
+    widened = tmp_path / "k4.pt"
+    assert recog(["train", "--data", str(cache), "--val", str(cache), "--init", str(single),
+                  "--modes", "4", "--epochs", "1", "--out", str(widened)]) == 0
+    assert load_checkpoint(widened)[0].config.modes == 4
+    capsys.readouterr()
+    assert recog(["train", "--data", str(cache), "--init", str(widened), "--modes", "2",
+                  "--out", str(tmp_path / "x.pt")]) == 2
+    assert "only a single-mode model starts a multi-mode one" in one_error_line(capsys)
+    # the old single-mode checkpoint still loads and predicts one path
+    model, payload = load_checkpoint(single)
+    assert model.config.modes == 1 and payload["version"] == 2
