@@ -45,7 +45,8 @@ def benchmark_metrics(modes: np.ndarray, probabilities: np.ndarray, future: np.n
     """
     minADE_K, minFDE_K, miss rate and brier-minFDE over the first ``steps`` steps.
 
-    ``modes`` (N, K, Tf, 2), ``probabilities`` (N, K); a single path is K = 1 with p = 1.
+    ``modes`` (N, K, Tf, 2), most likely first, ``probabilities`` (N, K); a single path is K = 1
+    with p = 1. ``top_ADE`` / ``top_FDE`` score the most likely mode alone.
     Brier-minFDE is the min-FDE mode's FDE plus (1 - its probability) squared; a case misses
     when every mode misses.
     """
@@ -56,6 +57,8 @@ def benchmark_metrics(modes: np.ndarray, probabilities: np.ndarray, future: np.n
     rows = np.arange(len(fde))
     return {"n": int(len(fde)), "K": int(modes.shape[1]), "minADE": float(ade.min(1).mean()),
             "minFDE": float(fde.min(1).mean()),
+            # the most likely mode (modes come most likely first): the single-path figures
+            "top_ADE": float(ade[:, 0].mean()), "top_FDE": float(fde[:, 0].mean()),
             "miss_rate": float(misses(modes, future).all(1).mean()),
             "brier_minFDE": float((fde[rows, best]
                                    + (1.0 - probabilities[rows, best]) ** 2).mean())}
@@ -172,13 +175,14 @@ def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | No
                          f"{r['ADE']:.3f} / {r['FDE']:.3f} |")
     scored = [r for r in rows if r.get("benchmark")]
     if scored:
-        lines += ["", "| method | horizon | K | n | minADE | minFDE | miss rate | brier-minFDE |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["", "| method | horizon | K | n | minADE | minFDE | miss rate | brier-minFDE | "
+                  "most likely ADE / FDE |", "|---|---|---|---|---|---|---|---|---|"]
         for r in scored:
             for horizon, b in r["benchmark"].items():
                 lines.append(f"| {r['method']} | {horizon} | {b['K']} | {b['n']} | "
                              f"{b['minADE']:.3f} | {b['minFDE']:.3f} | {b['miss_rate']:.3f} | "
-                             f"{b['brier_minFDE']:.3f} |")
+                             f"{b['brier_minFDE']:.3f} | {b['top_ADE']:.3f} / "
+                             f"{b['top_FDE']:.3f} |")
         several = [r for r in scored if r["benchmark"] and
                    next(iter(r["benchmark"].values()))["K"] > 1]
         if several:

@@ -157,9 +157,12 @@ class Predictor:
         c = self.config
         no_map = ""
         if self.no_map_runner is not None:
-            no_map = f"; without a map: {self.no_map_runner.config.variant}"
-        return (f"model {c.variant}/{c.rnn}/{c.gnn}/{c.inputs} Th={c.th} Tf={c.tf}{no_map}; "
-                f"{self.forward.runner.describe()}")
+            other = self.no_map_runner.config
+            no_map = f"; without a map: {other.variant}" + (
+                f" K={other.modes}" if other.modes > 1 else "")
+        modes = f" K={c.modes} modes ({c.mode_decoder} decoder)" if c.modes > 1 else ""
+        return (f"model {c.variant}/{c.rnn}/{c.gnn}/{c.inputs} Th={c.th} Tf={c.tf}{modes}"
+                f"{no_map}; {self.forward.runner.describe()}")
 
     @property
     def neighbour_radius_m(self) -> float:

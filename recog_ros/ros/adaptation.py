@@ -41,8 +41,9 @@ def resume_adapted(adapted: Path, checkpoint: str | None, device: str = "cpu"):
     """
     (model, None) of the site model to start from, or (None, why not) where it does not fit.
 
-    It fits when it is the configured checkpoint's variant with its Th and Tf (a site model of
-    another checkpoint, or a file that does not load, is left where it is and named).
+    It fits when it is the configured checkpoint's variant with its Th, Tf and number of modes (a
+    site model of another checkpoint, or a file that does not load, is left where it is and
+    named).
     """
     try:
         model, _ = load_checkpoint(adapted, device)
@@ -50,9 +51,10 @@ def resume_adapted(adapted: Path, checkpoint: str | None, device: str = "cpu"):
     except RecogError as error:
         return None, f"adaptation: not resuming from {adapted}: {error}"
     a, c = model.config, configured.config
-    if (a.variant, a.th, a.tf) != (c.variant, c.th, c.tf):
+    if (a.variant, a.th, a.tf, a.modes) != (c.variant, c.th, c.tf, c.modes):
         return None, (f"adaptation: not resuming from {adapted}: it is {a.variant} Th={a.th} "
-                      f"Tf={a.tf}, the checkpoint {c.variant} Th={c.th} Tf={c.tf}")
+                      f"Tf={a.tf} K={a.modes}, the checkpoint {c.variant} Th={c.th} Tf={c.tf} "
+                      f"K={c.modes}")
     return model, None
 
 

@@ -41,6 +41,8 @@ def test_a_case_misses_only_when_every_mode_misses_and_brier_takes_the_best_mode
     assert out["K"] == 2 and out["minADE"] == 0.0 and out["minFDE"] == 0.0
     assert out["miss_rate"] == 0.0
     assert out["brier_minFDE"] == pytest.approx((1 - 0.3) ** 2)
+    # the most likely mode (listed first) is scored alone too: the far one here
+    assert out["top_FDE"] == pytest.approx(3.0) and out["top_ADE"] == pytest.approx(3.0)
     only_far = benchmark_metrics(far[:, None], np.ones((1, 1)), future, 30)
     assert only_far["miss_rate"] == 1.0 and only_far["minFDE"] == pytest.approx(3.0)
     assert only_far["brier_minFDE"] == pytest.approx(3.0)  # one mode, p = 1

@@ -3,7 +3,8 @@ The packaged models on constructed traffic, the no-map path and the model guard.
 
 Kinematic sanity: a standing car stays, a car cruising on a straight lane keeps its speed and
 lane, and slow traffic is not predicted at free-flow speed; with a map (GH on a straight road)
-and without (GR, the node's no-map path).
+and without (GR, the node's no-map path); for the single-mode models and for the six-mode ones
+(their most likely mode, the path ``~/predictions`` carries).
 """
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ import pytest
 from recog_ros.common.frames import STEP_NS
 from recog_ros.data.interaction.lanelet_map import LaneletMap, MapWay
 from recog_ros.data.raster import MapRaster
-from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_NO_MAP
+from recog_ros.model.checkpoint import (load_checkpoint, PACKAGED, PACKAGED_MODES,
+                                        PACKAGED_MODES_NO_MAP, PACKAGED_NO_MAP)
 from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.predictor.core import GUARD, MODEL, Predictor
 from recog_ros.predictor.guard import ModelGuard
@@ -45,13 +47,24 @@ def predict_once(predictor: Predictor, cars: dict[str, tuple[float, float, float
     return result
 
 
-def packaged_predictor(with_map: bool) -> Predictor:
+@pytest.fixture(params=["K1", "K6"])
+def kind(request) -> str:
+    """Which packaged pair: the single-mode models or the six-mode ones."""
+    if request.param == "K6" and not (PACKAGED_MODES.is_file() and
+                                      PACKAGED_MODES_NO_MAP.is_file()):
+        pytest.skip("six-mode models not packaged")
+    return request.param
+
+
+def packaged_predictor(with_map: bool, kind: str = "K1") -> Predictor:
     """Set up the packaged models as the node runs them: GH on a straight road, or GR."""
-    gh, _ = load_checkpoint(PACKAGED)
+    main, no_map = ((PACKAGED, PACKAGED_NO_MAP) if kind == "K1"
+                    else (PACKAGED_MODES, PACKAGED_MODES_NO_MAP))
+    gh, _ = load_checkpoint(main)
     if with_map:
         predictor = Predictor(gh, straight_road_raster(), model_guard=False)
     else:
-        gr, _ = load_checkpoint(PACKAGED_NO_MAP)
+        gr, _ = load_checkpoint(no_map)
         predictor = Predictor(gh, None, no_map_model=gr, model_guard=False)
     assert predictor.active_variant == ("GH" if with_map else "GR")
     return predictor
@@ -63,8 +76,8 @@ STRAIGHT_MAP = pytest.param(True, id="straight road (GH)")
 
 @packaged
 @pytest.mark.parametrize("with_map", [NO_MAP, STRAIGHT_MAP])
-def test_a_car_that_stood_still_alone_stays_within_one_metre(with_map):
-    result = predict_once(packaged_predictor(with_map), {"car/1": (0.0, -1.75, 0.0)})
+def test_a_car_that_stood_still_alone_stays_within_one_metre(with_map, kind):
+    result = predict_once(packaged_predictor(with_map, kind), {"car/1": (0.0, -1.75, 0.0)})
     moved = np.linalg.norm(result.paths[0] - result.paths[0, 0], axis=1).max()
     assert moved < 1.0, f"a standing car moved {moved:.2f} m in 5 s"
 
@@ -77,8 +90,9 @@ def test_a_car_that_stood_still_alone_stays_within_one_metre(with_map):
     pytest.param(True, 6.0, id="straight road (GH), 6 m/s"),
     pytest.param(True, 10.0, id="straight road (GH), 10 m/s"),
     pytest.param(True, 14.0, id="straight road (GH), 14 m/s")])
-def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(with_map, speed):
-    result = predict_once(packaged_predictor(with_map), {"car/1": (-40.0, -1.75, speed)})
+def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(with_map, speed,
+                                                                            kind):
+    result = predict_once(packaged_predictor(with_map, kind), {"car/1": (-40.0, -1.75, speed)})
     path = result.paths[0]
     final_speed = np.linalg.norm(path[TF] - path[TF - 10])  # over the last second
     assert abs(final_speed - speed) <= 0.1 * speed, \
@@ -89,11 +103,11 @@ def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(wit
 
 @packaged
 @pytest.mark.parametrize("with_map", [NO_MAP, STRAIGHT_MAP])
-def test_slow_traffic_is_not_predicted_at_free_flow_speed(with_map):
+def test_slow_traffic_is_not_predicted_at_free_flow_speed(with_map, kind):
     # a queue creeping at 2-4 m/s, 8 m apart, in one lane
     cars = {f"car/{i}": (-60.0 + 8.0 * i, -1.75, speed)
             for i, speed in enumerate([2.0, 2.5, 3.0, 3.5, 4.0, 3.0])}
-    result = predict_once(packaged_predictor(with_map), cars)
+    result = predict_once(packaged_predictor(with_map, kind), cars)
     for label, path in zip(result.labels, result.paths):
         mean_speed = np.linalg.norm(path[TF] - path[0]) / (TF * 0.1)
         assert mean_speed < 6.0, (f"{label} at {cars[label][2]} m/s predicted to average "

@@ -84,6 +84,16 @@ def test_a_site_model_of_another_horizon_is_named_and_left(make_node, tmp_path):
     assert node.core.config.th == 10
 
 
+def test_a_site_model_of_another_mode_count_is_not_resumed(tmp_path):
+    from recog_ros.ros.adaptation import resume_adapted
+    configured = tmp_path / "k1.pt"
+    save_checkpoint(configured, ReCoG(ModelConfig(th=10, tf=10)), {})
+    adapted = tmp_path / "site.pt"
+    save_checkpoint(adapted, ReCoG(ModelConfig(th=10, tf=10, modes=3)), {})
+    model, why = resume_adapted(adapted, str(configured))
+    assert model is None and "K=3, the checkpoint GH Th=10 Tf=10 K=1" in why
+
+
 def test_killing_the_worker_leaves_the_node_predicting_and_says_so(make_node, tmp_path):
     node = make_node("adaptation:=true", f"adaptation_dir:={tmp_path / 'site'}")
     wait_for(lambda: node.adaptation.process is not None and node.adaptation.process.is_alive())
