@@ -111,9 +111,11 @@ def mode_spread(modes: np.ndarray) -> dict[str, float]:
 
 
 def method_name(config, taken: set[str]) -> str:
-    name = config.variant if config.modes == 1 else f"{config.variant}-K{config.modes}"
+    base = config.variant if config.modes == 1 else f"{config.variant}-K{config.modes}"
+    name = base
     if name in taken:
-        name = f"{config.variant}-{config.rnn}-{config.gnn}-{config.inputs}"
+        name = f"{base}-{config.rnn}-{config.gnn}-{config.inputs}" + (
+            f"-{config.mode_decoder}" if config.modes > 1 else "")
     k = 2
     base = name
     while name in taken:
