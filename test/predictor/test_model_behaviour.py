@@ -90,12 +90,12 @@ def test_a_car_that_stood_still_alone_stays_within_one_metre(with_map, kind):
     pytest.param(True, 6.0, id="straight road (GH), 6 m/s"),
     pytest.param(True, 10.0, id="straight road (GH), 10 m/s"),
     pytest.param(True, 14.0, id="straight road (GH), 14 m/s")])
-def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(with_map, speed,
-                                                                            kind, request):
+def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(
+        with_map, speed, kind, request):
     if kind == "K6" and with_map and speed == 6.0:
         # the reason the six-mode models are not the default (docs/model.md): 6.90 m/s at 5 s
-        request.applymarker(pytest.mark.xfail(strict=True, reason="the six-mode GH's most likely "
-                                              "mode speeds a lone 6 m/s car up past 10 %"))
+        reason = "the six-mode GH's most likely mode speeds a lone 6 m/s car up past 10 %"
+        request.applymarker(pytest.mark.xfail(strict=True, reason=reason))
     result = predict_once(packaged_predictor(with_map, kind), {"car/1": (-40.0, -1.75, speed)})
     path = result.paths[0]
     final_speed = np.linalg.norm(path[TF] - path[TF - 10])  # over the last second

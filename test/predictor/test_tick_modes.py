@@ -66,3 +66,23 @@ def test_online_scoring_reports_min_ade_over_the_modes_and_the_miss_rate():
     min_ade, _, n_modes = score.best_mode.summary()
     assert n > 0 and n_modes == n and min_ade <= ade + 1e-12
     assert 0.0 <= score.miss_rate() <= 1.0
+
+
+def test_a_non_finite_mode_or_probability_sends_that_object_to_constant_velocity(monkeypatch):
+    """Any non-finite number among an object's modes: nothing of the model goes out for it."""
+    from recog_ros.predictor.core import NON_FINITE
+    predictor = _predictor()
+    real = type(predictor.forward).__call__
+
+    def broken(self, *args):
+        paths, probabilities = real(self, *args)
+        paths[0, 3, 5] = np.nan        # the least likely mode of the first target
+        probabilities[1, 2] = np.inf   # a score of the second
+        return paths, probabilities
+    monkeypatch.setattr(type(predictor.forward), "__call__", broken)
+    feed_straight_road(predictor, vehicles=4, steps=20)
+    result = predictor.tick()
+    modes, probabilities, counts = result.all_modes()
+    assert (result.reason == NON_FINITE).sum() == 2
+    assert np.isfinite(modes).all() and np.isfinite(probabilities).all()
+    assert counts[result.reason == NON_FINITE].tolist() == [1, 1]

@@ -137,9 +137,9 @@ def test_non_finite_model_output_falls_back_to_constant_velocity(make_node, monk
     real = node.core.forward.__class__.__call__
 
     def broken(self, *args):
-        paths = real(self, *args)
-        paths[0, 3] = np.nan
-        return paths
+        paths, probabilities = real(self, *args)
+        paths[0, 0, 3] = np.nan
+        return paths, probabilities
     monkeypatch.setattr(node.core.forward.__class__, "__call__", broken)
     for k in range(12):
         frame(node, k, CARS)
