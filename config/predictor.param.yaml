@@ -5,8 +5,8 @@
 # Use: predictor --ros-args --params-file config/predictor.param.yaml
 /**:
   ros__parameters:
-    checkpoint: ""                               # model checkpoint file; empty = the packaged GH model (read-only)
-    no_map_checkpoint: ""                        # model used while no map is loaded (a GR or R checkpoint); empty = the packaged GR model; 'none' = the main model on an empty map (read-only)
+    checkpoint: ""                               # model checkpoint file, or a packaged model's file name (recog_gh_k6_gru_gat_d4_th30_tf50.pt: six modes); empty = the packaged single-mode GH model (read-only)
+    no_map_checkpoint: ""                        # model used while no map is loaded (a GR or R checkpoint); empty = the packaged GR model of the main model's number of modes; 'none' = the main model on an empty map (read-only)
     rate_hz: 10.0                                # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
     neighbour_radius_m: 0.0                      # neighbours within this distance join a target's graph; 0 = the checkpoint's radius (the one its training graphs had) [0.0, 100.0]
     history_timeout_s: 1.0                       # forget objects unseen for this long, by message stamps [0.1, 30.0]

@@ -32,11 +32,12 @@ class Parameter:
 
 
 PARAMETERS: tuple[Parameter, ...] = (
-    Parameter("checkpoint", "", "model checkpoint file; empty = the packaged GH model",
-              read_only=True),
+    Parameter("checkpoint", "", "model checkpoint file, or a packaged model's file name "
+              "(recog_gh_k6_gru_gat_d4_th30_tf50.pt: six modes); empty = the packaged "
+              "single-mode GH model", read_only=True),
     Parameter("no_map_checkpoint", "", "model used while no map is loaded (a GR or R "
-              "checkpoint); empty = the packaged GR model; 'none' = the main model on an empty "
-              "map", read_only=True),
+              "checkpoint); empty = the packaged GR model of the main model's number of modes; "
+              "'none' = the main model on an empty map", read_only=True),
     Parameter("rate_hz", 10.0, "ticks per second (sim time when use_sim_time is true)",
               (0.5, 50.0), read_only=True),
     Parameter("neighbour_radius_m", 0.0, "neighbours within this distance join a target's graph; "

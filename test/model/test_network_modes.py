@@ -1,6 +1,8 @@
 """K-mode ReCoG: the option, its loss, its ranking and its checkpoints."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from recog_ros.common.errors import CheckpointError
@@ -101,3 +103,14 @@ def test_a_single_mode_model_starts_a_k_mode_one_with_its_own_weights():
         else:
             assert torch.equal(own[name], value), name
     assert np.isclose(widened.config.neighbour_radius_m, single.config.neighbour_radius_m)
+
+
+def test_a_packaged_models_bare_file_name_names_it_from_any_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert checkpoint.resolve(None) == PACKAGED
+    assert checkpoint.resolve(PACKAGED.name) == PACKAGED
+    assert checkpoint.resolve("elsewhere/" + PACKAGED.name) == Path("elsewhere/" + PACKAGED.name)
+    (tmp_path / PACKAGED.name).write_bytes(b"")  # a file here of that name is that file
+    assert checkpoint.resolve(PACKAGED.name) == Path(PACKAGED.name)
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        load_checkpoint("no_such_model.pt")
