@@ -33,6 +33,10 @@ def summarise(records: dict) -> dict:
             "realized_cv_ade_m": float(last.get("cumulative_cv_ade_m", "nan")),
             "realized_cv_fde_m": float(last.get("cumulative_cv_fde_m", "nan")),
             "realized_samples": int(last.get("cumulative_samples", 0)),
+            # over every mode (a single path is one), the node's rolling window at the end
+            "window_ade_m": float(last.get("realized_ade_m", "nan")),
+            "window_min_ade_k_m": float(last.get("realized_min_ade_k_m", "nan")),
+            "window_miss_rate": float(last.get("realized_miss_rate", "nan")),
             "fallbacks_last_tick": int(last.get("fallbacks", 0))}
 
 
