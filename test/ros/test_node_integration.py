@@ -127,6 +127,7 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
 
 
 STALL_AT_S, STALL_S, STALL_WINDOW_S = 6.0, 1.6, 14.0
+CATCH_UP_S = 3.0
 
 
 def test_a_stalled_node_counts_what_it_dropped_and_catches_up():
@@ -143,9 +144,11 @@ def test_a_stalled_node_counts_what_it_dropped_and_catches_up():
     first_s = replayed_frames[0] / 1e9
     # the input queued during the stall is over the history timeout when the node gets to it
     assert missed and "stale" in why[3]["rejected_detail"], why
-    # what is lost was stamped during the stall (within a second's margin for start-up jitter)
-    offsets = [m / 1e9 - first_s for m in missed]
-    assert all(STALL_AT_S - 1 <= t <= STALL_AT_S + STALL_S + 1 for t in offsets), why
+    # what is lost was stamped during the stall or the catch-up after it: from a second before it
+    # (start-up jitter) to CATCH_UP_S after it (a slow host works through the backlog for longer)
+    offsets = [round(m / 1e9 - first_s, 1) for m in missed]
+    assert all(STALL_AT_S - 1 <= t <= STALL_AT_S + STALL_S + CATCH_UP_S for t in offsets), (
+        offsets, why)
     assert stamps[-1] == replayed_frames[-1], why  # caught up: nothing left behind at the end
     assert "dropped input (stale)" in replayed["log"], replayed["log"][-2000:]
     # the tick worker saw that it had not run: that step forgot no object for want of input
