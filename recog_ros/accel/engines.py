@@ -3,10 +3,10 @@ Inference engines for a loaded ReCoG: the same stages run by ONNX Runtime, OpenV
 
 The network's dense parts (history encoder: Emb, RNN_enc, FC1; map encoder: the CNN; decoder:
 RNN_dec, FC4) are exported once, when the runner is made; the graph part (over each tick's own
-graph: ``runner.GraphStage``, the torch engine's) and the final paths (``ReCoG.paths``) stay in
-torch, where export does not serve, and so does a K-mode model's small scoring head
-(``ReCoG.score_modes``). Every runner has ``config``, ``describe()`` and
-``__call__(graph) -> ((B, K, Tf, 2) paths, (B, K) logits)``, like ``runner.PreparedModel``.
+graph: ``runner.GraphStage``, the torch engine's) and the final paths with a K-mode model's
+small scoring head (``ReCoG.outputs``) stay in torch, where export does not serve. Every
+runner has ``config``, ``describe()`` and ``__call__(graph) -> ((B, K, Tf, 2) paths, (B, K)
+logits)``, like ``runner.PreparedModel``.
 
 Engines (``ENGINES``), each FP32 and each checked against the reference (``CLOSENESS_M``):
 
@@ -98,8 +98,7 @@ class _StagedRunner:
             map_features = (self._run("map", graph.patches) if self.config.variant == "GH"
                             else None)
             decoder_input = self.graph(graph, features, map_features)
-            paths = model.paths(graph, self._run("decoder", decoder_input))
-            return paths, model.score_modes(decoder_input, paths)
+            return model.outputs(graph, decoder_input, self._run("decoder", decoder_input))
 
 
 class OpenVinoModel(_StagedRunner):

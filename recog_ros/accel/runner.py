@@ -139,8 +139,7 @@ class PreparedModel:
             clock.append(time.perf_counter())
             decoded = (self._decode(decoder_input) if self.gru_kernels
                        else model.decode(decoder_input))
-            paths = model.paths(graph, decoded)
-            logits = model.score_modes(decoder_input, paths)
+            paths, logits = model.outputs(graph, decoder_input, decoded)
         clock.append(time.perf_counter())
         self._local.ms = dict(zip(STAGES, (1e3 * (b - a) for a, b in zip(clock, clock[1:]))))
         return paths, logits

@@ -65,14 +65,10 @@ def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, devic
     return graph, torch.from_numpy(future).to(device)
 
 
-def predict_modes(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu",
-                  runner=None) -> tuple[np.ndarray, np.ndarray]:
-    """
-    (N, K, Tf, 2) paths in each sample's local frame and (N, K) probabilities.
-
-    Most likely first (``ranked_modes``); ``runner`` defaults to the model prepared here.
-    """
-    runner = runner if runner is not None else PreparedModel(model)
+def predict_modes(model: ReCoG, samples: SampleSet, batch_size: int = 256,
+                  device="cpu") -> tuple[np.ndarray, np.ndarray]:
+    """(N, K, Tf, 2) paths in each sample's frame and (N, K) probabilities, most likely first."""
+    runner = PreparedModel(model)
     paths, probabilities = [], []
     for start in range(0, len(samples), batch_size):
         index = np.arange(start, min(start + batch_size, len(samples)))

@@ -234,10 +234,16 @@ class ReCoG(nn.Module):
         """
         if self.config.modes == 1:
             return decoder_input.new_zeros(decoder_input.shape[0], 1)
-        b, k = paths.shape[:2]
+        k = paths.shape[1]
         per_mode = torch.cat([decoder_input.unsqueeze(1).expand(-1, k, -1),
                               paths.detach().flatten(2) * INPUT_SCALE], dim=2)
         return self.mode_scores(per_mode).squeeze(2)
+
+    def outputs(self, graph: Batch, decoder_input: torch.Tensor,
+                decoded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Make the decoder output paths and score them: ``forward``'s (paths, logits)."""
+        paths = self.paths(graph, decoded)
+        return paths, self.score_modes(decoder_input, paths)
 
     def paths(self, graph: Batch, decoded: torch.Tensor) -> torch.Tensor:
         """Turn the decoder output (B, K, Tf, 2) into paths: itself, or an offset from CV."""
@@ -250,8 +256,7 @@ class ReCoG(nn.Module):
         """Every target's K futures, (B, K, Tf, 2) in its local frame, and their (B, K) logits."""
         map_features = self.map_encoder(graph.patches) if self.config.variant == "GH" else None
         decoder_input = self.interact(graph, self.encode_histories(graph.histories), map_features)
-        paths = self.paths(graph, self.decode(decoder_input))
-        return paths, self.score_modes(decoder_input, paths)
+        return self.outputs(graph, decoder_input, self.decode(decoder_input))
 
 
 def constant_velocity(histories: torch.Tensor, tf: int) -> torch.Tensor:
@@ -269,12 +274,6 @@ def constant_velocity(histories: torch.Tensor, tf: int) -> torch.Tensor:
 def ade_loss(prediction: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
     """Mean over samples and steps of the Euclidean displacement (the paper's ADE)."""
     return torch.linalg.vector_norm(prediction - future, dim=-1).mean()
-
-
-def most_likely(paths: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
-    """(B, K, Tf, 2) paths and (B, K) logits -> (B, Tf, 2): each target's most likely mode."""
-    best = logits.argmax(dim=1)
-    return paths[torch.arange(paths.shape[0], device=paths.device), best]
 
 
 def ranked_modes(paths: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

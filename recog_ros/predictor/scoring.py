@@ -99,10 +99,10 @@ class OnlineScore:
             if not complete.any():
                 continue
             rows = np.array(keep)[complete]
-            for store, paths in ((self.model, predicted), (self.constant_velocity, cv)):
-                error = np.linalg.norm(paths[rows] - truth[complete, :, :2], axis=-1)
-                store.add(error.mean(axis=1), error[:, -1])
             truth_xy = truth[complete, :, :2]
+            for store, paths in ((self.model, predicted), (self.constant_velocity, cv)):
+                error = np.linalg.norm(paths[rows] - truth_xy, axis=-1)
+                store.add(error.mean(axis=1), error[:, -1])
             error = np.linalg.norm(modes[rows] - truth_xy[:, None], axis=-1)  # (R, K, Tf)
             self.best_mode.add(error.mean(axis=2).min(axis=1), error[:, :, -1].min(axis=1))
             self.missed.extend(misses(modes[rows], truth_xy).all(axis=1).astype(float).tolist())

@@ -9,8 +9,7 @@ from recog_ros.common.errors import CheckpointError
 from recog_ros.learning.train import initial_model
 from recog_ros.model import checkpoint
 from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, save_checkpoint
-from recog_ros.model.network import (ade_loss, ModelConfig, most_likely, multimodal_loss,
-                                     ranked_modes, ReCoG)
+from recog_ros.model.network import ade_loss, ModelConfig, multimodal_loss, ranked_modes, ReCoG
 from scenes import random_graph_batch
 import torch
 
@@ -72,7 +71,7 @@ def test_modes_are_ranked_most_likely_first_with_probabilities_that_sum_to_one()
     assert ranked[:, :, 0, 0].tolist() == [[1.0, 2.0, 0.0], [0.0, 2.0, 1.0]]
     assert (probabilities[:, :-1] >= probabilities[:, 1:]).all()
     torch.testing.assert_close(probabilities.sum(1), torch.ones(2))
-    assert torch.equal(most_likely(paths, logits), ranked[:, 0])
+    assert torch.equal(paths[torch.arange(2), logits.argmax(1)], ranked[:, 0])
 
 
 def test_a_k_mode_checkpoint_round_trips_and_an_old_loader_refuses_it(tmp_path, rng,
