@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab site-left \
-	adapt-left adapt-left-live model-modes eval-modes decoder-ab bench-modes
+	adapt-left adapt-left-live model-modes eval-modes decoder-ab bench-modes reference-set
 
 setup: $(STAMP)
 
@@ -109,7 +109,7 @@ standing-ab: setup
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt \
 	    out/models/GH_no_standing.pt --out out/eval/standing_ab --json out/eval/standing_ab.json
 
-# Site adaptation on a world the packaged models never saw (docs/model.md): the three families
+# Site adaptation on a world the packaged models never saw (docs/adaptation.md): the three families
 # at seed 300, 10 minutes each, mirrored so that traffic keeps left; recog adapt fine-tunes the
 # packaged GH on them and scores the last 20 % of each recording before and after.
 site-left: setup
@@ -128,3 +128,11 @@ adapt-left: site-left
 adapt-left-live: site-left
 	$(BIN)/recog demo --adapt --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_adapt
 	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_zero
+	$(BIN)/recog plot --summaries out/live_left_adapt/summary.json out/live_left_zero/summary.json \
+	    --out docs/figures/live_left.png
+
+# The reference set live adaptation holds every candidate to (docs/adaptation.md): 60 samples of
+# each held-out scene (seeds 101-102), spread in time; written into the package
+reference-set: setup
+	$(BIN)/python -m recog_ros.learning.reference --data data/eval_th30_tf50 \
+	    --out $(PACKAGED_DIR)/reference_th30_tf50

@@ -8,7 +8,8 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(include=["recog_ros", "recog_ros.*", "msg_adapters", "msg_adapters.*"]),
-    package_data={"recog_ros.model": ["packaged/*.pt", "packaged/*.md"],
+    package_data={"recog_ros.model": ["packaged/*.pt", "packaged/*.md",
+                                      "packaged/reference_th30_tf50/*"],
                   "recog_ros.data.synth.realism": ["real.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),

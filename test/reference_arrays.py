@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 from recog_ros.common.frames import STEP_NS, to_local
+from recog_ros.common.resampling import _NO_STAMP
 from recog_ros.model.graph import interleave_vehicle_rows
-from recog_ros.predictor.history import _NO_STAMP
 from recog_ros.predictor.kinematics import fill_back
 
 

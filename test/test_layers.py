@@ -1,13 +1,18 @@
 """
 The subpackages are layers: each imports only the layers below it, and only ``ros`` imports rclpy.
 
-The rules (README "Layout", docs/design-notes.md) are read from every module's import statements,
-relative ones resolved, so a lazy import inside a function counts as much as one at the top.
+This file is where the rule is written (``ALLOWED``; the README points here). It is read from
+every module's import statements, relative ones resolved, so a lazy import inside a function
+counts as much as one at the top. Beside it: the node process loads no training code, no module
+of ``ros/`` reaches through the predictor's members, and no function outside the SUMO scene
+generator is longer than ``MAX_FUNCTION_LINES``.
 """
 from __future__ import annotations
 
 import ast
 from pathlib import Path
+import subprocess
+import sys
 
 import pytest
 
@@ -20,7 +25,9 @@ ALLOWED = {
     "learning": {"common", "data", "model", "accel"},
     "predictor": {"common", "data", "model", "accel"},
     "msg_adapters": {"common", "data", "predictor"},
-    "ros": {"common", "data", "model", "accel", "learning", "predictor", "msg_adapters"},
+    # the node never loads the training stack: live adaptation's worker is started by module
+    # path, and both sides share only common.adaptation_protocol
+    "ros": {"common", "data", "model", "accel", "predictor", "msg_adapters"},
     "tools": {"common", "data", "model", "accel", "learning", "predictor", "msg_adapters", "ros"},
 }
 ROS_ONLY = ("rclpy",)
@@ -103,3 +110,62 @@ def test_the_check_catches_an_upward_or_rclpy_import(text, expected):
     """The rule itself fails on a planted violation (so the test above can fail)."""
     (found,) = violations({ROOT / "recog_ros" / "data" / "planted.py": text})
     assert expected in found
+
+
+def test_the_node_process_loads_no_training_code():
+    code = ("import sys, recog_ros.ros.node\n"
+            "print(sorted(m for m in sys.modules if m.startswith('recog_ros.learning')))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, cwd=ROOT)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip() == "[]", run.stdout
+
+
+def member_chains(text: str, name: str = "core") -> list[tuple[int, str]]:
+    """(line, chain) of every ``core.a.b`` (or ``x.core.a.b``): two members deep into it."""
+    found = []
+    for node in ast.walk(ast.parse(text)):
+        if not isinstance(node, ast.Attribute):
+            continue
+        chain, value = [node.attr], node.value
+        while isinstance(value, ast.Attribute):
+            chain.append(value.attr)
+            value = value.value
+        if isinstance(value, ast.Name):
+            chain.append(value.id)
+        chain.reverse()
+        if name in chain and len(chain) - chain.index(name) - 1 >= 2:
+            found.append((node.lineno, ".".join(chain)))
+    # an outer attribute contains the inner ones: report each chain once, the longest
+    return sorted({(line, chain) for line, chain in found
+                   if not any(other != chain and other.startswith(chain + ".")
+                              for _, other in found)})
+
+
+def test_no_module_of_ros_reaches_through_the_predictor_s_members():
+    """The node reads the predictor's status snapshot and calls its methods, nothing deeper."""
+    bad = [f"{path.relative_to(ROOT)}:{line}: {chain}"
+           for path in sorted((ROOT / "recog_ros" / "ros").glob("*.py"))
+           for line, chain in member_chains(path.read_text())]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_chain_rule_catches_a_chain():
+    assert member_chains("x = self.core.guard.state\n") == [(1, "self.core.guard.state")]
+    assert member_chains("self.core.tick()\ncore.status()\n") == []
+
+
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_function_is_over_eighty_lines_outside_the_scene_generator():
+    long = []
+    for path in sources():
+        if "synth" in path.relative_to(ROOT).parts:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}: {length}")
+    assert not long, "\n".join(long)

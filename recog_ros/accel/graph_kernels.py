@@ -11,7 +11,7 @@ neighbours each) costs more in dispatch than in arithmetic and holds the GIL tha
 inference thread waits for; here the formulas run in one call that releases it: the products over
 all rows are ``blas.matmul`` calls, the softmax over each target's few in-edges a loop over the
 target's own rows. Float32 like torch; the sums run in another order, so the numbers agree with
-PyG's to float32 rounding, not bit for bit (``test/accel/test_graph_kernels.py``).
+PyG's to float32 rounding, not bit for bit (``test/accel/test_runner.py``).
 
 The vehicle rows of a graph are contiguous, target first: ``model.graph``'s layout. The weights
 come from ``weights.graph_part``.

@@ -88,6 +88,20 @@ def step_offsets(steps: int) -> np.ndarray:
     return np.arange(1, steps + 1) * STEP_S
 
 
+def constant_velocity(position: np.ndarray, velocity: np.ndarray, steps) -> np.ndarray:
+    """
+    (N, T, 2): each position moved on at its velocity, 0.1 s steps ahead.
+
+    ``steps`` is a count n (steps 1..n, a predicted path's points after point 0) or an array of
+    step numbers. The arithmetic keeps the inputs' precision (float32 samples stay float32).
+    The one constant-velocity prediction of the project: the node's fallback and baseline,
+    ``recog eval``'s CV row, the demo's.
+    """
+    offsets = step_offsets(steps) if np.ndim(steps) == 0 else np.asarray(steps) * STEP_S
+    offsets = offsets.astype(np.result_type(position, velocity), copy=False)
+    return position[:, None, :] + velocity[:, None, :] * offsets[None, :, None]
+
+
 def neighbours(positions: np.ndarray, targets: np.ndarray, radius: float = NEIGHBOUR_RADIUS_M
                ) -> tuple[np.ndarray, np.ndarray]:
     """

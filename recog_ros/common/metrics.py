@@ -1,5 +1,8 @@
 """
-INTERPRET's miss rule, shared by ``recog eval`` and the node's own online scoring.
+Displacement errors and INTERPRET's miss rule, shared by ``recog eval``, training and the node.
+
+:func:`displacement_errors` is the one definition of a path's error (its ADE is the mean over
+the steps, its FDE the last step's).
 
 A prediction misses when its last point is, in the ground truth's final heading, over 1 m off
 sideways or over a speed-dependent limit off along it; a case of several modes misses when every
@@ -14,6 +17,11 @@ from .frames import STEP_S
 MISS_LATERAL_M = 1.0
 MISS_LONGITUDINAL_M = ((1.4, 1.0), (11.0, 2.0))  # (speed m/s, limit m): linear between, flat out
 STANDING_STEP_M = 0.01  # a last step shorter than this has no heading of its own
+
+
+def displacement_errors(paths: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(..., T) Euclidean distance of each predicted point from the true one, in metres."""
+    return np.linalg.norm(paths - truth, axis=-1)
 
 
 def miss_limits(speed: np.ndarray) -> np.ndarray:

@@ -42,6 +42,76 @@ def _qos(reliable: bool, transient_local: bool, depth: int):
                infinite, infinite, QosLiveliness.AUTOMATIC, infinite, False)
 
 
+def _window(tracks: Tracks, start_s: float | None, duration_s: float | None) -> Tracks:
+    """Keep the rows of ``tracks`` inside the --start / --duration window (all by default)."""
+    t_ms = tracks.timestamp_ms
+    keep = np.ones(len(tracks), bool)
+    if start_s is not None:
+        keep &= t_ms >= t_ms.min() + round(start_s * 1000)
+    if duration_s is not None:
+        first = t_ms[keep].min() if keep.any() else 0
+        keep &= t_ms < first + round(duration_s * 1000)
+    if not keep.any():
+        raise BagError(tracks.source, "the chosen --start/--duration window holds no rows")
+    return tracks.select(keep)
+
+
+class _SceneMessages:
+    """The bag's messages of one scene, as rosbags' typestore builds and serializes them."""
+
+    def __init__(self, scene: Tracks):
+        self.ts = _typestore()
+        self.types = self.ts.types
+        self.geometry = {name: self.types[f"geometry_msgs/msg/{name}"] for name in (
+            "Point", "Quaternion", "Pose", "PoseWithCovariance", "Vector3", "Twist",
+            "TwistWithCovariance")}
+        self.scene = scene
+        heading = scene.headings
+        self.forward, self.left = world_to_body(scene.vx, scene.vy, heading)
+        self.quaternion = yaw_to_quaternion(heading)
+        self.zero_cov = np.zeros(36, np.float64)
+
+    def stamp(self, ns: int):
+        time = self.types["builtin_interfaces/msg/Time"]
+        return time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+    def header(self, ns: int):
+        return self.types["std_msgs/msg/Header"](stamp=self.stamp(ns), frame_id=MAP_FRAME)
+
+    def clock(self, ns: int) -> bytes:
+        return self.ts.serialize_cdr(self.types[CLOCK](clock=self.stamp(ns)), CLOCK)
+
+    def grid(self, raster: MapRaster, ns: int) -> bytes:
+        g = self.geometry
+        height, width = raster.image.shape
+        grid = self.types[OCCUPANCY_GRID](
+            header=self.header(ns),
+            info=self.types["nav_msgs/msg/MapMetaData"](
+                map_load_time=self.stamp(ns), resolution=np.float32(raster.resolution),
+                width=width, height=height,
+                origin=g["Pose"](position=g["Point"](x=raster.x_min, y=raster.y_min, z=0.0),
+                                 orientation=g["Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
+            data=grid_values(raster))
+        return self.ts.serialize_cdr(grid, OCCUPANCY_GRID)
+
+    def odometry(self, i: int, ns: int) -> bytes:
+        g, scene, (qx, qy, qz, qw) = self.geometry, self.scene, self.quaternion
+        msg = self.types[ODOMETRY](
+            header=self.header(ns), child_frame_id=scene.label(i),
+            pose=g["PoseWithCovariance"](
+                pose=g["Pose"](
+                    position=g["Point"](x=float(scene.x[i]), y=float(scene.y[i]), z=0.0),
+                    orientation=g["Quaternion"](x=float(qx[i]), y=float(qy[i]), z=float(qz[i]),
+                                                w=float(qw[i]))),
+                covariance=self.zero_cov),
+            twist=g["TwistWithCovariance"](
+                twist=g["Twist"](
+                    linear=g["Vector3"](x=float(self.forward[i]), y=float(self.left[i]), z=0.0),
+                    angular=g["Vector3"](x=0.0, y=0.0, z=0.0)),
+                covariance=self.zero_cov))
+        return self.ts.serialize_cdr(msg, ODOMETRY)
+
+
 def write_scene_bag(tracks: Tracks, raster: MapRaster, out_dir: str | Path,
                     start_s: float | None = None, duration_s: float | None = None) -> dict:
     """
@@ -55,31 +125,9 @@ def write_scene_bag(tracks: Tracks, raster: MapRaster, out_dir: str | Path,
     out_dir = Path(out_dir)
     if out_dir.exists():
         raise BagError(out_dir, "output bag folder exists already; remove it or choose another")
-    t_ms = tracks.timestamp_ms
-    keep = np.ones(len(tracks), bool)
-    if start_s is not None:
-        keep &= t_ms >= t_ms.min() + round(start_s * 1000)
-    if duration_s is not None:
-        first = t_ms[keep].min() if keep.any() else 0
-        keep &= t_ms < first + round(duration_s * 1000)
-    if not keep.any():
-        raise BagError(tracks.source, "the chosen --start/--duration window holds no rows")
-    scene = tracks.select(keep)
-    ts = _typestore()
-    T = ts.types
-    Time = T["builtin_interfaces/msg/Time"]
-    Header = T["std_msgs/msg/Header"]
-    geometry = {name: T[f"geometry_msgs/msg/{name}"] for name in (
-        "Point", "Quaternion", "Pose", "PoseWithCovariance", "Vector3", "Twist",
-        "TwistWithCovariance")}
-    zero_cov = np.zeros(36, np.float64)
-
-    def stamp(ns: int):
-        return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
-
-    heading = scene.headings
-    forward, left = world_to_body(scene.vx, scene.vy, heading)
-    qx, qy, qz, qw = yaw_to_quaternion(heading)
+    scene = _window(tracks, start_s, duration_s)
+    messages = _SceneMessages(scene)
+    ts = messages.ts
     by_time = np.argsort(scene.timestamp_ms, kind="stable")
     frames, frame_start = np.unique(scene.timestamp_ms[by_time], return_index=True)
     counts = {TOPIC_CLOCK: 0, TOPIC_OBJECTS: 0, TOPIC_MAP: 0}
@@ -93,44 +141,17 @@ def write_scene_bag(tracks: Tracks, raster: MapRaster, out_dir: str | Path,
         obj_conn = writer.add_connection(TOPIC_OBJECTS, ODOMETRY, typestore=ts,
                                          offered_qos_profiles=[_qos(True, False, 100)])
         first_ns = int(frames[0]) * NS_PER_MS
-        height, width = raster.image.shape
-        grid = T[OCCUPANCY_GRID](
-            header=Header(stamp=stamp(first_ns), frame_id=MAP_FRAME),
-            info=T["nav_msgs/msg/MapMetaData"](
-                map_load_time=stamp(first_ns), resolution=np.float32(raster.resolution),
-                width=width, height=height,
-                origin=geometry["Pose"](
-                    position=geometry["Point"](x=raster.x_min, y=raster.y_min, z=0.0),
-                    orientation=geometry["Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
-            data=grid_values(raster))
-        writer.write(clock_conn, first_ns,
-                     ts.serialize_cdr(T[CLOCK](clock=stamp(first_ns)), CLOCK))
-        writer.write(map_conn, first_ns, ts.serialize_cdr(grid, OCCUPANCY_GRID))
+        writer.write(clock_conn, first_ns, messages.clock(first_ns))
+        writer.write(map_conn, first_ns, messages.grid(raster, first_ns))
         counts[TOPIC_MAP] += 1
         bounds = list(frame_start) + [len(scene)]
         for k, frame_ms in enumerate(frames):
             ns = int(frame_ms) * NS_PER_MS
             if k:
-                writer.write(clock_conn, ns, ts.serialize_cdr(T[CLOCK](clock=stamp(ns)), CLOCK))
+                writer.write(clock_conn, ns, messages.clock(ns))
             counts[TOPIC_CLOCK] += 1
             for i in by_time[bounds[k]:bounds[k + 1]]:
-                msg = T[ODOMETRY](
-                    header=Header(stamp=stamp(ns), frame_id=MAP_FRAME),
-                    child_frame_id=scene.label(i),
-                    pose=geometry["PoseWithCovariance"](
-                        pose=geometry["Pose"](
-                            position=geometry["Point"](x=float(scene.x[i]), y=float(scene.y[i]),
-                                                       z=0.0),
-                            orientation=geometry["Quaternion"](x=float(qx[i]), y=float(qy[i]),
-                                                               z=float(qz[i]), w=float(qw[i]))),
-                        covariance=zero_cov),
-                    twist=geometry["TwistWithCovariance"](
-                        twist=geometry["Twist"](
-                            linear=geometry["Vector3"](x=float(forward[i]), y=float(left[i]),
-                                                       z=0.0),
-                            angular=geometry["Vector3"](x=0.0, y=0.0, z=0.0)),
-                        covariance=zero_cov))
-                writer.write(obj_conn, ns, ts.serialize_cdr(msg, ODOMETRY))
+                writer.write(obj_conn, ns, messages.odometry(i, ns))
                 counts[TOPIC_OBJECTS] += 1
     return {"path": str(out_dir), "messages": counts,
             "agents": int(np.unique(scene.track_id).size),

@@ -2,7 +2,7 @@
 ``recog adapt``: a site model, fine-tuned from a checkpoint on a site's own recordings.
 
 A model that has seen a site's own traffic predicts it far better than one trained elsewhere
-(docs/model.md measures it), and a few minutes of that traffic are enough. The recordings come
+(docs/adaptation.md measures it), and a few minutes of that traffic are enough. The recordings come
 from an INTERACTION root (every recording of the chosen scenarios) or from a bag of the node's
 topics. Samples are built by :func:`samples.build_recording_samples`, the code of
 ``recog dataset``, at the checkpoint's Th and Tf.
@@ -18,14 +18,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-import tempfile
 import time
 
 import numpy as np
 
-from .evaluate import constant_velocity, displacement_metrics
-from .samples import build_recording_samples, SampleSet
-from .train import augmentation_of, fit, initial_model, top_weight_of, validation_ade
+from .evaluate import displacement_metrics, sample_cv
+from .samples import build_recording_samples, SampleSet, select
+from .train import augmentation_of, fit, initial_model, top_weight_of
+from ..accel.predict import most_likely_ade
+from ..common.adaptation_protocol import writable_folder
 from ..common.errors import RecogError
 from ..common.frames import STEP_S
 from ..data.interaction import InteractionRoot, read_lanelet_map, Tracks
@@ -114,7 +115,7 @@ def site_samples(recordings: list[SiteRecording], th: int, tf: int, stride_s: fl
                             held_out, validation)
         for name, mask in masks.items():
             if mask.any():
-                parts[name].append(_select(arrays, mask))
+                parts[name].append(select(arrays, mask))
     names = ", ".join(r.name for r in recordings)
     out = {}
     for name in SLICES:
@@ -131,24 +132,6 @@ def site_samples(recordings: list[SiteRecording], th: int, tf: int, stride_s: fl
     return out
 
 
-def _select(arrays: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
-    counts = arrays["neighbour_count"]
-    neighbour_mask = np.repeat(mask, counts)
-    return {k: (v[neighbour_mask] if k in ("neighbour_hist", "neighbour_mask") else v[mask])
-            for k, v in arrays.items()}
-
-
-def writable_folder(folder: Path, what: str) -> Path:
-    """Make ``folder`` if need be and write a file in it; RecogError naming ``what`` if not."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write_test."):
-            pass
-    except OSError as error:
-        raise RecogError(f"{what}: cannot write there ({error.strerror or error})") from None
-    return folder
-
-
 def check_writable(out: Path) -> None:
     """Refuse an --out that cannot be written before any work is done (one line, the reason)."""
     if out.is_dir():
@@ -157,8 +140,7 @@ def check_writable(out: Path) -> None:
 
 
 def cv_ade(samples: SampleSet) -> float:
-    return displacement_metrics(constant_velocity(samples.target_hist, samples.tf),
-                                samples.future)["ADE"]
+    return displacement_metrics(sample_cv(samples), samples.future)["ADE"]
 
 
 def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
@@ -183,8 +165,8 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     parts = site_samples(recordings, config.th, config.tf, stride_s, held_out)
     train, validation, held = parts["train"], parts["validation"], parts["held_out"]
     torch.manual_seed(seed)
-    before = {"held_out_ade_m": validation_ade(model, held),
-              "validation_ade_m": validation_ade(model, validation)}
+    before = {"held_out_ade_m": most_likely_ade(model, held),
+              "validation_ade_m": most_likely_ade(model, validation)}
 
     def weights() -> dict:
         return {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -201,8 +183,8 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
                  best=before["validation_ade_m"], top_weight=top_weight)
     model.load_state_dict(kept["state"])
     model.eval()
-    after = {"held_out_ade_m": validation_ade(model, held),
-             "validation_ade_m": validation_ade(model, validation)}
+    after = {"held_out_ade_m": most_likely_ade(model, held),
+             "validation_ade_m": most_likely_ade(model, validation)}
     report = {"checkpoint": str(out), "init": str(init), "variant": config.variant,
               "site": sorted({r.scenario for r in recordings}),
               "recordings": [r.name for r in recordings],

@@ -16,23 +16,22 @@ from pathlib import Path
 import numpy as np
 
 from .samples import SampleSet
-from ..common.frames import step_offsets, STEP_S
-from ..common.metrics import misses
+from ..common.frames import constant_velocity, STEP_S
+from ..common.metrics import displacement_errors, misses
 
 STEPS_PER_S = int(round(1 / STEP_S))
 BENCHMARK_HORIZONS_S = (3, 5)  # the INTERPRET horizon, and the packaged models' own
 
 
-def constant_velocity(target_hist: np.ndarray, tf: int) -> np.ndarray:
-    """(N, Tf, 2) future of each target moving on with its current local velocity."""
-    velocity = target_hist[:, -1, 2:4]
-    t = step_offsets(tf).astype(np.float32)[None, :, None]
-    return target_hist[:, -1:, :2] + velocity[:, None, :] * t
+def sample_cv(samples) -> np.ndarray:
+    """(N, Tf, 2) future of each sample's target moving on at its current local velocity."""
+    last = samples.target_hist[:, -1]
+    return constant_velocity(last[:, :2], last[:, 2:4], samples.tf)
 
 
 def displacement_metrics(prediction: np.ndarray, future: np.ndarray) -> dict[str, float]:
     """ADE, FDE and DE@k s (k s within the horizon) of (N, Tf, 2) arrays."""
-    error = np.linalg.norm(prediction - future, axis=-1)
+    error = displacement_errors(prediction, future)
     out = {"n": int(error.shape[0]), "ADE": float(error.mean()), "FDE": float(error[:, -1].mean())}
     for seconds in range(1, 6):
         if seconds * STEPS_PER_S <= error.shape[1]:
@@ -51,7 +50,7 @@ def benchmark_metrics(modes: np.ndarray, probabilities: np.ndarray, future: np.n
     when every mode misses.
     """
     modes, future = modes[:, :, :steps], future[:, :steps]
-    error = np.linalg.norm(modes - future[:, None], axis=-1)
+    error = displacement_errors(modes, future[:, None])
     ade, fde = error.mean(-1), error[..., -1]
     best = fde.argmin(1)
     rows = np.arange(len(fde))
@@ -67,7 +66,7 @@ def benchmark_metrics(modes: np.ndarray, probabilities: np.ndarray, future: np.n
 def calibration(modes: np.ndarray, probabilities: np.ndarray, future: np.ndarray,
                 bins: int = 5) -> list[dict]:
     """Top mode's probability against how often it was the min-FDE mode, in equal bins."""
-    fde = np.linalg.norm(modes[:, :, -1] - future[:, None, -1], axis=-1)
+    fde = displacement_errors(modes[:, :, -1], future[:, None, -1])
     top = probabilities.argmax(1)
     p_top = probabilities[np.arange(len(top)), top]
     hit = top == fde.argmin(1)
@@ -124,21 +123,21 @@ def method_name(config, taken: set[str]) -> str:
 
 
 def evaluate(data: Path, checkpoints: list[Path | None], device: str = "cpu") -> list[dict]:
-    from ..model.checkpoint import load_checkpoint
-    from .train import predict_modes
+    """Score constant velocity and every checkpoint on the sample cache ``data`` (the rows)."""
+    from ..accel.predict import predict_modes
+    from ..model.checkpoint import load_checkpoint, resolve
+    from ..model.fit import samples_problem
 
     samples = SampleSet.load(data)
-    single = constant_velocity(samples.target_hist, samples.tf)
+    single = sample_cv(samples)
     methods = [("CV", single[:, None], np.ones((len(single), 1)))]
     taken = {"CV"}
     for path in checkpoints:
         model, _ = load_checkpoint(path, device)
-        if model.config.tf != samples.tf or model.config.th > samples.th:
+        problem = samples_problem(model.config, samples.th, samples.tf)
+        if problem is not None:
             from ..common.errors import CheckpointError
-            raise CheckpointError(path or "packaged model",
-                                  f"checkpoint predicts Tf={model.config.tf} from "
-                                  f"Th={model.config.th}; the samples in {data} have "
-                                  f"Th={samples.th}, Tf={samples.tf}")
+            raise CheckpointError(resolve(path), f"{problem} ({data})")
         name = method_name(model.config, taken)
         taken.add(name)
         methods.append((name, *predict_modes(model, samples, device=device)))

@@ -2,11 +2,12 @@
 Live site adaptation: the samples a node's own traffic gives, and the process that learns them.
 
 The node hands every accepted observation to the worker (:func:`worker_main`, a process of its
-own at the lowest priority, one thread of arithmetic) as rows of :data:`ROW_FIELDS`.
-:class:`SampleRecorder` turns them into samples once a target's future has been seen, through
-:func:`samples.build_recording_samples`, the code of ``recog dataset``: a recording streamed in
-gives the samples the dataset builds from its file. :class:`SampleStore` keeps them within a
-memory cap, the oldest evicted first; its newest slice in time validates.
+own at the lowest priority, one thread of arithmetic) as rows of
+``common.adaptation_protocol.ROW_FIELDS``; the messages both ways are that module's types.
+``live_samples.SampleRecorder`` turns the rows into clean samples once a target's future has
+been seen, with the code of ``recog dataset``: a recording streamed in gives the samples the
+dataset builds from its file. :class:`SampleStore` keeps them within a memory cap, the oldest
+evicted first; its newest slice in time validates.
 
 A round fine-tunes a copy of the live model on the older samples and scores both on the newest
 slice, which neither trained on. The candidate is accepted only when it is finite and better than
@@ -16,10 +17,11 @@ tick and swaps it in between two ticks.
 """
 from __future__ import annotations
 
+from collections import Counter
 import copy
-import json
+from dataclasses import dataclass
+import math
 import os
-from pathlib import Path
 import queue
 import signal
 import threading
@@ -28,154 +30,94 @@ import time
 import numpy as np
 
 from .adaptation import LEARNING_RATE
-from .samples import build_recording_samples, SampleSet
-from ..common.frames import STEP_S
-from ..data.interaction.tracks import AGENT_TYPES, CAR, Tracks
+from .live_samples import SampleRecorder, SampleStore
+from .reference import load_reference
+from .samples import SampleSet
+from .sanity import failed_cases, passed_cases
+from ..accel.predict import most_likely_ade
+from ..common import adaptation_protocol as protocol
+from ..common.sites import SiteFolder
 
-ROW_FIELDS = ("frame", "track", "agent", "x", "y", "vx", "vy", "psi")
-MODEL_FILE, SUMMARY_FILE = "site.pt", "site.json"
 STRIDE_S = 1.0             # between anchor frames of the live samples
-VALIDATION_SHARE = 0.2     # the newest fifth of the store, in time
-MIN_SAMPLES = 2000         # before the first round
-NEW_SAMPLES = 1000         # between rounds
-ROUND_STEPS = 300          # batches of 64 per round (one pass over ~19k samples)
 MARGIN = 0.02              # a candidate must be this much better (relative) on validation
+REFERENCE_SHARE = 1.0      # ... and at most this much worse than the base on the reference set
 SAMPLE_EVERY_S = 2.0       # how often the recorder is asked for finished samples
+# lone cars cruising on a straight road in every round's batches (``train.make_batch``): a site
+# whose cars slow before every entry must not teach that a lone car on an open road slows
+CRUISE_SHARE = 0.05
+BATCH = 64
 
 
-def agent_index(agent: str) -> int:
-    """Return the dataset's agent type of a node agent type (cars are targets, others not)."""
-    return CAR if agent == "car" else AGENT_TYPES.index("pedestrian/bicycle")
+@dataclass(frozen=True)
+class Rounds:
+    """
+    When a round trains and for how long: the node's ``adaptation_*`` round parameters.
+
+    The first round runs once ``min_samples`` are stored; each next one once the store grew by
+    ``growth`` of its size at the last round (at least ``MIN_NEW`` samples), so rounds come
+    often while there is little to learn from and less often as the store fills. A round makes
+    ``passes`` over the training part, at most ``max_steps`` batches of 64.
+    """
+
+    min_samples: int = 300
+    growth: float = 0.25
+    passes: float = 1.0
+    max_steps: int = 1000
+    MIN_NEW = 50
+
+    @classmethod
+    def of(cls, setup: dict) -> "Rounds":
+        return cls(**setup.get("rounds", {}))
+
+    def due(self, stored: int, added_since: int, stored_at_last: int | None) -> bool:
+        """Whether a round should run now."""
+        if stored < self.min_samples:
+            return False
+        if stored_at_last is None:
+            return True
+        return added_since >= max(self.MIN_NEW, self.growth * stored_at_last)
+
+    def steps(self, train: int) -> int:
+        """Batches of one round over ``train`` samples."""
+        return int(min(self.max_steps, max(1, math.ceil(self.passes * train / BATCH))))
 
 
-class SampleRecorder:
-    """Observation rows in; every sample whose Th + Tf frames have been seen out, once."""
+class Gate:
+    """
+    Whether a candidate goes live: all three of docs/interface.md's rules, each refusal named.
 
-    def __init__(self, th: int, tf: int, stride_s: float = STRIDE_S):
-        self.th, self.tf = th, tf
-        self.stride_frames = max(int(round(stride_s / STEP_S)), 1)
-        self._chunks: list[np.ndarray] = []
-        self.next_anchor: int | None = None  # the first anchor frame not sampled yet
+    ``validation``: it beats the live model on the newest slice by the margin (and is finite);
+    ``reference``: on the reference set (``reference``) its ADE is at most ``share`` above the
+    base model's (the checkpoint the node was configured with); ``sanity``: it passes every
+    kinematic sanity case (``sanity``) its starting model passed. A refusal is counted by the
+    first rule broken, in that order; the figures name every rule broken.
+    """
 
-    def add(self, rows: np.ndarray) -> None:
-        if len(rows):
-            self._chunks.append(np.asarray(rows, np.float64).reshape(-1, len(ROW_FIELDS)))
+    def __init__(self, start, base, margin: float = MARGIN, share: float = REFERENCE_SHARE,
+                 reference: SampleSet | None = None):
+        self.margin, self.share, self.reference = margin, share, reference
+        self.required = passed_cases(start)
+        self.baseline = (most_likely_ade(base, reference) if reference is not None else None)
 
-    def take(self) -> dict[str, np.ndarray] | None:
-        """Build the samples whose window is complete now; None while there are none."""
-        if not self._chunks:
-            return None
-        rows = np.concatenate(self._chunks)
-        frames = rows[:, 0].astype(np.int64)
-        if self.next_anchor is None:
-            self.next_anchor = int(frames.min()) + self.th - 1
-        # the newest frame may still be arriving (a tracker sends its objects one by one):
-        # the frames before it are complete
-        last_anchor = int(frames.max()) - 1 - self.tf
-        if last_anchor < self.next_anchor:
-            self._chunks = [rows]
-            return None
-        window = (frames >= self.next_anchor - self.th + 1) & (frames <= last_anchor + self.tf)
-        arrays = build_recording_samples(rows_to_tracks(rows[window]), self.th, self.tf,
-                                         self.stride_frames)
-        self.next_anchor = last_anchor + 1
-        # keep what the histories of the next anchors still need
-        self._chunks = [rows[frames >= self.next_anchor - self.th + 1]]
-        return arrays if arrays["target_hist"].shape[0] else None
-
-
-def recording_rows(tracks: Tracks) -> np.ndarray:
-    """Observation rows of a recording, frame by frame, as a tracker would send them."""
-    order = np.lexsort((tracks.track_id, tracks.frame_id))
-    return np.stack([tracks.frame_id, tracks.track_id, tracks.agent_type, tracks.x, tracks.y,
-                     tracks.vx, tracks.vy, tracks.headings], 1)[order].astype(np.float64)
-
-
-def rows_to_tracks(rows: np.ndarray) -> Tracks:
-    """Tracks of observation rows, sorted, the last row of a (track, frame) pair kept."""
-    track = rows[:, 1].astype(np.int64)
-    frame = rows[:, 0].astype(np.int64)
-    order = np.lexsort((np.arange(len(rows)), frame, track))
-    rows, track, frame = rows[order], track[order], frame[order]
-    last = np.ones(len(rows), bool)
-    last[:-1] = (track[1:] != track[:-1]) | (frame[1:] != frame[:-1])
-    rows, track, frame = rows[last], track[last], frame[last]
-    n = len(rows)
-    nan = np.full(n, np.nan)
-    return Tracks(source="live", case_id=np.full(n, -1, np.int64), track_id=track,
-                  frame_id=frame, timestamp_ms=frame * int(round(STEP_S * 1000)),
-                  agent_type=rows[:, 2].astype(np.int8), x=rows[:, 3], y=rows[:, 4],
-                  vx=rows[:, 5], vy=rows[:, 6], psi=rows[:, 7], length=nan, width=nan,
-                  line=np.arange(n, dtype=np.int64))
-
-
-class SampleStore:
-    """Samples within ``cap_bytes``, oldest evicted first; the newest slice validates."""
-
-    def __init__(self, cap_bytes: int):
-        self.cap_bytes = cap_bytes
-        self._parts: list[dict[str, np.ndarray]] = []
-        self.evicted = 0
-        self.added = 0
-
-    @staticmethod
-    def _bytes(part: dict) -> int:
-        return sum(v.nbytes for v in part.values())
-
-    @property
-    def nbytes(self) -> int:
-        return sum(self._bytes(p) for p in self._parts)
-
-    def __len__(self) -> int:
-        return sum(int(p["target_hist"].shape[0]) for p in self._parts)
-
-    def add(self, part: dict[str, np.ndarray]) -> None:
-        self._parts.append(part)
-        self.added += int(part["target_hist"].shape[0])
-        while len(self._parts) > 1 and self.nbytes > self.cap_bytes:
-            self.evicted += int(self._parts.pop(0)["target_hist"].shape[0])
-        if self._parts and self.nbytes > self.cap_bytes:  # one part alone over the cap
-            self.evicted += int(self._parts.pop(0)["target_hist"].shape[0])
-
-    def oldest_frame(self) -> int | None:
-        return int(self._parts[0]["frame_id"].min()) if self._parts else None
-
-    def split(self, th: int, tf: int, raster, validation: float = VALIDATION_SHARE
-              ) -> tuple[SampleSet, SampleSet] | None:
-        """(train, validation): the newest share by anchor frame, Th + Tf frames apart."""
-        if not self._parts:
-            return None
-        merged = {k: np.concatenate([p[k] for p in self._parts]) for k in self._parts[0]}
-        merged["scenario_index"] = np.zeros(merged["target_hist"].shape[0], np.int32)
-        samples = SampleSet.from_arrays(merged, ["live"], [raster], {"part": "live"})
-        frames = samples.frame_id
-        cut = np.quantile(frames, 1.0 - validation)
-        train = np.flatnonzero(frames + tf < cut - th + 1)
-        held = np.flatnonzero(frames >= cut)
-        if not train.size or not held.size:
-            return None
-        return samples.subset(train), samples.subset(held)
+    def refusal(self, candidate, candidate_ade: float, live_ade: float) -> tuple[str | None, dict]:
+        """Judge a candidate: (the first rule it breaks or None, the figures it was judged by)."""
+        figures = {"validation_ade_before_m": live_ade, "validation_ade_after_m": candidate_ade}
+        broken = [] if accept(candidate_ade, live_ade, self.margin) else ["validation"]
+        if self.reference is not None:
+            ade = most_likely_ade(candidate, self.reference)
+            figures.update(reference_ade_m=ade, reference_base_ade_m=self.baseline)
+            if not ade <= self.baseline * (1.0 + self.share):
+                broken.append("reference")
+        figures["sanity_failed"] = failed_cases(candidate, self.required)
+        if figures["sanity_failed"]:
+            broken.append("sanity")
+        figures["broken"] = broken
+        return (broken[0] if broken else None), figures
 
 
 def accept(candidate_ade: float, live_ade: float, margin: float = MARGIN) -> bool:
     """Whether a candidate goes live: finite, and better than the live model by the margin."""
     return bool(np.isfinite(candidate_ade) and candidate_ade < live_ade * (1.0 - margin))
-
-
-def start_worker(setup: dict):
-    """
-    Start :func:`worker_main` in a process of its own: (process, inbox, outbox).
-
-    ``spawn``, not fork: the caller may hold DDS and inference threads a fork would copy
-    half-way.
-    """
-    import multiprocessing
-    context = multiprocessing.get_context("spawn")
-    inbox, outbox = context.Queue(), context.Queue()
-    process = context.Process(target=worker_main, name="recog_adaptation",
-                              args=(inbox, outbox, setup), daemon=True)
-    process.start()
-    return process, inbox, outbox
 
 
 def lowest_priority() -> str:
@@ -202,108 +144,160 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     """
     Run the adaptation process: samples, rounds, accepted checkpoints (see the module).
 
-    ``setup``: ``live`` (the checkpoint to start from), ``folder`` (where accepted ones go),
-    ``cap_bytes``, ``margin``, ``site`` (and, for tests and the bench, the round sizes). Messages
-    in: ``("rows", array)``, ``("raster", MapRaster)``, ``("reset", None)`` (the node's time base
-    changed: sampling starts again), ``("stop", None)``. Messages out: ``("status", dict)`` after
-    each sampling and round, ``("accepted", path, summary)``.
+    ``setup``: ``live`` (the checkpoint to start from), ``base`` (the one the node was
+    configured with: the reference set's yardstick; default ``live``), ``folder`` (where
+    accepted ones go), ``cap_bytes``, ``margin``, ``reference_share``, ``rounds``
+    (:class:`Rounds`' fields), ``site``, and for tests ``reference`` (a sample folder; default
+    the shipped set), ``stride_s``, ``lr``, ``seed``. Messages in and out are
+    ``common.adaptation_protocol``'s: it sends a Status after each sampling and round, an
+    Accepted for each model that goes live.
     """
     import torch
-
-    from .train import augmentation_of, fit, top_weight_of, validation_ade
-    from ..model.checkpoint import load_checkpoint, save_checkpoint
 
     lowest_priority()
     # the node stops it; a Ctrl-C to the terminal's process group must not print a traceback
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
-    live, payload = load_checkpoint(setup["live"])
-    config = live.config
-    augmentation = augmentation_of(payload)
-    recorder = SampleRecorder(config.th, config.tf, setup.get("stride_s", STRIDE_S))
-    store = SampleStore(setup["cap_bytes"])
-    state = {"raster": None, "stop": False}
-    lock = threading.Lock()
-    folder = Path(setup["folder"])
-    folder.mkdir(parents=True, exist_ok=True)
-    for partial in folder.glob(f".{MODEL_FILE}.*.partial"):  # a save cut short by a kill
-        partial.unlink(missing_ok=True)
-    status = {"samples": 0, "rounds": 0, "accepted": 0, "evicted": 0,
-              "last_live_ade_m": None, "last_candidate_ade_m": None, "state": "collecting"}
+    LiveWorker(inbox, outbox, setup).run()
 
-    def receive() -> None:  # drains the inbox while a round trains, so the node never waits
-        while not state["stop"]:
+
+class LiveWorker:
+    """The worker process's state and its steps: receive, sample, train a round, accept."""
+
+    def __init__(self, inbox, outbox, setup: dict):
+        from ..model.checkpoint import load_checkpoint
+        from .train import augmentation_of, top_weight_of
+        self.inbox, self.outbox, self.setup = inbox, outbox, setup
+        self.live, self.payload = load_checkpoint(setup["live"])
+        self.config = self.live.config
+        self.augmentation = {**augmentation_of(self.payload),
+                             "cruise_share": setup.get("cruise_share", CRUISE_SHARE)}
+        self.top_weight = top_weight_of(self.payload)
+        self.refused: Counter[str] = Counter()  # samples refused by the track checks, by reason
+        self.refusals: Counter[str] = Counter()  # candidates refused by the gate, by reason
+        self.rounds = Rounds.of(setup)
+        self.gate = self._gate()
+        self.recorder = self._new_recorder()
+        self.site = SiteFolder(setup["adaptation_dir"], setup["site"]).make(setup.get("map", ""))
+        self.site.remove_partials()  # what a kill cut short
+        self.store = SampleStore(setup["cap_bytes"], self.site.store_dir)
+        self.raster = None
+        self.stopping = False
+        self.lock = threading.Lock()
+        self.rng = np.random.default_rng(setup.get("seed", 0))
+        self.trained_at = 0  # store.added at the last round
+        self.stored_at_last: int | None = None  # the store's size at the last round
+        self.status = {"samples": 0, "rounds": 0, "accepted": 0, "evicted": 0,
+                       "last_live_ade_m": None, "last_candidate_ade_m": None,
+                       "state": "collecting"}
+
+    def _gate(self) -> Gate:
+        from ..model.checkpoint import load_checkpoint
+        setup = self.setup
+        base = load_checkpoint(setup.get("base", setup["live"]))[0]
+        reference = (SampleSet.load(setup["reference"]) if setup.get("reference")
+                     else load_reference(self.config.th, self.config.tf))
+        if reference is not None and reference.th < self.config.th:
+            reference = None
+        return Gate(self.live, base, setup.get("margin", MARGIN),
+                    setup.get("reference_share", REFERENCE_SHARE), reference)
+
+    def _new_recorder(self) -> SampleRecorder:
+        return SampleRecorder(self.config.th, self.config.tf,
+                              self.setup.get("stride_s", STRIDE_S), refused=self.refused)
+
+    def run(self) -> None:
+        """Receive in a thread of its own (the node never waits); sample and train here."""
+        threading.Thread(target=self.receive, daemon=True).start()
+        sampled_at = 0.0
+        while not self.stopping:
+            time.sleep(0.2)
+            if time.monotonic() - sampled_at < SAMPLE_EVERY_S:
+                continue
+            sampled_at = time.monotonic()
+            if self.sample() and self.train_round():
+                self.outbox.put(protocol.Status(dict(self.status)))
+
+    def receive(self) -> None:
+        """Drain the inbox, also while a round trains."""
+        from ..model.checkpoint import load_checkpoint
+        while not self.stopping:
             try:
-                kind, value = inbox.get(timeout=0.5)
+                message = self.inbox.get(timeout=0.5)
             except queue.Empty:
                 continue
-            with lock:
-                if kind == "rows":
-                    recorder.add(value)
-                elif kind == "raster":
-                    state["raster"] = value
-                elif kind == "reset":  # the node's time base changed (a bag loop, a new clock)
-                    recorder.__init__(config.th, config.tf, setup.get("stride_s", STRIDE_S))
-                elif kind == "stop":
-                    state["stop"] = True
+            with self.lock:
+                if isinstance(message, protocol.Rows):
+                    self.recorder.add(message.rows)
+                elif isinstance(message, protocol.Raster):
+                    self.raster = message.raster
+                elif isinstance(message, protocol.Reset):  # the node's time base changed
+                    self.recorder = self._new_recorder()
+                elif isinstance(message, protocol.RolledBack):  # the node undid the last swap
+                    self.live, self.payload = load_checkpoint(message.path)
+                    self.setup["live"] = message.path
+                    self.status["rolled_back"] = self.status.get("rolled_back", 0) + 1
+                elif isinstance(message, protocol.Stop):
+                    self.stopping = True
 
-    threading.Thread(target=receive, daemon=True).start()
-    rng = np.random.default_rng(setup.get("seed", 0))
-    sampled_at, trained_at = 0.0, 0
-    while not state["stop"]:
-        time.sleep(0.2)
-        if time.monotonic() - sampled_at < SAMPLE_EVERY_S:
-            continue
-        sampled_at = time.monotonic()
-        with lock:
-            part = recorder.take()
-            raster = state["raster"]
+    def sample(self) -> bool:
+        """Store the samples finished since the last call, report; whether a round is due."""
+        with self.lock:
+            part = self.recorder.take()
+            raster = self.raster
+        store = self.store
         if part is not None:
             store.add(part)
-        status.update(samples=len(store), evicted=store.evicted, store_bytes=store.nbytes)
-        needs_map = config.variant == "GH" and raster is None
-        ready = (len(store) >= setup.get("min_samples", MIN_SAMPLES)
-                 and store.added - trained_at >= setup.get("new_samples", NEW_SAMPLES))
-        status["state"] = "waiting for a map" if needs_map and ready else (
+        self.status.update(samples=len(store), evicted=store.evicted, store_bytes=store.nbytes,
+                           refused=dict(self.refused), refusals=dict(self.refusals))
+        needs_map = self.config.variant == "GH" and raster is None
+        ready = self.rounds.due(len(store), store.added - self.trained_at, self.stored_at_last)
+        self.status["state"] = "waiting for a map" if needs_map and ready else (
             "training" if ready else "collecting")
-        outbox.put(("status", dict(status)))
-        if not ready or needs_map:
-            continue
-        parts = store.split(config.th, config.tf, raster)
+        self.outbox.put(protocol.Status(dict(self.status)))
+        return ready and not needs_map
+
+    def train_round(self) -> bool:
+        """Fine-tune a copy of the live model on the older samples; accept it if it is better."""
+        from .train import fit
+        parts = self.store.split(self.config.th, self.config.tf, self.raster)
         if parts is None:
-            continue
-        trained_at = store.added
+            return False
+        self.trained_at, self.stored_at_last = self.store.added, len(self.store)
         train, validation = parts
-        live.eval()
-        live_ade = validation_ade(live, validation)
-        candidate = copy.deepcopy(live).train()
-        steps = min(setup.get("round_steps", ROUND_STEPS), max(len(train) // 64, 1))
-        index = rng.permutation(len(train))[:steps * 64]
-        result = fit(candidate, train, index, validation, lambda *_: None, 1, 64,
-                     setup.get("lr", LEARNING_RATE), rng, progress=False,
-                     augmentation=augmentation, top_weight=top_weight_of(payload))
+        self.live.eval()
+        live_ade = most_likely_ade(self.live, validation)
+        candidate = copy.deepcopy(self.live).train()
+        steps = self.rounds.steps(len(train))
+        index = self.rng.permutation(np.resize(np.arange(len(train)), steps * BATCH))
+        result = fit(candidate, train, index, validation, lambda *_: None, 1, BATCH,
+                     self.setup.get("lr", LEARNING_RATE), self.rng, progress=False,
+                     augmentation=self.augmentation, top_weight=self.top_weight)
         candidate.eval()
         candidate_ade = result["history"][-1]["val_ade"]  # scored by fit on this slice
-        status.update(rounds=status["rounds"] + 1, last_live_ade_m=round(live_ade, 4),
-                      last_candidate_ade_m=round(candidate_ade, 4),
-                      last_round_train=len(train), last_round_validation=len(validation))
-        if accept(candidate_ade, live_ade, setup.get("margin", MARGIN)):
-            path = folder / MODEL_FILE
-            summary = {"site": setup.get("site", ""), "samples": len(train) + len(validation),
-                       "train_samples": len(train), "validation_samples": len(validation),
-                       "validation_ade_before_m": live_ade, "validation_ade_after_m":
-                       candidate_ade, "round": status["rounds"], "adapted_from": setup["live"],
-                       "written_unix_s": round(time.time(), 1)}
-            save_checkpoint(path, candidate, {**payload.get("data_summary", {}),
-                                              "adaptation": summary})
-            _write_json(folder / SUMMARY_FILE, summary)
-            live = candidate
-            status["accepted"] += 1
-            outbox.put(("accepted", str(path), summary))
-        outbox.put(("status", dict(status)))
+        self.status.update(rounds=self.status["rounds"] + 1, last_live_ade_m=round(live_ade, 4),
+                           last_candidate_ade_m=round(candidate_ade, 4),
+                           last_round_train=len(train), last_round_validation=len(validation))
+        reason, figures = self.gate.refusal(candidate, candidate_ade, live_ade)
+        self.status["last_round"] = {"refused": reason, **figures}
+        figures = {k: v for k, v in figures.items() if k != "broken"}
+        if reason is not None:
+            self.refusals[reason] += 1
+            self.status["refusals"] = dict(self.refusals)
+        else:
+            self.go_live(candidate, figures, len(train), len(validation))
+        return True
 
-
-def _write_json(path: Path, value: dict) -> None:
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(json.dumps(value, indent=2) + "\n")
-    os.replace(partial, path)
+    def go_live(self, candidate, figures: dict, trained: int, validated: int) -> None:
+        """Write an accepted candidate whole, with its summary, and tell the node."""
+        from ..model.checkpoint import save_checkpoint
+        summary = {"site": self.site.site, "samples": trained + validated,
+                   "train_samples": trained, "validation_samples": validated, **figures,
+                   "round": self.status["rounds"], "adapted_from": self.setup["live"],
+                   "written_unix_s": round(time.time(), 1)}
+        kept = self.site.add_model(lambda path: save_checkpoint(path, candidate, {
+            **self.payload.get("data_summary", {}), "adaptation": summary}), summary)
+        self.live = candidate
+        self.setup["live"] = str(kept.path)
+        self.status["accepted"] += 1
+        self.outbox.put(protocol.Accepted(str(kept.path), {**summary, "model": kept.number}))

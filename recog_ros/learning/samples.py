@@ -51,14 +51,16 @@ class SampleSet:
     def tf(self) -> int:
         return int(self.future.shape[1])
 
-    def save(self, folder: str | Path) -> None:
+    def save(self, folder: str | Path, compressed: bool = False) -> None:
+        """Write the cache folder (``compressed``: the arrays zipped, smaller and slower)."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        np.savez(folder / "samples.npz", target_hist=self.target_hist, future=self.future,
-                 neighbour_hist=self.neighbour_hist, neighbour_mask=self.neighbour_mask,
-                 neighbour_offsets=self.neighbour_offsets, pose=self.pose,
-                 scenario_index=self.scenario_index, track_id=self.track_id,
-                 frame_id=self.frame_id)
+        save = np.savez_compressed if compressed else np.savez
+        save(folder / "samples.npz", target_hist=self.target_hist, future=self.future,
+             neighbour_hist=self.neighbour_hist, neighbour_mask=self.neighbour_mask,
+             neighbour_offsets=self.neighbour_offsets, pose=self.pose,
+             scenario_index=self.scenario_index, track_id=self.track_id,
+             frame_id=self.frame_id)
         np.savez_compressed(folder / "rasters.npz", **{
             f"image_{i}": r.image for i, r in enumerate(self.rasters)},
             placement=np.array([[r.x_min, r.y_max, r.resolution]
@@ -186,6 +188,14 @@ def build_recording_samples(tracks: Tracks, th: int, tf: int, stride_frames: int
     if not out["target_hist"]:
         return {k: np.zeros((0,)) for k in out}
     return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def select(arrays: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
+    """Keep the chosen samples of ``build_recording_samples``' arrays, and their neighbours."""
+    counts = arrays["neighbour_count"]
+    neighbour_mask = np.repeat(mask, counts)
+    return {k: (v[neighbour_mask] if k in ("neighbour_hist", "neighbour_mask") else v[mask])
+            for k, v in arrays.items()}
 
 
 def is_validation_recording(name: str, share: float = 0.2) -> bool:

@@ -7,6 +7,7 @@ nccl on CUDA), each rank on its share of the samples, rank 0 writing the best-on
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import lru_cache
 import json
 import os
 from pathlib import Path
@@ -17,11 +18,14 @@ import numpy as np
 import torch
 
 from .samples import is_validation_recording, SampleSet
-from ..accel.runner import PreparedModel
+from ..accel.predict import most_likely_ade
 from ..common.errors import RecogError
+from ..common.frames import step_offsets, STEP_S
 from ..model.checkpoint import save_checkpoint
+from ..model.fit import check_samples
 from ..model.graph import build_graph_batch
-from ..model.network import ModelConfig, multimodal_loss, ranked_modes, ReCoG
+from ..model.loss import multimodal_loss
+from ..model.network import ModelConfig, ReCoG
 
 MILESTONES = (1, 2, 4, 6)
 LEARNING_RATE = 1e-3  # the paper's, from scratch
@@ -29,11 +33,12 @@ LEARNING_RATE = 1e-3  # the paper's, from scratch
 
 def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, device="cpu",
                map_dropout: float = 0.0, rng: np.random.Generator | None = None,
-               neighbour_dropout: float = 0.0, standing_share: float = 0.0):
+               neighbour_dropout: float = 0.0, standing_share: float = 0.0,
+               cruise_share: float = 0.0):
     """
     (graph batch, future tensor) of the chosen samples.
 
-    Three augmentations, for training only. ``map_dropout`` blanks that share of the map
+    Four augmentations, for training only. ``map_dropout`` blanks that share of the map
     patches: the map node then carries no road, so the model learns to predict from the vehicles
     alone where the map says little, instead of reading roads into an empty or unfamiliar patch.
     ``neighbour_dropout`` removes every neighbour of that share of the targets: a vehicle alone
@@ -41,7 +46,10 @@ def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, devic
     has next to no examples of how a lone car moves. ``standing_share`` turns that share of the
     targets into a car that stood where the target is for the whole history, alone, and stays:
     in the scenes a lone standing car waits at a junction and then drives off, so without it the
-    model starts a car that stands on an open road with nothing to wait for.
+    model starts a car that stands on an open road with nothing to wait for. ``cruise_share``
+    turns that share into a lone car cruising in the lane of a straight road at a speed between 2
+    and 16 m/s, and keeping it: live adaptation adds it, so that a site where cars slow before
+    every entry does not teach the model that a lone car on an open road slows.
     """
     rng = rng if rng is not None else np.random.default_rng()
     hist, _, counts = samples.neighbours_of(index)
@@ -55,36 +63,43 @@ def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, devic
         target_hist[standing] = 0.0  # the target's own frame: at the origin, at rest
         future[standing] = 0.0
         alone |= standing
+    cruising = np.zeros(len(index), bool)
+    if cruise_share > 0:
+        cruising = rng.uniform(size=len(index)) < cruise_share
+        target_hist, future = cruise(target_hist, future, cruising, rng)
+        alone |= cruising
     if alone.any() and counts.size:
         hist = hist[~np.repeat(alone, counts)]
         counts = np.where(alone, 0, counts)
     patches = samples.map_crops(index) if config.variant == "GH" else None
     if patches is not None and map_dropout > 0:
         patches[rng.uniform(size=len(index)) < map_dropout] = 0.0
+    if patches is not None and cruising.any():
+        patches[cruising] = straight_road_patch()
     graph = build_graph_batch(config, target_hist, hist, counts, patches, device)
     return graph, torch.from_numpy(future).to(device)
 
 
-def predict_modes(model: ReCoG, samples: SampleSet, batch_size: int = 256,
-                  device="cpu") -> tuple[np.ndarray, np.ndarray]:
-    """(N, K, Tf, 2) paths in each sample's frame and (N, K) probabilities, most likely first."""
-    runner = PreparedModel(model)
-    paths, probabilities = [], []
-    for start in range(0, len(samples), batch_size):
-        index = np.arange(start, min(start + batch_size, len(samples)))
-        graph, _ = make_batch(samples, index, model.config, device)
-        ranked = ranked_modes(*runner(graph))
-        paths.append(ranked[0].cpu().numpy())
-        probabilities.append(ranked[1].cpu().numpy())
-    if not paths:
-        k = model.config.modes
-        return np.zeros((0, k, samples.tf, 2), np.float32), np.zeros((0, k), np.float32)
-    return np.concatenate(paths), np.concatenate(probabilities)
+def cruise(target_hist: np.ndarray, future: np.ndarray, chosen: np.ndarray, rng):
+    """Make the chosen targets lone cars cruising along +x at a speed drawn in 2-16 m/s."""
+    if not chosen.any():
+        return target_hist, future
+    target_hist, future = target_hist.copy(), future.copy()
+    speed = rng.uniform(2.0, 16.0, size=int(chosen.sum()))[:, None]
+    th = target_hist.shape[1]
+    target_hist[chosen] = 0.0
+    target_hist[chosen, :, 0] = speed * (np.arange(th) - (th - 1)) * STEP_S
+    target_hist[chosen, :, 2] = speed
+    future[chosen] = 0.0
+    future[chosen, :, 0] = speed * step_offsets(future.shape[1])
+    return target_hist, future
 
 
-def predict(model: ReCoG, samples: SampleSet, batch_size: int = 256, device="cpu") -> np.ndarray:
-    """(N, Tf, 2) predictions in each sample's local frame: the most likely mode."""
-    return predict_modes(model, samples, batch_size, device)[0][:, 0]
+@lru_cache(maxsize=1)
+def straight_road_patch() -> np.ndarray:
+    """Return the map patch of a car in the lane of ``sanity.straight_road_raster``, heading +x."""
+    from .sanity import LANE_Y, straight_road_raster
+    return straight_road_raster().crops(np.zeros(1), np.full(1, LANE_Y), np.zeros(1))[0]
 
 
 def split_train_val(samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
@@ -132,10 +147,10 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     if init is not None:
         model, _ = initial_model(init, device, modes, mode_decoder)
         config = model.config
-    check_samples_fit(config, samples, data)
+    check_samples(config, samples.th, samples.tf, data)
     if val is not None:
         val_samples = SampleSet.load(val)
-        check_samples_fit(config, val_samples, val)
+        check_samples(config, val_samples.th, val_samples.tf, val)
         train_index = np.arange(len(samples))
     else:
         train_index, val_index = split_train_val(samples)
@@ -168,7 +183,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     return result
 
 
-AUGMENTATIONS = ("map_dropout", "neighbour_dropout", "standing_share")  # make_batch's
+AUGMENTATIONS = ("map_dropout", "neighbour_dropout", "standing_share")  # recog train's
 
 
 def augmentation_of(payload: dict) -> dict[str, float]:
@@ -209,24 +224,6 @@ def initial_model(path: Path, device: str = "cpu", modes: int | None = None,
              if name in own and own[name].shape == value.shape}
     widened.load_state_dict(taken, strict=False)
     return widened.train(), payload
-
-
-def check_samples_fit(config: ModelConfig, samples: SampleSet, where) -> None:
-    """Refuse samples whose Th / Tf the model cannot use (one line naming both)."""
-    if samples.th < config.th or samples.tf != config.tf:
-        raise RecogError(f"{where}: samples have Th={samples.th}, Tf={samples.tf}; the model "
-                         f"reads Th={config.th} history frames and predicts Tf={config.tf} "
-                         f"(`recog dataset --th {config.th} --tf {config.tf}` makes such samples)")
-
-
-def validation_ade(model: ReCoG, samples: SampleSet, device: str = "cpu") -> float:
-    """
-    Mean displacement over the horizon, in metres, of the model's most likely mode.
-
-    What a checkpoint is chosen by: the path ``~/predictions`` carries.
-    """
-    prediction = predict(model, samples, device=device)
-    return float(np.linalg.norm(prediction - samples.future, axis=-1).mean())
 
 
 def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: SampleSet,
@@ -272,7 +269,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: 
             running = loss.item() if step == 0 else 0.98 * running + 0.02 * loss.item()
             bar.set_postfix(loss=f"{running:.3f}", lr=f"{optimizer.param_groups[0]['lr']:.1e}")
         schedule.step()
-        val_ade = validation_ade(model, val_samples, device)
+        val_ade = most_likely_ade(model, val_samples, device)
         history.append({"epoch": epoch, "train_ade": running, "val_ade": val_ade,
                         "seconds": round(time.time() - started, 1)})
         if rank == 0 and progress:

@@ -4,7 +4,7 @@ Checkpoints: one file with weights, the full model config and the training data 
 Loading rebuilds the architecture from the stored config, so Th, Tf and the input variant
 always come from the checkpoint. Every failure is a CheckpointError naming the file. Version 1
 files (the map encoder's layers by position) load too: their keys are renamed to the layers'
-names (``network.LEGACY_LAYER_NAMES``). A multi-mode model (K > 1) is written as version 3, so
+names (:data:`LEGACY_LAYER_NAMES`). A multi-mode model (K > 1) is written as version 3, so
 that a recog_ros from before modes refuses it in one line (its version check) instead of
 loading a network it cannot run; a single-mode model is still written as version 2.
 """
@@ -16,13 +16,19 @@ import zipfile
 
 import torch
 
-from .network import LEGACY_LAYER_NAMES, ModelConfig, ReCoG
+from .network import ModelConfig, ReCoG
 from ..common.errors import CheckpointError
 
 FORMAT = "recog_ros-checkpoint"
 VERSION = 2
 MULTIMODE_VERSION = 3  # K > 1 modes (network.ModelConfig.modes)
 READABLE_VERSIONS = (1, 2, 3)
+#: the Sequential indices of checkpoints written before the layers had names (format version 1)
+LEGACY_LAYER_NAMES = {f"map_encoder.{part}.{index}.": f"map_encoder.{part}.{name}."
+                      for part, names in (("conv", {0: "conv1", 2: "bn1", 3: "conv2", 5: "bn2",
+                                                    6: "conv3", 8: "bn3"}),
+                                          ("fc", {1: "hidden", 3: "out"}))
+                      for index, name in names.items()}
 PACKAGED_DIR = Path(__file__).parent / "packaged"
 PACKAGED = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
 # the vehicle-graph model the node predicts with while it has no map

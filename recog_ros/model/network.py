@@ -5,17 +5,15 @@ Variants (the paper's ablation): ``R`` (target RNN only), ``GR`` (vehicle-only g
 (vehicles + one map node = ReCoG). Encoders are swappable: RNN ``gru``/``lstm``, GNN
 ``gat``/``gcn``, inputs ``d2`` (x, y), ``d4`` (+ vx, vy), ``d5`` (+ psi).
 
-``modes`` K > 1 makes the decoder emit K futures per target and a head score them (a
-probability each, by softmax). The encoders and the graph are shared by the modes; the decoder
-is one of ``MODE_DECODERS``: ``heads`` runs RNN_dec once and FC4 emits K positions per step (a
-shared GRU with mode-specific heads, as MTP does); ``embedding`` adds a learned embedding of
-each mode to the decoder's input and runs RNN_dec over K x B rows. K = 1 is the paper's network,
-parameter for parameter. Training is winner-takes-all (``multimodal_loss``).
-
 The network is written as its four stages (history encoder, map encoder, interaction, decoder);
-``forward`` is the composition and nothing else. Every layer has a name (``conv.conv1``,
-``fc.hidden``, ``fc3``, ...): the accelerator layer (``recog_ros.accel``) reads the weights by
-those names, never by position. Graphs come from ``model.graph``.
+``forward`` is the composition and nothing else. ``modes`` K > 1 (``model.modes``) makes the
+decoder emit K futures per target and a head score them; K = 1 is the paper's network,
+parameter for parameter, and the calls into ``model.modes`` are then the identity. The losses
+are ``model.loss``.
+
+Every layer has a name (``conv.conv1``, ``fc.hidden``, ``fc3``, ...): the accelerator layer
+(``recog_ros.accel``) reads the weights by those names, never by position. Graphs come from
+``model.graph``.
 """
 from __future__ import annotations
 
@@ -26,6 +24,7 @@ import torch
 from torch import nn
 from torch_geometric.data import Batch
 
+from . import modes
 from ..common.frames import NEIGHBOUR_RADIUS_M, STEP_S
 
 INPUT_DIMS = {"d2": 2, "d4": 4, "d5": 5}
@@ -41,8 +40,7 @@ OUTPUTS = ("positions", "cv_offset")
 LEAKY_SLOPE = 0.1  # the paper's only activation: LeakyReLU(0.1)
 # a graph node's features end with its type as a one-hot, in this column order
 NODE_TYPES = ("map", "vehicle")
-#: how K > 1 modes leave the decoder (see the module)
-MODE_DECODERS = ("heads", "embedding")
+MODE_DECODERS = modes.MODE_DECODERS
 
 
 @dataclass(frozen=True)
@@ -120,14 +118,6 @@ class MapEncoder(nn.Module):
         return self.fc(self.conv(patches.unsqueeze(1)))
 
 
-#: the Sequential indices of checkpoints written before the layers had names (format version 1)
-LEGACY_LAYER_NAMES = {f"map_encoder.{part}.{index}.": f"map_encoder.{part}.{name}."
-                      for part, names in (("conv", {0: "conv1", 2: "bn1", 3: "conv2", 5: "bn2",
-                                                    6: "conv3", 8: "bn3"}),
-                                          ("fc", {1: "hidden", 3: "out"}))
-                      for index, name in names.items()}
-
-
 class ReCoG(nn.Module):
     def __init__(self, config: ModelConfig):
         super().__init__()
@@ -154,17 +144,9 @@ class ReCoG(nn.Module):
         else:
             decoder_in = c.feature
         self.decoder = _rnn(c.rnn, decoder_in, c.dec_hidden, 2)
-        heads = c.modes if c.mode_decoder == "heads" else 1
-        self.fc4 = nn.Linear(c.dec_hidden, 2 * heads)
-        if c.modes > 1:
-            if c.mode_decoder == "embedding":
-                self.mode_embedding = nn.Embedding(c.modes, decoder_in)
-            # each mode's score from the decoder's input and that mode's own path (so it can
-            # judge where the mode goes against what the target sees): FC, LeakyReLU, FC, ...
-            self.mode_scores = nn.Sequential(OrderedDict([
-                ("hidden", nn.Linear(decoder_in + 2 * c.tf, c.feature)), ("act1", _act()),
-                ("hidden2", nn.Linear(c.feature, c.feature)), ("act2", _act()),
-                ("out", nn.Linear(c.feature, 1))]))
+        self.fc4 = nn.Linear(c.dec_hidden, 2 * modes.paths_per_row(c))
+        if c.modes > 1:  # the mode embedding and the modes' scoring head (model.modes)
+            modes.add_layers(self, decoder_in, _act)
         self.act = _act()
 
     def type_column(self, node_type: str) -> int:
@@ -200,25 +182,9 @@ class ReCoG(nn.Module):
         g = self.act(self.fc3(h[graph.target_node]))
         return torch.cat([g, target_features], dim=1)
 
-    def positions(self, decoder_states: torch.Tensor) -> torch.Tensor:
-        """
-        FC4: (R, Tf, dec_hidden) decoder states -> (B, K, Tf, 2) positions in metres.
-
-        R = B rows, or K x B mode rows (mode-major) with the ``embedding`` decoder.
-        """
-        c = self.config
-        out = self.fc4(decoder_states) * OUTPUT_SCALE
-        if c.modes == 1:
-            return out.unsqueeze(1)
-        if c.mode_decoder == "heads":  # (B, Tf, K * 2): K positions per step
-            return out.view(out.shape[0], c.tf, c.modes, 2).transpose(1, 2)
-        return out.view(c.modes, -1, c.tf, 2).transpose(0, 1)
-
     def decoder_rows(self, decoder_input: torch.Tensor) -> torch.Tensor:
-        """Make the decoder's input rows: (B, D), or (K x B, D) mode-major with the embeddings."""
-        if self.config.modes == 1 or self.config.mode_decoder == "heads":
-            return decoder_input
-        return (decoder_input.unsqueeze(0) + self.mode_embedding.weight.unsqueeze(1)).flatten(0, 1)
+        """Make RNN_dec's input rows: one per target (``modes.decoder_rows`` for K > 1)."""
+        return modes.decoder_rows(self, decoder_input)
 
     def decode(self, decoder_input: torch.Tensor) -> torch.Tensor:
         """RNN_dec on the same input at every step, then FC4: (B, D) -> (B, K, Tf, 2)."""
@@ -226,24 +192,15 @@ class ReCoG(nn.Module):
         states, _ = self.decoder(rows.unsqueeze(1).expand(-1, self.config.tf, -1))
         return self.positions(states)
 
-    def score_modes(self, decoder_input: torch.Tensor, paths: torch.Tensor) -> torch.Tensor:
-        """
-        (B, D) decoder input, (B, K, Tf, 2) paths -> (B, K) the modes' logits (K = 1: zeros).
-
-        The paths enter as given (the scores do not move them: the regression alone does).
-        """
-        if self.config.modes == 1:
-            return decoder_input.new_zeros(decoder_input.shape[0], 1)
-        k = paths.shape[1]
-        per_mode = torch.cat([decoder_input.unsqueeze(1).expand(-1, k, -1),
-                              paths.detach().flatten(2) * INPUT_SCALE], dim=2)
-        return self.mode_scores(per_mode).squeeze(2)
+    def positions(self, decoder_states: torch.Tensor) -> torch.Tensor:
+        """FC4: decoder states -> (B, K, Tf, 2) positions in metres (``modes.arrange``)."""
+        return modes.arrange(self.config, self.fc4(decoder_states) * OUTPUT_SCALE)
 
     def outputs(self, graph: Batch, decoder_input: torch.Tensor,
                 decoded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Make the decoder output paths and score them: ``forward``'s (paths, logits)."""
         paths = self.paths(graph, decoded)
-        return paths, self.score_modes(decoder_input, paths)
+        return paths, modes.logits(self, decoder_input, paths, INPUT_SCALE)
 
     def paths(self, graph: Batch, decoded: torch.Tensor) -> torch.Tensor:
         """Turn the decoder output (B, K, Tf, 2) into paths: itself, or an offset from CV."""
@@ -269,43 +226,3 @@ def constant_velocity(histories: torch.Tensor, tf: int) -> torch.Tensor:
             else torch.zeros_like(last[:, :2])
     steps = torch.arange(1, tf + 1, dtype=histories.dtype, device=histories.device) * STEP_S
     return last[:, None, :2] + velocity[:, None, :] * steps[None, :, None]
-
-
-def ade_loss(prediction: torch.Tensor, future: torch.Tensor) -> torch.Tensor:
-    """Mean over samples and steps of the Euclidean displacement (the paper's ADE)."""
-    return torch.linalg.vector_norm(prediction - future, dim=-1).mean()
-
-
-def ranked_modes(paths: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B, K, Tf, 2) paths, (B, K) logits -> paths and probabilities, most likely first."""
-    probabilities = torch.softmax(logits.float(), dim=1)
-    order = torch.argsort(probabilities, dim=1, descending=True, stable=True)
-    return (paths.gather(1, order[:, :, None, None].expand_as(paths)),
-            probabilities.gather(1, order))
-
-
-#: the weight of the cross-entropy on which mode was best against the best mode's ADE (metres)
-MODE_SCORE_WEIGHT = 1.0
-
-
-def multimodal_loss(paths: torch.Tensor, logits: torch.Tensor, future: torch.Tensor,
-                    top_weight: float = 0.0) -> torch.Tensor:
-    """
-    Winner-takes-all: the ADE of each sample's best mode, + cross-entropy on which mode that was.
-
-    Only the best mode (least ADE) is pulled toward the future, so the modes spread over the
-    futures instead of each averaging them (HiVT, QCNet train the same way, on a Laplace NLL);
-    the scores learn how often each mode wins. ``top_weight`` adds the ADE of the mode scored
-    most likely, the path ``~/predictions`` carries. With K = 1 this is ``ade_loss``, bit for
-    bit (the cross-entropy of one mode is 0).
-    """
-    if paths.shape[1] == 1:
-        return ade_loss(paths[:, 0], future)
-    errors = torch.linalg.vector_norm(paths - future.unsqueeze(1), dim=-1).mean(dim=-1)  # (B, K)
-    best = errors.argmin(dim=1)
-    loss = (errors.gather(1, best.unsqueeze(1)).mean()
-            + MODE_SCORE_WEIGHT * nn.functional.cross_entropy(logits, best))
-    if top_weight:
-        top = logits.detach().argmax(dim=1, keepdim=True)
-        loss = loss + top_weight * errors.gather(1, top).mean()
-    return loss

@@ -14,20 +14,24 @@ import numpy as np
 from .core import Predictor
 from .forward import MIN_TARGETS_PER_SHARD, PendingCrops
 from .history import HistoryBuffers
+from .input_clock import InputClock
+from .models import TickModels
 from .parameters import Settings
 from .runtime import configure_inference_threads
 from .vehicle_rows import PendingHistories
 from ..common.frames import PATCH_PX, RESOLUTION_M, STEP_NS
 from ..data.raster import MapRaster
 from ..model.checkpoint import load_checkpoint, packaged_no_map
+from ..model.fit import fit_problem, NO_MAP_PARTNER
 from ..model.network import ReCoG
 
 
 @dataclass
 class Startup:
-    """A started predictor and what its start-up has to say (for the log)."""
+    """A started predictor, the models it runs, and what its start-up has to say (the log)."""
 
     predictor: Predictor
+    models: TickModels
     info: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
@@ -45,23 +49,23 @@ def no_map_model(model: ReCoG, settings: Settings) -> tuple[ReCoG | None, str | 
     if settings.no_map_checkpoint:
         return load_checkpoint(settings.no_map_checkpoint, settings.device)[0], None
     packaged, _ = load_checkpoint(packaged_no_map(model.config.modes), settings.device)
-    c, p = model.config, packaged.config
-    if (p.th, p.tf) != (c.th, c.tf):
-        return None, (f"the packaged no-map model (Th={p.th}, Tf={p.tf}) does not fit this "
-                      f"checkpoint (Th={c.th}, Tf={c.tf}): without a map the GH model runs "
-                      "on an empty map; set no_map_checkpoint")
+    problem = fit_problem(NO_MAP_PARTNER, packaged.config, model.config, "this checkpoint")
+    if problem is not None:
+        return None, (f"packaged: {problem}; without a map the GH model runs on an empty map "
+                      "(set no_map_checkpoint)")
     return packaged, None
 
 
 def start_predictor(settings: Settings, raster: MapRaster | None = None,
                     model: ReCoG | None = None, engine: str | None = None,
-                    configure_threads: bool = True) -> Startup:
+                    configure_threads: bool = True, clock: InputClock | None = None) -> Startup:
     """
     Build the predictor the node runs for ``settings``, warmed up.
 
     ``model`` (default: ``settings.checkpoint``, empty = the packaged one) and ``engine``
     (default: ``settings.engine``) may be given, as the bench does. ``configure_threads`` False
-    leaves torch's intra-op thread count as the caller set it.
+    leaves torch's intra-op thread count as the caller set it. ``clock`` is the input clock the
+    node shares with the predictor (default: the predictor's own).
     """
     if model is None:
         model, _ = load_checkpoint(settings.checkpoint or None, settings.device)
@@ -75,11 +79,12 @@ def start_predictor(settings: Settings, raster: MapRaster | None = None,
         threads = settings.inference_threads or 1
         threads_line = f"inference: {threads} thread(s)"
     predictor = Predictor(model, raster, settings, threads=threads, no_map_model=other,
-                          engine=engine)
+                          engine=engine, clock=clock)
     warm_up(predictor)  # the first forward pass allocates and compiles: not on the first tick
-    if predictor.engine_note:
-        startup_warnings.append(predictor.engine_note)
-    return Startup(predictor, [predictor.describe(), threads_line], startup_warnings)
+    models = predictor.models
+    if models.engine_note:
+        startup_warnings.append(models.engine_note)
+    return Startup(predictor, models, [models.describe(), threads_line], startup_warnings)
 
 
 def warm_up(predictor: Predictor) -> None:
@@ -92,7 +97,7 @@ def warm_up(predictor: Predictor) -> None:
     for those).
     """
     c = predictor.config
-    forward = predictor.forward
+    forward, models = predictor.sharded, predictor.models
     targets = MIN_TARGETS_PER_SHARD * forward.threads
     rows = np.arange(targets)
     histories = PendingHistories(np.zeros((targets, c.th, 5)), np.ones((targets, c.th), bool),
@@ -104,12 +109,12 @@ def warm_up(predictor: Predictor) -> None:
         raster = MapRaster(image, 0.0, 2 * PATCH_PX * RESOLUTION_M)
         centre = np.full(targets, PATCH_PX * RESOLUTION_M)
         matrices = raster.warp_matrices(centre, centre, 0.0 * centre)
-        forward(histories, PendingCrops(raster, matrices, forward.runner))
-        forward(histories, raster.warp(matrices))
+        forward(histories, PendingCrops(raster, matrices, models.main), models.main)
+        forward(histories, raster.warp(matrices), models.main)
     else:
-        forward(histories, None)
-    if predictor.no_map_runner is not None:
-        forward(histories, None, predictor.no_map_runner)
+        forward(histories, None, models.main)
+    if models.no_map is not None:
+        forward(histories, None, models.no_map)
     # and the compiled resampling (history and scoring), on an empty history
     HistoryBuffers(capacity=predictor.buffers.capacity).resample(
         np.zeros(0, np.int64), np.zeros(1, np.int64), extrapolate_ns=STEP_NS)

@@ -20,10 +20,12 @@ import torch
 
 from .vehicle_rows import PendingHistories
 from ..accel.runner import PreparedModel, ReferenceModel, STAGES
+from ..common.frames import neighbours, PATCH_PX
 from ..common.lit_patches import LitPatches
 from ..data.raster import MapRaster
 from ..model.graph import graph_batch, star_graph
-from ..model.network import INPUT_DIMS, ranked_modes
+from ..model.modes import ranked_modes
+from ..model.network import INPUT_DIMS
 
 MIN_TARGETS_PER_SHARD = 8  # smaller shards cost more in thread hand-over than they save
 #: what ``ShardedForward.last_stages`` times of shard 0: its inputs, then the runner's stages
@@ -52,6 +54,34 @@ class PendingCrops:
         return listed if listed is not None else self.raster.warp(matrices)
 
 
+def target_inputs(runner, history: np.ndarray, valid: np.ndarray, heading: np.ndarray,
+                  targets: np.ndarray, raster: MapRaster | None, radius_m: float, timer
+                  ) -> tuple[PendingHistories, PendingCrops | np.ndarray | None]:
+    """
+    Make the targets' vehicle rows and map patches pending: each shard makes its own.
+
+    ``history`` (S, Th, 5) and ``valid`` are every object's resampled states, ``heading`` their
+    frames, ``targets`` the model's rows; neighbours are the objects present within ``radius_m``.
+    A map model without a map gets empty patches. ``timer`` (``stage_timer.StageTimer``) times
+    the graph and the map stages.
+    """
+    with timer.stage("graph"):
+        present = np.flatnonzero(valid[:, -1])
+        current = history[:, -1, :2]
+        rows, counts = neighbours(current[present], np.searchsorted(present, targets), radius_m)
+        origin, target_heading = current[targets], heading[targets]
+        histories = PendingHistories(history, valid, targets, present[rows], counts, origin,
+                                     target_heading)
+    with timer.stage("map"):
+        patches = None
+        if runner.config.variant == "GH":
+            patches = (PendingCrops(raster, raster.warp_matrices(
+                           origin[:, 0], origin[:, 1], target_heading), runner)
+                       if raster is not None
+                       else np.zeros((targets.size, PATCH_PX, PATCH_PX), np.float32))
+    return histories, patches
+
+
 class ShardedForward:
     """
     Every target's modes, the targets cut into per-thread shards.
@@ -59,15 +89,12 @@ class ShardedForward:
     (B, K, Tf, 2) paths in each target's frame, most likely first, and (B, K) probabilities.
     """
 
-    def __init__(self, runner: PreparedModel | ReferenceModel, device: str = "cpu",
-                 threads: int = 1):
-        self.runner = runner
-        self.config = runner.config
+    def __init__(self, device: str = "cpu", threads: int = 1):
         self.device = device
         self.threads = max(1, int(threads)) if torch.device(device).type == "cpu" else 1
         self._pool = (ThreadPoolExecutor(self.threads - 1, thread_name_prefix="recog_forward")
                       if self.threads > 1 else None)
-        #: (targets, vehicle rows) of each shard of the last call (``accel.floor``)
+        #: (targets, vehicle rows) of each shard of the last call (the bench's floor)
         self.last_shards: list[tuple[int, int]] = []
         #: milliseconds of shard 0's stages in the last call: its inputs (vehicle rows, crops,
         #: graph) and the runner's own stages where it times them (``PreparedModel.stage_ms``)
@@ -86,9 +113,8 @@ class ShardedForward:
         return np.linspace(0, targets, shards + 1).round().astype(np.int64)
 
     def __call__(self, histories: PendingHistories, patches: np.ndarray | PendingCrops | None,
-                 runner=None) -> tuple[np.ndarray, np.ndarray]:
-        """Run ``runner`` (default: this one's) over the targets, shard by shard."""
-        runner = runner if runner is not None else self.runner
+                 runner: PreparedModel | ReferenceModel) -> tuple[np.ndarray, np.ndarray]:
+        """Run ``runner`` over the targets, shard by shard."""
         config = runner.config
         bounds = self.shard_bounds(len(histories))
         shards = len(bounds) - 1

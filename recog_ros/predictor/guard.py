@@ -39,11 +39,15 @@ class ModelGuard:
         self.margin = margin
         self.state = GuardState()
 
+    def configure(self, enabled: bool, margin: float) -> None:
+        """Apply the ``model_guard`` and ``guard_margin`` parameters."""
+        self.enabled, self.margin = enabled, margin
+
     @property
     def engaged(self) -> bool:
         return self.enabled and self.state.engaged
 
-    def update(self, score: OnlineScore) -> str | None:
+    def decide(self, score: OnlineScore) -> str | None:
         """Re-decide from the score's window; return a log line when the decision changed."""
         model_ade, _, samples = score.model.summary()
         cv_ade, _, _ = score.constant_velocity.summary()

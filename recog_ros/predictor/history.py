@@ -7,13 +7,10 @@ Python loop over objects.
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from ..common.frames import STATE_DIM, STEP_NS
-
-#: the stamp given to a ring's unused entries: before any grid time (and no overflow after it)
-_NO_STAMP = -(np.iinfo(np.int64).max // 4)
+from ..common.resampling import resample_rings
 
 
 class HistoryBuffers:
@@ -143,69 +140,11 @@ class HistoryBuffers:
         newest observation are extrapolated from it at its velocity (an object of an update is
         brought to the update's prediction time from its own stamp). The mask is False where
         none of these covers a grid time (the states there are zero). One compiled pass
-        (Numba; the same numbers as the array operations of ``test/predictor/reference.py``).
+        (``common.resampling``, which live adaptation's samples use too; the same numbers as
+        the array operations of ``test/reference_arrays.py``).
         """
-        slots = np.ascontiguousarray(slots, np.int64)
-        times_ns = np.ascontiguousarray(times_ns, np.int64)
-        out = np.empty((len(slots), len(times_ns), STATE_DIM))
-        covered = np.empty((len(slots), len(times_ns)), np.bool_)
-        _resample(self.stamps, self.states, self.count, self.head, slots, times_ns,
-                  int(tolerance_ns), int(extrapolate_ns), out, covered)
-        return out, covered
-
-
-@numba.njit(nogil=True, cache=False)
-def _resample(stamps, states, count, head, slots, times_ns, tolerance_ns, extrapolate_ns,
-              out, covered):
-    capacity = stamps.shape[1]
-    ordered = np.empty(capacity, np.int64)
-    for i in range(len(slots)):
-        slot = slots[i]
-        first_valid = capacity - count[slot]
-        for k in range(capacity):  # oldest first, right-aligned, as ``ordered`` has them
-            ordered[k] = (stamps[slot, (head[slot] + k) % capacity] if k >= first_valid
-                          else _NO_STAMP)
-        for j in range(len(times_ns)):
-            t = times_ns[j]
-            after = np.searchsorted(ordered, t, side="right") - 1
-            lo = min(max(after, 0), capacity - 1)
-            hi = min(max(after + 1, 0), capacity - 1)
-            t_lo, t_hi = ordered[lo], ordered[hi]
-            have_lo = after >= first_valid
-            have_hi = after + 1 <= capacity - 1 and after + 1 >= first_valid
-            p_lo = (head[slot] + lo) % capacity
-            p_hi = (head[slot] + hi) % capacity
-            ahead = t - t_lo
-            both = have_lo and have_hi
-            near_lo = have_lo and abs(ahead) <= tolerance_ns
-            near_hi = have_hi and abs(t_hi - t) <= tolerance_ns
-            beyond = (extrapolate_ns != 0 and have_lo and not have_hi and ahead > 0
-                      and ahead <= extrapolate_ns)
-            if beyond:
-                dt = ahead / 1e9
-                out[i, j, 0] = states[slot, p_lo, 0] + states[slot, p_lo, 2] * dt
-                out[i, j, 1] = states[slot, p_lo, 1] + states[slot, p_lo, 3] * dt
-                for c in range(2, 5):
-                    out[i, j, c] = states[slot, p_lo, c]
-            elif both:
-                span = max(t_hi - t_lo, 1)
-                w = min(max((t - t_lo) / span, 0.0), 1.0)
-                for c in range(4):
-                    a = states[slot, p_lo, c]
-                    out[i, j, c] = a + (states[slot, p_hi, c] - a) * w
-                a = states[slot, p_lo, 4]
-                dyaw = (states[slot, p_hi, 4] - a + np.pi) % (2 * np.pi) - np.pi
-                out[i, j, 4] = a + dyaw * w
-            elif near_lo:
-                for c in range(5):
-                    out[i, j, c] = states[slot, p_lo, c]
-            elif near_hi:
-                for c in range(5):
-                    out[i, j, c] = states[slot, p_hi, c]
-            else:
-                for c in range(5):
-                    out[i, j, c] = 0.0
-            covered[i, j] = both or near_lo or near_hi or beyond
+        return resample_rings(self.stamps, self.states, self.count, self.head, slots, times_ns,
+                              tolerance_ns, extrapolate_ns)
 
 
 def trailing_true(valid: np.ndarray) -> np.ndarray:

@@ -10,10 +10,10 @@ into the history (``history``) and into the current tracker cycle (``updates``).
 from __future__ import annotations
 
 import math
-import time
 from typing import Callable
 
 from .history import HistoryBuffers
+from .input_clock import InputClock
 from .parameters import Settings
 from .rejections import Rejections
 from .updates import UpdateTracker
@@ -37,10 +37,11 @@ class InputJudge:
     """Judges observations and files the accepted ones (see the module)."""
 
     def __init__(self, settings: Settings, buffers: HistoryBuffers, updates: UpdateTracker,
-                 on_reset: Callable[[], None] = lambda: None):
+                 clock: InputClock, on_reset: Callable[[], None] = lambda: None):
         self.settings = settings
         self.buffers = buffers
         self.updates = updates
+        self.clock = clock
         self._on_reset = on_reset
         self.resets = 0
         self.rejections = Rejections()
@@ -48,8 +49,6 @@ class InputJudge:
         self.newest_ns: int | None = None       # newest accepted stamp of any object
         self._clock_high_ns: int | None = None  # newest node clock seen
         self._jump_run: list[tuple] = []        # observations far behind newest_ns, in a row
-        # steady time of the newest stored input or the end of the last tick, whichever is later
-        self.active_since_s: float | None = None
 
     def reset(self) -> None:
         """Forget every object, the open update and the unscored predictions."""
@@ -97,7 +96,7 @@ class InputJudge:
 
     def _judge(self, label, agent, stamp_ns, x, y, vx, vy, yaw, clock_ns, received_s) -> str:
         s = self.settings
-        received_s = time.monotonic() if received_s is None else received_s
+        received_s = self.clock.now() if received_s is None else received_s
         bound = s.max_abs_position_m
         if not (abs(x) <= bound and abs(y) <= bound):
             field_ = "x" if not abs(x) <= bound else "y"
@@ -139,6 +138,19 @@ class InputJudge:
         self.drop_jump_run()
         return self._store(label, agent, stamp_ns, (x, y, vx, vy, yaw), received_s)
 
+    def forget_unheard(self) -> None:
+        """
+        Forget objects ``history_timeout_s`` behind the newest stamp of any object.
+
+        And, once the input is quiet for that long (the input clock's say), objects not heard of
+        for that long on steady time; not by the node clock, which runs on while a busy node
+        works through queued input.
+        """
+        if self.newest_ns is None:
+            return
+        quiet = self.clock.quiet_for() > self.buffers.timeout_ns / 1e9
+        self.buffers.prune(self.newest_ns, self.clock.now() if quiet else None)
+
     def drop_jump_run(self) -> None:
         """Discard held-back observations (a normal one arrived), counting each one."""
         for observation in self._jump_run:
@@ -158,6 +170,5 @@ class InputJudge:
                                       f"({newest / 1e9:.3f} s)")
         self.newest_ns = stamp_ns if self.newest_ns is None else max(self.newest_ns, stamp_ns)
         if outcome == "ok":
-            self.updates.observe(label, stamp_ns, received_s)
-            self.active_since_s = max(self.active_since_s or received_s, received_s)
+            self.updates.observe(label, stamp_ns)
         return outcome

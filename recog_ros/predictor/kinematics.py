@@ -1,20 +1,16 @@
 """
-Predicted paths as a planner reads them: constant velocity, yaw and velocity along a path.
+Predicted paths as a planner reads them: yaw and velocity along a path, short histories filled.
 
-Constant velocity serves every object the model does not (other agent types, short histories,
-overflow beyond ``max_targets``) and is the baseline the node scores the model against.
+Constant velocity (``common.frames.constant_velocity``) serves every object the model does not
+(other agent types, short histories, overflow beyond ``max_targets``) and is the baseline the
+node scores the model against.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .history import trailing_true
-from ..common.frames import step_offsets, STEP_S
-
-
-def constant_velocity_paths(position: np.ndarray, velocity: np.ndarray, steps: int) -> np.ndarray:
-    """(K, steps, 2) map positions 0.1 s apart, after point 0 = ``position``."""
-    return position[:, None, :] + velocity[:, None, :] * step_offsets(steps)[None, :, None]
+from ..common.frames import STEP_S
 
 
 def path_kinematics(paths: np.ndarray, first_yaw: np.ndarray, first_velocity: np.ndarray):

@@ -71,6 +71,9 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("model_guard", True, "publish constant velocity while the model's realized ADE "
               "is worse than constant velocity's by guard_margin (the model runs on in the "
               "shadow)"),
+    Parameter("model_choice", True, "with a map and adaptation off, publish whichever of the "
+              "map model and the no-map model did better live, both scored on the same "
+              "predictions (the other runs in the shadow on a fifth of the targets)"),
     Parameter("guard_margin", 0.1, "how much worse (a fraction of constant velocity's ADE) "
               "engages the guard; it releases once the model is better again", (0.0, 10.0)),
     Parameter("score_window", 500, "scored predictions in the rolling realized ADE of "
@@ -86,6 +89,18 @@ PARAMETERS: tuple[Parameter, ...] = (
               "oldest samples are evicted first", (16, 65536), read_only=True),
     Parameter("adaptation_margin", 0.02, "how much better (a fraction of the live model's "
               "validation ADE) a candidate must be to go live", (0.0, 0.5), read_only=True),
+    Parameter("adaptation_reference_share", 1.0, "how much worse (a fraction) than the "
+              "configured checkpoint a candidate may be on the packaged reference set",
+              (0.0, 10.0), read_only=True),
+    Parameter("adaptation_min_samples", 300, "samples stored before the first round",
+              (16, 1_000_000), read_only=True),
+    Parameter("adaptation_round_growth", 0.25, "a new round once the store grew by this share "
+              "of its size at the last round", (0.0, 100.0), read_only=True),
+    Parameter("adaptation_watch_predictions", 300, "after a swap, predictions of the new model "
+              "and of the one it replaced scored on the same targets before the swap is kept or "
+              "rolled back (by adaptation_margin)", (10, 100000), read_only=True),
+    Parameter("adaptation_round_passes", 1.0, "passes over the training samples per round (at "
+              "most 1000 batches of 64)", (0.05, 100.0), read_only=True),
     Parameter("max_map_cells", 50_000_000, "maps with more cells are refused (a float32 raster of "
               "this many cells is 200 MB)", (1, 1_000_000_000)),
 )

@@ -17,7 +17,7 @@ import numpy as np
 
 from .history import HistoryBuffers
 from ..common.frames import STEP_NS
-from ..common.metrics import misses
+from ..common.metrics import displacement_errors, misses
 
 
 class RollingAccuracy:
@@ -42,6 +42,54 @@ class RollingAccuracy:
         if not self.ade:
             return math.nan, math.nan, 0
         return float(np.mean(self.ade)), float(np.mean(self.fde)), len(self.ade)
+
+
+def realized(buffers: HistoryBuffers, stamp_ns: int, labels: list[str], tf: int):
+    """(rows of ``labels`` still tracked with their whole future seen, (R, Tf, 2) that future)."""
+    slots_now = [buffers.slot_of.get(label) for label in labels]
+    keep = [i for i, s in enumerate(slots_now) if s is not None]
+    if not keep:
+        return None, None
+    times = stamp_ns + np.arange(1, tf + 1, dtype=np.int64) * STEP_NS
+    truth, covered = buffers.resample(np.array([slots_now[i] for i in keep]), times)
+    complete = covered.all(axis=1)
+    if not complete.any():
+        return None, None
+    return np.array(keep)[complete], truth[complete, :, :2]
+
+
+class PairedScore:
+    """
+    Two models' paths for the same objects, scored once their future is in: ``a`` against ``b``.
+
+    What the shadows (``shadow``) are judged by: a model in the shadow (``a``) and the published
+    one (``b``), always on the same targets, so their realized ADEs differ by the models alone.
+    """
+
+    def __init__(self, tf: int, window: int = 500):
+        self.tf = tf
+        self.pending: deque = deque()
+        self.a, self.b = RollingAccuracy(window), RollingAccuracy(window)
+
+    def add(self, stamp_ns: int, labels: list[str], a: np.ndarray, b: np.ndarray) -> None:
+        """Keep both models' (N, Tf, 2) paths made at ``stamp_ns`` until their future is in."""
+        if labels:
+            self.pending.append((stamp_ns, labels, a, b))
+
+    def score(self, now_ns: int, buffers: HistoryBuffers) -> None:
+        """Score every pending pair made Tf steps or more before ``now_ns``."""
+        while self.pending and self.pending[0][0] + self.tf * STEP_NS <= now_ns:
+            stamp, labels, a, b = self.pending.popleft()
+            rows, truth_xy = realized(buffers, stamp, labels, self.tf)
+            if rows is None:
+                continue
+            for store, paths in ((self.a, a), (self.b, b)):
+                error = displacement_errors(paths[rows], truth_xy)
+                store.add(error.mean(axis=1), error[:, -1])
+
+    @property
+    def samples(self) -> int:
+        return int(self.a.total[2])
 
 
 class OnlineScore:
@@ -89,20 +137,12 @@ class OnlineScore:
         tf = self.tf
         while self.pending and self.pending[0][0] + tf * STEP_NS <= now_ns:
             stamp, labels, predicted, cv, modes = self.pending.popleft()
-            slots_now = [buffers.slot_of.get(label) for label in labels]
-            keep = [i for i, s in enumerate(slots_now) if s is not None]
-            if not keep:
+            rows, truth_xy = realized(buffers, stamp, labels, tf)
+            if rows is None:
                 continue
-            times = stamp + np.arange(1, tf + 1, dtype=np.int64) * STEP_NS
-            truth, covered = buffers.resample(np.array([slots_now[i] for i in keep]), times)
-            complete = covered.all(axis=1)
-            if not complete.any():
-                continue
-            rows = np.array(keep)[complete]
-            truth_xy = truth[complete, :, :2]
             for store, paths in ((self.model, predicted), (self.constant_velocity, cv)):
-                error = np.linalg.norm(paths[rows] - truth_xy, axis=-1)
+                error = displacement_errors(paths[rows], truth_xy)
                 store.add(error.mean(axis=1), error[:, -1])
-            error = np.linalg.norm(modes[rows] - truth_xy[:, None], axis=-1)  # (R, K, Tf)
+            error = displacement_errors(modes[rows], truth_xy[:, None])  # (R, K, Tf)
             self.best_mode.add(error.mean(axis=2).min(axis=1), error[:, :, -1].min(axis=1))
             self.missed.extend(misses(modes[rows], truth_xy).all(axis=1).astype(float).tolist())

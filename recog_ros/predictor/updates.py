@@ -11,9 +11,10 @@ An update is open until one of these closes it:
   stamp (the next cycle began);
 - at a tick, every object of the previous update has reported in it (a synchronous tracker's
   cycle is complete the moment its last object arrives, so no period of latency is added);
-- at a tick, no input at all arrived for three periods of steady time while the node was free
-  to take it (the input paused, stopped, or a bag ended). Steady time, not the ROS clock: while
-  the node still works through queued input, the clock runs on, but the update is not over.
+- at a tick, the input is quiet for three periods (``input_clock.InputClock.update_over``: no
+  input arrived while the node was free to take it; the input paused, stopped, or a bag ended).
+  Steady time, not the ROS clock: while the node still works through queued input, the clock
+  runs on, but the update is not over.
 
 Observations stamped inside an update that was closed already (a late member) are kept in the
 history, not predicted again; the object is then waited for in the next update like the others.
@@ -26,8 +27,9 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
+from .input_clock import InputClock
+
 MAX_WAITING = 5  # complete updates kept for the next ticks (0.5 s); older ones are skipped
-QUIET_PERIODS = 3  # no input for this many periods: the open update is over
 
 
 @dataclass
@@ -37,20 +39,19 @@ class Update:
     first_ns: int
     newest_ns: int
     labels: dict[str, int] = field(default_factory=dict)   # label -> its stamp in this update
-    last_received_s: float = 0.0                            # steady time of the newest member
 
-    def add(self, label: str, stamp_ns: int, received_s: float) -> None:
+    def add(self, label: str, stamp_ns: int) -> None:
         self.labels[label] = stamp_ns
         self.first_ns = min(self.first_ns, stamp_ns)
         self.newest_ns = max(self.newest_ns, stamp_ns)
-        self.last_received_s = received_s
 
 
 class UpdateTracker:
     """Groups observations into updates and hands out each complete update once."""
 
-    def __init__(self, period_ns: int):
+    def __init__(self, period_ns: int, clock: InputClock):
         self.period_ns = period_ns
+        self.clock = clock
         self.open: Update | None = None
         self.closed: deque[Update] = deque()  # complete, not handed out yet, oldest first
         self.expected: set[str] = set()   # the objects of the last closed update
@@ -59,9 +60,9 @@ class UpdateTracker:
         self.skipped = 0     # complete updates never predicted: a newer one completed first
 
     def clear(self) -> None:
-        self.__init__(self.period_ns)
+        self.__init__(self.period_ns, self.clock)
 
-    def observe(self, label: str, stamp_ns: int, received_s: float) -> None:
+    def observe(self, label: str, stamp_ns: int) -> None:
         """Add an accepted observation (the history holds it already)."""
         if self.closed_until_ns is not None and stamp_ns < self.closed_until_ns:
             self.late += 1
@@ -74,7 +75,7 @@ class UpdateTracker:
             current = None
         if current is None:
             self.open = current = Update(stamp_ns, stamp_ns)
-        current.add(label, stamp_ns, received_s)
+        current.add(label, stamp_ns)
 
     def _close(self, until_ns: int) -> None:
         update = self.open
@@ -86,25 +87,20 @@ class UpdateTracker:
         self.expected = set(update.labels)
         self.closed_until_ns = max(until_ns, update.newest_ns + 1)
 
-    def take(self, now_s: float, held: set[str], last_input_s: float | None = None
-             ) -> Update | None:
+    def take(self, held: set[str]) -> Update | None:
         """
         Return the oldest complete update not handed out yet, or None.
 
         ``held`` are the objects still tracked: an expected object that timed out is no longer
-        waited for. ``last_input_s`` is the steady time from which the input counts as quiet:
-        the newest input of any kind, or the end of the node's previous tick if later (while a
-        tick ran, input may have waited to be taken). Default: the open update's newest member.
-        At most ``MAX_WAITING`` complete updates wait for the ticks (one closes late when an
-        expected object left the scene, and the next one completes at once); older ones are
-        dropped and counted in ``skipped``.
+        waited for. Whether the input is quiet is the clock's to say (see the module). At most
+        ``MAX_WAITING`` complete updates wait for the ticks (one closes late when an expected
+        object left the scene, and the next one completes at once); older ones are dropped and
+        counted in ``skipped``.
         """
         current = self.open
         if current is not None:
             waiting = (self.expected & held) - set(current.labels)
-            last = current.last_received_s if last_input_s is None else max(
-                last_input_s, current.last_received_s)
-            quiet = now_s - last >= QUIET_PERIODS * self.period_ns / 1e9
+            quiet = self.clock.update_over(self.period_ns / 1e9)
             if (self.expected and not waiting) or quiet:
                 # every object reported, or the input paused: whatever comes next belongs to a
                 # later cycle, however soon (a 20 Hz tracker's next cycle is 50 ms on; an object

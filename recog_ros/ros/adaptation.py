@@ -1,12 +1,20 @@
 """
-The node's side of live adaptation: feeds the worker process, takes in what it accepts.
+The node's side of live adaptation: one site at a time, its worker fed, what it accepts taken in.
 
-The worker (``learning.live.worker_main``) runs in a process of its own (``start_worker``),
-at the lowest priority with one thread of arithmetic, so a
-tick never waits on it. Every second the accepted observations the core recorded go to it as
-rows. An accepted checkpoint is loaded and prepared on this module's thread and swapped in with
-one assignment (``Predictor.swap_runner``). A worker that dies is reported in diagnostics and
-restarted after ``RESTART_S``; the node predicts on with the live model meanwhile.
+The worker (``learning.live``, started by module path through
+``common.adaptation_protocol.start_worker``) runs in a process of its own, at the lowest priority
+with one thread of arithmetic, so a tick never waits on it; this module imports none of the
+training code. The core puts every accepted observation on a queue (``record_observations``);
+every second this module's thread drains it and sends the rows to the worker.
+
+A site is the map the node predicts with (``common.sites``): with a map, the main model adapts in
+that map's folder; without one, the no-map model in ``no_map``. Entering a site (at start, or
+when a map arrives or changes) resumes that site's model if it fits the configured checkpoint
+(``model.fit.SITE_MODEL``), else the configured checkpoint itself, and starts a worker there; a
+site's models never follow the node to another map. An accepted checkpoint is loaded and
+prepared on this module's thread (``TickModels.prepare``) and swapped in with one assignment.
+A worker that dies is reported in diagnostics and restarted after ``RESTART_S``; the node
+predicts on with the live model meanwhile.
 """
 from __future__ import annotations
 
@@ -17,19 +25,18 @@ import time
 
 import numpy as np
 
+from ..common import adaptation_protocol as protocol
+from ..common.adaptation_protocol import (GATE_REFUSALS, observation_rows, SAMPLE_REFUSALS,
+                                          writable_folder)
 from ..common.errors import RecogError
-from ..learning.adaptation import writable_folder
-from ..learning.live import agent_index, MODEL_FILE, ROW_FIELDS, start_worker
-from ..model.checkpoint import load_checkpoint, PACKAGED
+from ..common.sites import map_digest, NO_MAP_SITE, SiteFolder
+from ..model.checkpoint import load_checkpoint, packaged_no_map, resolve
+from ..model.fit import fit_problem, SITE_MODEL
 
 SEND_EVERY_S = 1.0
 RESTART_S = 10.0
 
-
-def adapted_checkpoint(folder: str) -> Path | None:
-    """Return the site model a previous run accepted in ``folder``, if there is one."""
-    path = Path(folder).expanduser() / MODEL_FILE
-    return path if path.is_file() else None
+__all__ = ["check_folder", "LiveAdaptation", "resume_problem"]
 
 
 def check_folder(folder: str) -> Path:
@@ -37,53 +44,78 @@ def check_folder(folder: str) -> Path:
     return writable_folder(Path(folder).expanduser(), f"adaptation_dir {folder}")
 
 
-def resume_adapted(adapted: Path, checkpoint: str | None, device: str = "cpu"):
+def resume_problem(site_model: Path, base: str, device: str = "cpu"):
     """
-    (model, None) of the site model to start from, or (None, why not) where it does not fit.
+    (model, None) of a site's model to start from, or (None, why not) where it does not fit.
 
-    It fits when it is the configured checkpoint's variant with its Th, Tf and number of modes (a
-    site model of another checkpoint, or a file that does not load, is left where it is and
-    named).
+    It fits the configured checkpoint ``base`` by ``model.fit.SITE_MODEL`` (a site model of
+    another checkpoint, or a file that does not load, is left where it is and named).
     """
     try:
-        model, _ = load_checkpoint(adapted, device)
-        configured, _ = load_checkpoint(checkpoint, device)
+        model, _ = load_checkpoint(site_model, device)
+        configured, _ = load_checkpoint(base, device)
     except RecogError as error:
-        return None, f"adaptation: not resuming from {adapted}: {error}"
-    a, c = model.config, configured.config
-    if (a.variant, a.th, a.tf, a.modes) != (c.variant, c.th, c.tf, c.modes):
-        return None, (f"adaptation: not resuming from {adapted}: it is {a.variant} Th={a.th} "
-                      f"Tf={a.tf} K={a.modes}, the checkpoint {c.variant} Th={c.th} Tf={c.tf} "
-                      f"K={c.modes}")
+        return None, f"adaptation: not resuming from {site_model}: {error}"
+    problem = fit_problem(SITE_MODEL, model.config, configured.config, "the checkpoint")
+    if problem is not None:
+        return None, f"adaptation: not resuming from {site_model}: {problem}"
     return model, None
 
 
-class LiveAdaptation:
-    """Starts, feeds, watches and stops the adaptation worker (see the module)."""
+def _figure(values: dict, key: str) -> str:
+    value = values.get(key)
+    return f"{value:.3f}" if isinstance(value, float) else ""
 
-    def __init__(self, core, settings, live_checkpoint: str | None, logger,
-                 on_failure=lambda error: None, site: str = ""):
+
+def drain(observations: queue.SimpleQueue) -> list:
+    """Take everything on the queue now (what the ticks put there until this moment)."""
+    taken = []
+    while True:
+        try:
+            taken.append(observations.get_nowait())
+        except queue.Empty:
+            return taken
+
+
+class LiveAdaptation:
+    """Starts, feeds, watches and stops the adaptation worker of the current site."""
+
+    def __init__(self, core, models, settings, logger, on_failure=lambda error: None):
+        """``core`` records the observations; ``models`` (``TickModels``) takes the swaps."""
         self.core = core
+        self.models = models
+        self.device = settings.device
         self.logger = logger
         self.on_failure = on_failure  # the node's supervision: logged once, counted
-        self.folder = Path(settings.adaptation_dir).expanduser()
-        self.setup = {"live": str(live_checkpoint or PACKAGED), "folder": str(self.folder),
-                      "cap_bytes": int(settings.adaptation_memory_mb) << 20,
-                      "margin": float(settings.adaptation_margin), "site": site}
+        self.root = Path(settings.adaptation_dir).expanduser()
+        no_map = settings.no_map_checkpoint
+        self.base = {"main": str(resolve(settings.checkpoint or None)),
+                     "no_map": str(resolve(no_map or packaged_no_map(models.config.modes)))
+                     if no_map != "none" else None}
+        self.common = {"cap_bytes": int(settings.adaptation_memory_mb) << 20,
+                       "margin": float(settings.adaptation_margin),
+                       "reference_share": float(settings.adaptation_reference_share),
+                       "rounds": {"min_samples": int(settings.adaptation_min_samples),
+                                  "growth": float(settings.adaptation_round_growth),
+                                  "passes": float(settings.adaptation_round_passes)}}
+        self.setup: dict = {}
+        self.site: str | None = None
+        self.role = "main"
         self.process = None
         self._inbox = self._outbox = None
         self._ids: dict[str, int] = {}
         self._raster = None
-        self._pending: list = []
-        self._resets = core.resets  # the core's history resets seen (a bag loop, a new clock)
+        self._observations: queue.SimpleQueue = queue.SimpleQueue()
+        self._resets = core.history_resets  # resets seen (a bag loop, a new clock)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.worker_status: dict = {}
-        self.swaps = 0
-        self.deaths = 0
+        self.swaps = self.deaths = 0
         self.last_death: str | None = None
         self._died_at: float | None = None
         self.last_swap: dict | None = None
+        self._replaced_live: str | None = None  # what the last swap replaced (a rollback's)
+        self._rollbacks = 0  # the core's rollbacks seen
 
     # ------------------------------------------------------------ life cycle
     @property
@@ -91,12 +123,14 @@ class LiveAdaptation:
         return self._thread is not None and self._thread.is_alive()
 
     def start(self) -> None:
-        """Start the worker; RecogError if ``adaptation_dir`` cannot be written."""
+        """Enter the current site and start its worker; RecogError if the folder is unwritable."""
         if self.running:
             return
-        check_folder(str(self.folder))
+        check_folder(str(self.root))
         self._stop.clear()
-        self.core.recorded = []
+        self._observations = queue.SimpleQueue()
+        self.core.record_observations(self._observations)
+        self._enter(*self._current_site())
         self._spawn()
         self._thread = threading.Thread(target=self._work, name="recog_adaptation", daemon=True)
         self._thread.start()
@@ -104,17 +138,46 @@ class LiveAdaptation:
     def stop(self, timeout_s: float = 2.0) -> None:
         """Stop the worker (the live model stays); what it accepted is on disk already."""
         self._stop.set()
-        self.core.recorded = None
+        self.core.record_observations(None)
         if self._thread is not None:
             self._thread.join(timeout=timeout_s)
         self._end_process(timeout_s)
 
+    # ------------------------------------------------------------ sites
+    def _current_site(self) -> tuple[str, str, object]:
+        """(site, role, raster) of the map the core predicts with now."""
+        raster = self.core.raster
+        if raster is not None:
+            return map_digest(raster), "main", raster
+        return NO_MAP_SITE, "no_map" if self.models.no_map is not None else "main", None
+
+    def _enter(self, site: str, role: str, raster) -> None:
+        """Make ``site`` the current one: its model (or the configured one) live, its setup."""
+        base = self.base[role]
+        source = (f"{raster.image.shape[1]} x {raster.image.shape[0]} cells from "
+                  f"({raster.x_min:.1f}, {raster.y_max:.1f})" if raster is not None else "none")
+        folder = SiteFolder(self.root, site).make(source)
+        resumed = folder.resume()
+        model, why_not = (resume_problem(resumed.path, base, self.device) if resumed is not None
+                          else (None, None))
+        if why_not:
+            self.logger.warning(why_not)
+        if model is None and self.site is not None and role == self.role:
+            model, _ = load_checkpoint(base, self.device)  # another site: its models stay there
+        if model is not None:  # accepted here before: not watched again
+            self.models.swap(self.models.prepare(model, role), role, watch=False)
+        live = str(resumed.path) if resumed is not None and why_not is None else base
+        self.site, self.role, self._raster = site, role, raster
+        self.setup = {**self.common, "live": live, "base": base, "adaptation_dir": str(self.root),
+                      "site": site, "map": source}
+        self.logger.info(f"adaptation: site {site} ({source}), {role} model from {live}")
+
     def _spawn(self) -> None:
-        self.process, self._inbox, self._outbox = start_worker(self.setup)
+        self.process, self._inbox, self._outbox = protocol.start_worker(self.setup)
         if self._raster is not None:
-            self._inbox.put(("raster", self._raster))
-        self.logger.info(f"adaptation: worker started (pid {self.process.pid}), from "
-                         f"{self.setup['live']}, accepted models go to {self.folder}")
+            self._inbox.put(protocol.Raster(self._raster))
+        self.logger.info(f"adaptation: worker started (pid {self.process.pid}) at site "
+                         f"{self.site}, accepted models go to {self.root / self.site}")
 
     def _end_process(self, timeout_s: float) -> None:
         process = self.process
@@ -122,28 +185,42 @@ class LiveAdaptation:
             return
         if process.is_alive():
             try:
-                self._inbox.put(("stop", None))
+                self._inbox.put(protocol.Stop())
             except (ValueError, OSError):
                 pass
             process.join(timeout=timeout_s)
             if process.is_alive():
                 process.terminate()
                 process.join(timeout=timeout_s)
+        self._close_channels()
         self.process = None
 
-    def set_raster(self, raster) -> None:
-        """Give the worker the site's map (GH samples are cut from it)."""
-        self._raster = raster
-        if self.process is not None and self.process.is_alive():
-            self._inbox.put(("raster", raster))
+    def _close_channels(self) -> None:
+        for channel in (self._inbox, self._outbox):
+            # what an ended worker did not read (a map raster) must not hold this process's
+            # exit: the queue's feeder thread would wait on the pipe for ever
+            if channel is not None:
+                channel.cancel_join_thread()
+                channel.close()
+
+    def _follow_site(self) -> None:
+        """Move to another site when the map changed: the worker starts again there."""
+        site, role, raster = self._current_site()
+        if site == self.site:
+            return
+        self._end_process(2.0)
+        drain(self._observations)  # rows of the other site
+        self._ids = {}
+        self._enter(site, role, raster)
+        self._spawn()
 
     # ------------------------------------------------------------ the thread
     def _work(self) -> None:
         sent_at = time.monotonic()
         while not self._stop.is_set():
             try:
-                if self.core.raster is not None and self.core.raster is not self._raster:
-                    self.set_raster(self.core.raster)  # a map arrived or changed
+                self._follow_site()
+                self._follow_rollbacks()
                 self._receive(timeout_s=0.2)
                 if time.monotonic() - sent_at >= SEND_EVERY_S:
                     sent_at = time.monotonic()
@@ -154,57 +231,63 @@ class LiveAdaptation:
                 time.sleep(0.2)
 
     def _send(self) -> None:
-        # the list the core fills is swapped for a fresh one; the one taken a second ago is
-        # sent now, when no tick can still be appending to it
-        taken, self._pending = self._pending, self.core.recorded
-        self.core.recorded = []
+        """Send what the ticks recorded since the last call (nothing across a history reset)."""
+        taken = drain(self._observations)
         alive = self.process is not None and self.process.is_alive()
-        if self.core.resets != self._resets:
-            # the time base changed: the rows of the last seconds mix both, and the recorder
-            # must start again (the samples it made are kept)
-            self._resets = self.core.resets
-            self._pending, self._ids = [], {}
+        if self.core.history_resets != self._resets:
+            # the time base changed: these rows mix both, and the recorder must start again
+            # (the samples it made are kept)
+            self._resets = self.core.history_resets
+            self._ids = {}
             if alive:
-                self._inbox.put(("reset", None))
+                self._inbox.put(protocol.Reset())
             return
-        if not taken or not alive:
-            return
-        self._inbox.put(("rows", self.rows(taken)))
+        if taken and alive:
+            self._inbox.put(protocol.Rows(self.rows(taken)))
 
     def rows(self, observations: list) -> np.ndarray:
-        """Turn observation tuples into worker rows of ``ROW_FIELDS`` (labels become integers)."""
-        ids = self._ids
-        out = np.empty((len(observations), len(ROW_FIELDS)), np.float64)
-        for i, (label, agent, stamp_ns, x, y, vx, vy, yaw) in enumerate(observations):
-            track = ids.setdefault(label, len(ids))
-            out[i] = (round(stamp_ns / 1e8), track, agent_index(agent), x, y, vx, vy, yaw)
-        return out
+        """Make worker rows of observations (``protocol.observation_rows``)."""
+        return observation_rows(observations, self._ids)
 
     def _receive(self, timeout_s: float) -> None:
         try:
             message = self._outbox.get(timeout=timeout_s)
-        except (queue.Empty, OSError, ValueError, EOFError):
+        except (queue.Empty, OSError, ValueError, EOFError, AttributeError):
             return
-        if message[0] == "status":
-            self.worker_status = message[1]
-        elif message[0] == "accepted":
-            self._swap_in(message[1], message[2])
+        if isinstance(message, protocol.Status):
+            self.worker_status = message.values
+        elif isinstance(message, protocol.Accepted):
+            self._swap_in(message.path, message.summary)
 
     def _swap_in(self, path: str, summary: dict) -> None:
         try:
-            model, _ = load_checkpoint(path, self.core.settings.device)
-            runner = self.core.prepare_runner(model)
+            model, _ = load_checkpoint(path, self.device)
+            runner = self.models.prepare(model, self.role)
         except Exception as error:  # a bad file never goes live
             self.logger.error(f"adaptation: accepted model {path} not taken: {error}")
             return
-        self.core.swap_runner(runner)
+        self.models.swap(runner, self.role)  # watched: a swap that proves worse is undone
         self.swaps += 1
         self.last_swap = summary
-        self.setup["live"] = path  # a restarted worker goes on from it
+        self._replaced_live, self.setup["live"] = self.setup.get("live"), path
         self.logger.info(
             f"adaptation: swapped in {path} (validation ADE "
             f"{summary['validation_ade_before_m']:.3f} -> {summary['validation_ade_after_m']:.3f}"
             f" m on {summary['validation_samples']} samples)")
+
+    def _follow_rollbacks(self) -> None:
+        """When the core undid a swap: set the model aside and take the worker back with it."""
+        status = self.core.status()
+        if status.rollbacks == self._rollbacks:
+            return
+        self._rollbacks = status.rollbacks
+        self.logger.warning(f"adaptation: {status.last_rollback}")
+        if self._replaced_live is None:
+            return
+        SiteFolder(self.root, self.site).roll_back(Path(self.setup["live"]))
+        self.setup["live"], self._replaced_live = self._replaced_live, None
+        if self.process is not None and self.process.is_alive():
+            self._inbox.put(protocol.RolledBack(self.setup["live"]))
 
     def _watch(self) -> None:
         process = self.process
@@ -213,6 +296,7 @@ class LiveAdaptation:
             self.last_death = f"exit code {process.exitcode}"
             self._died_at = time.monotonic()
             self.process = None
+            self._close_channels()
             self.logger.error(f"adaptation: worker process died ({self.last_death}); the node "
                               f"predicts on with the live model, restart in {RESTART_S:g} s")
         if self.process is None and self._died_at is not None \
@@ -229,10 +313,12 @@ class LiveAdaptation:
 
     def values(self) -> dict:
         status = self.worker_status
+        last_round = status.get("last_round", {})
         swap = self.last_swap or {}
         return {"adaptation": "on" if self.running else "off",
                 "adaptation_worker": ("running" if self.process is not None else "down")
                 if self.running else "stopped",
+                "adaptation_site": self.site or "", "adaptation_role": self.role,
                 "adaptation_worker_deaths": self.deaths,
                 "adaptation_state": status.get("state", ""),
                 "adaptation_samples": status.get("samples", 0),
@@ -240,8 +326,17 @@ class LiveAdaptation:
                 "adaptation_rounds": status.get("rounds", 0),
                 "adaptation_last_live_ade_m": status.get("last_live_ade_m") or "",
                 "adaptation_last_candidate_ade_m": status.get("last_candidate_ade_m") or "",
+                # the last candidate on the reference set, and the configured checkpoint there
+                "adaptation_last_reference_ade_m": _figure(last_round, "reference_ade_m"),
+                "adaptation_reference_base_ade_m": _figure(last_round, "reference_base_ade_m"),
+                "adaptation_last_refused": last_round.get("refused") or "",
                 "adaptation_swaps": self.swaps,
-                "adaptation_live_model": self.setup["live"],
+                "adaptation_live_model": self.setup.get("live", ""),
                 "adaptation_swap_validation_ade_m": (
                     f"{swap['validation_ade_before_m']:.3f} -> "
-                    f"{swap['validation_ade_after_m']:.3f}" if swap else "")}
+                    f"{swap['validation_ade_after_m']:.3f}" if swap else ""),
+                # samples refused by the track checks, candidates refused by the gate
+                **{f"adaptation_refused_samples_{reason}": status.get("refused", {}).get(reason, 0)
+                   for reason in SAMPLE_REFUSALS},
+                **{f"adaptation_refusals_{reason}": status.get("refusals", {}).get(reason, 0)
+                   for reason in GATE_REFUSALS}}

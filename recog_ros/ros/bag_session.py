@@ -15,7 +15,6 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -50,27 +49,85 @@ def _listen(node, records: dict) -> None:
                              lambda m: records["processing_ms"].append(m.data), reliable)
 
 
-def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
-                    extra_params: list[str] = (),
-                    domain_id: int | None = None, timeout_s: float = 120.0,
-                    duration_s: float | None = None,
-                    during_replay: Callable[[subprocess.Popen], None] | None = None) -> dict:
-    """
-    Start the predictor, replay the bag into it, and return what a subscriber received.
+class _Lockstep:
+    """Hold each frame back until the node predicted the one two frames before it."""
 
-    ``duration_s`` replays only the bag's first seconds. ``during_replay`` is called with the
-    predictor's process in a thread of its own as the replay starts (tests stall the process with
-    it, as an overloaded host would).
-    """
-    domain = domain_id if domain_id is not None else random.randint(1, 200)
+    def __init__(self, records: dict, timeout_s: float):
+        self.records, self.timeout_s = records, timeout_s
+        self.frames: list[int] = []
+
+    def predicted(self) -> set[int]:
+        return {stamp for stamp, _, _ in self.records["predictions"]}
+
+    def __call__(self, log_ns: int) -> None:
+        # frame k - 1 is complete once frame k began at the latest; so before frame k + 1, the
+        # node must have predicted frame k - 1 (or have had the time to)
+        if len(self.frames) >= 2:
+            awaited, deadline = self.frames[-2], time.monotonic() + self.timeout_s
+            while awaited not in self.predicted() and time.monotonic() < deadline:
+                time.sleep(0.002)
+        self.frames.append(log_ns)
+
+
+def _start_node(checkpoint: str | None, extra_params, domain: int) -> subprocess.Popen:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     params = ["-p", "use_sim_time:=true", *extra_params]
     if checkpoint:
         params += ["-p", f"checkpoint:={checkpoint}"]
-    predictor = subprocess.Popen([sys.executable, "-m", "recog_ros.ros.node", "--ros-args",
-                                  *params], env=env,
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen([sys.executable, "-m", "recog_ros.ros.node", "--ros-args", *params],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _wait_for_peers(predictor, player, listener, timeout_s: float) -> None:
+    objects = player.publishers_by_topic["/tracking/objects"]
+    deadline = time.monotonic() + timeout_s
+    while (objects.get_subscription_count() == 0
+           or listener.count_publishers("/predictor/predictions") == 0):
+        if predictor.poll() is not None:
+            raise RuntimeError(f"predictor exited early:\n{predictor.stdout.read()}")
+        if time.monotonic() > deadline:
+            raise RuntimeError("predictor did not come up in time")
+        time.sleep(0.2)
+    time.sleep(1.0)
+
+
+def _wait_for_last_frame(records: dict, last_ns: int | None, timeout_s: float) -> None:
+    """Wait until the diagnostics report the last frame's prediction (or ``timeout_s``)."""
+    if last_ns is None:
+        return
+    stamp = f"{last_ns / 1e9:.3f}"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if any(d.get("prediction_stamp_s") == stamp for d in records["diagnostics"][-3:]):
+            return
+        time.sleep(0.05)
+
+
+def _stop(predictor: subprocess.Popen) -> str:
+    predictor.send_signal(signal.SIGINT)
+    try:
+        log, _ = predictor.communicate(timeout=15)
+    except subprocess.TimeoutExpired:
+        predictor.kill()
+        log, _ = predictor.communicate()
+    return log
+
+
+def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
+                    extra_params: list[str] = (),
+                    domain_id: int | None = None, timeout_s: float = 120.0,
+                    duration_s: float | None = None, lockstep: bool = False) -> dict:
+    """
+    Start the predictor, replay the bag into it, and return what a subscriber received.
+
+    ``duration_s`` replays only the bag's first seconds. ``lockstep`` holds each
+    frame back until the node predicted the one two frames before (a replay that waits for the
+    node, so a slow host loses nothing); otherwise the bag plays at ``rate`` as a stack's would.
+    Either way, the end waits until the node reported the last frame (or 30 s).
+    """
+    domain = domain_id if domain_id is not None else random.randint(1, 200)
+    predictor = _start_node(checkpoint, extra_params, domain)
     records = {"predictions": [], "diagnostics": [], "processing_ms": []}
     rclpy.init()
     listener = rclpy.create_node("recog_demo_listener")
@@ -86,30 +143,16 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
 
     thread = threading.Thread(target=spin, daemon=True)
     thread.start()
+    gate = _Lockstep(records, timeout_s=10.0)
     try:
-        objects = player.publishers_by_topic["/tracking/objects"]
-        deadline = time.monotonic() + timeout_s
-        while (objects.get_subscription_count() == 0
-               or listener.count_publishers("/predictor/predictions") == 0):
-            if predictor.poll() is not None:
-                raise RuntimeError(f"predictor exited early:\n{predictor.stdout.read()}")
-            if time.monotonic() > deadline:
-                raise RuntimeError("predictor did not come up in time")
-            time.sleep(0.2)
-        time.sleep(1.0)
-        if during_replay is not None:
-            threading.Thread(target=during_replay, args=(predictor,), daemon=True).start()
-        published = player.play_once(duration_s=duration_s)
-        time.sleep(1.5)
+        _wait_for_peers(predictor, player, listener, timeout_s)
+        published = player.play_once(duration_s=duration_s,
+                                     before_frame=gate if lockstep else gate.frames.append)
+        _wait_for_last_frame(records, gate.frames[-1] if gate.frames else None, 30.0)
     finally:
         stop.set()
         thread.join(timeout=5)
-        predictor.send_signal(signal.SIGINT)
-        try:
-            log, _ = predictor.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            predictor.kill()
-            log, _ = predictor.communicate()
+        log = _stop(predictor)
         executor.shutdown()
         player.destroy_node()
         listener.destroy_node()

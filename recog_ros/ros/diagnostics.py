@@ -2,10 +2,10 @@
 What the node reports on ``/diagnostics``: its counters, and the status they add up to.
 
 :class:`NodeHealth` holds what the node's callbacks and tick loop count and note (ticks, the
-last failure, the last input's arrival, incompatible QoS, ...); :meth:`NodeHealth.status` turns
-that and the core's own counts into one level, one message and the key/value pairs of
-``docs/interface.md``. The worst condition decides the level, and every condition is named in
-the message, worst first.
+last failure, incompatible QoS, ...); :meth:`NodeHealth.status` turns that, the predictor's
+status snapshot (``predictor.status.PredictorStatus``) and the input clock's age of the newest
+input into one level, one message and the key/value pairs of ``docs/interface.md``. The worst
+condition decides the level, and every condition is named in the message, worst first.
 """
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ import traceback
 
 from msg_adapters.diagnostics import ERROR, OK, WARN
 
-from ..predictor.core import REASONS, TickResult
+from ..predictor.input_clock import InputClock
+from ..predictor.result import REASONS, TickResult
+from ..predictor.status import PredictorStatus
 
 DIAGNOSTIC_NAME = "recog_ros/predictor"
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -27,14 +29,12 @@ class NodeHealth:
     """The node's counters and notes for diagnostics (see the module)."""
 
     def __init__(self):
-        self.stats = {"ticks": 0, "ticks_skipped": 0, "stalls": 0, "overruns": 0,
-                      "predictions": 0, "failed_ticks": 0}
+        self.stats = {"ticks": 0, "ticks_skipped": 0, "overruns": 0, "predictions": 0,
+                      "failed_ticks": 0}
         self.last_tick_ms = 0.0
         self.last_latency_ms = math.nan
         self.last_result: TickResult | None = None
         self.last_failure: tuple[float, str] | None = None
-        self.last_input_s: float | None = None
-        self.started_s = time.monotonic()
         self.incompatible_qos: dict[str, str] = {}
         self.failures = dict.fromkeys(WORKERS, 0)      # per thread, in all
         self.in_a_row = dict.fromkeys(WORKERS, 0)      # per thread, since its last success
@@ -72,11 +72,11 @@ class NodeHealth:
         self.stats["failed_ticks"] += 1
         self.last_failure = (now_s, repr(error))
 
-    def status(self, core, maps, clock_running: bool, inbox: int, adaptation=None
-               ) -> tuple[bytes, str, dict]:
+    def status(self, core: PredictorStatus, settings, clock: InputClock, maps,
+               clock_running: bool, inbox: int, adaptation=None) -> tuple[bytes, str, dict]:
         """(level, message, values) of ``/diagnostics``: the worst condition wins the level."""
         now_s = time.monotonic()
-        s = core.settings
+        s = settings
         problems: list[tuple[bytes, str]] = []
         failure = self.last_failure
         if failure is not None and now_s - failure[0] <= 2 * DIAGNOSTICS_PERIOD_S:
@@ -86,10 +86,9 @@ class NodeHealth:
             if now_s - when <= 2 * DIAGNOSTICS_PERIOD_S or row > 1:
                 problems.append((ERROR, f"{worker} thread failed"
                                  + (f" {row} times in a row" if row > 1 else "") + f": {text}"))
-        last_input = self.last_input_s if self.last_input_s is not None else self.started_s
-        input_age = now_s - last_input
-        held = len(core.buffers)
-        if self.last_input_s is not None and held == 0 and input_age > s.history_timeout_s:
+        input_age = clock.input_age()
+        held = core.tracks_held
+        if clock.last_arrival_s is not None and held == 0 and input_age > s.history_timeout_s:
             problems.append((ERROR, f"every track timed out: no input for {input_age:.1f} s"))
         elif input_age > s.input_timeout_s:
             problems.append((WARN, f"no input for {input_age:.1f} s"))
@@ -99,13 +98,12 @@ class NodeHealth:
             problems.append((WARN, f"incompatible QoS on {topic} ({policy})"))
         if maps.last_error is not None:
             problems.append((WARN, f"last /map rejected: {maps.last_error}"))
-        if core.raster is None and core.config.variant == "GH":
+        if not core.has_map and core.variant == "GH":
             problems.append((WARN, f"no map: predicting with {core.active_variant}"
-                             if core.no_map_runner is not None
-                             else "no map: map node empty"))
-        if core.guard.engaged:
+                             if core.no_map_model else "no map: map node empty"))
+        if core.guard == "engaged":
             problems.append((WARN, "model guard: publishing constant velocity, "
-                             + core.guard.state.describe()))
+                             + core.guard_description))
         if adaptation is not None and adaptation.problem():
             problems.append((WARN, adaptation.problem()))
         level = max((p[0] for p in problems), default=OK)
@@ -114,18 +112,19 @@ class NodeHealth:
                   "input_age_s": f"{input_age:.2f}",
                   "processing_time_ms": f"{self.last_tick_ms:.2f}",
                   "input_to_output_latency_ms": f"{self.last_latency_ms:.2f}",
-                  **self.stats, "maps_rejected": maps.rejected,
+                  **self.stats, "stalls": clock.stalls, "maps_rejected": maps.rejected,
                   **{f"{worker}_thread_failures": n for worker, n in self.failures.items()},
-                  "updates_skipped": core.updates.skipped, "late_observations": core.updates.late,
-                  "input_queue": inbox, "history_resets": core.resets,
-                  "rejected_inputs": core.rejections.total,
-                  "rejected_detail": core.rejections.summary(),
-                  "unknown_agent_types": ", ".join(sorted(core.unknown_types)),
+                  "updates_skipped": core.updates_skipped,
+                  "late_observations": core.late_observations,
+                  "input_queue": inbox, "history_resets": core.history_resets,
+                  "rejected_inputs": core.rejected_inputs,
+                  "rejected_detail": core.rejected_detail,
+                  "unknown_agent_types": ", ".join(core.unknown_agent_types),
                   "map": maps.status, "model_variant": core.active_variant,
-                  "engine": core.forward.runner.engine,
-                  "model_guard": ("engaged" if core.guard.engaged
-                                  else "on" if core.guard.enabled else "off"),
-                  "guard_switches": core.guard.state.switches, **_score_values(core.score)}
+                  "engine": core.engine, "model_guard": core.guard,
+                  "guard_switches": core.guard_switches, "swap_watch": core.swap_watch,
+                  "swap_rollbacks": core.rollbacks, "model_choice": core.choice,
+                  "model_choice_switches": core.choice_switches, **core.scores}
         if adaptation is not None:
             values.update(adaptation.values())
         if self.last_result is not None:
@@ -146,21 +145,3 @@ class NodeHealth:
             "fallback_objects": "" if result is None else ", ".join(
                 label for label, f in zip(result.labels, result.fallback) if f)[:400],
             "prediction_stamp_s": "" if result is None else f"{result.stamp_ns / 1e9:.3f}"}
-
-
-def _score_values(score) -> dict:
-    """Report the realized ADE / FDE of the model and of constant velocity, rolling and total."""
-    ade, fde, n = score.model.summary()
-    cv_ade, cv_fde, _ = score.constant_velocity.summary()
-    total_ade, total_fde, total_n = score.model.cumulative()
-    total_cv_ade, total_cv_fde, _ = score.constant_velocity.cumulative()
-    min_ade, min_fde, _ = score.best_mode.summary()
-    return {"realized_ade_m": f"{ade:.3f}", "realized_fde_m": f"{fde:.3f}",
-            # over all of the model's modes, as the benchmark scores (a single path: its own)
-            "realized_min_ade_k_m": f"{min_ade:.3f}", "realized_min_fde_k_m": f"{min_fde:.3f}",
-            "realized_miss_rate": f"{score.miss_rate():.3f}",
-            "realized_samples": n,
-            "realized_cv_ade_m": f"{cv_ade:.3f}", "realized_cv_fde_m": f"{cv_fde:.3f}",
-            "cumulative_ade_m": f"{total_ade:.3f}", "cumulative_fde_m": f"{total_fde:.3f}",
-            "cumulative_samples": total_n, "cumulative_cv_ade_m": f"{total_cv_ade:.3f}",
-            "cumulative_cv_fde_m": f"{total_cv_fde:.3f}"}

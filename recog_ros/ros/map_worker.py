@@ -28,11 +28,13 @@ def raster_of_grid(msg: OccupancyGrid, *checks) -> MapRaster:
 
 
 class MapWorker:
-    """Converts accepted maps in its own thread and hands each raster to ``core.raster``."""
+    """Converts accepted maps in its own thread and hands each raster to ``core.use_map``."""
 
-    def __init__(self, core, frame: str, logger, status: str = "none",
+    def __init__(self, core, settings, frame: str, logger, status: str = "none",
                  on_failure: Callable[[BaseException], object] = lambda error: None):
+        """Take the node's ``Settings``: they give the map's limits when each map comes."""
         self.core = core
+        self.settings = settings
         self.on_failure = on_failure
         self.frame = frame
         self.logger = logger
@@ -44,7 +46,7 @@ class MapWorker:
 
     def submit(self, msg: OccupancyGrid) -> None:
         """Check a /map now and convert it in the worker; refuse it with the reason."""
-        s = self.core.settings
+        s = self.settings
         try:
             check_occupancy_grid(msg, self.frame, s.max_map_cells, s.max_abs_position_m)
         except RecogError as error:
@@ -64,7 +66,7 @@ class MapWorker:
         if future.cancelled():
             return
         try:
-            self.core.raster = future.result()
+            self.core.use_map(future.result())
         except RecogError as error:
             self.status = previous
             self._rejected(error)

@@ -47,7 +47,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from .adaptation import adapted_checkpoint, check_folder, LiveAdaptation, resume_adapted
+from .adaptation import check_folder, LiveAdaptation
 from .descriptors import descriptor
 from .diagnostics import DIAGNOSTIC_NAME, DIAGNOSTICS_PERIOD_S, NodeHealth
 from .map_worker import MapWorker
@@ -56,8 +56,9 @@ from .tick_loop import TickLoop
 from ..common.errors import RecogError
 from ..data.raster import MapRaster
 from ..predictor import parameters
-from ..predictor.core import TickResult
 from ..predictor.factory import start_predictor
+from ..predictor.input_clock import InputClock
+from ..predictor.result import TickResult
 
 INPUT_QUEUE_DEPTH = 10000  # one message per object per update: 10 updates of 1000 objects
 TOPIC_OBJECTS, TOPIC_MARKERS, TOPIC_MAP = "/tracking/objects", "/tracking/markers", "/map"
@@ -72,50 +73,69 @@ class PredictorNode(Node):
         the node's real callbacks one by one that way.
         """
         super().__init__("predictor")
+        self.settings = self._declare_parameters()
+        self.frame = self.settings.map_frame
+        self.input_clock = InputClock()
+        raster = self._map_file()
+        checkpoint = self.settings.checkpoint or None
+        startup = start_predictor(self.settings, raster, clock=self.input_clock)
+        self.core, self.models = startup.predictor, startup.models
+        self._log_startup(startup, checkpoint, raster)
+        self.health = NodeHealth()
+        self.fatal: str | None = None  # why the node cannot go on; main() exits non-zero
+        log = self.get_logger()
+        self.maps = MapWorker(self.core, self.settings, self.frame, log,
+                              "map_file" if raster is not None else "none",
+                              lambda error: self.health.worker_failed("map", error, log))
+        self._inbox: deque = deque()
+        self.loop = TickLoop(self.core, self.input_clock, self.health, self._inbox, log,
+                             self.frame, self.clock_ns,
+                             lambda: self.get_parameter("use_sim_time").value, self._publish,
+                             1.0 / self.settings.rate_hz, self._on_fatal)
+        self._connect()
+        self.adaptation = LiveAdaptation(
+            self.core, self.models, self.settings, log,
+            lambda error: self.health.worker_failed("adaptation", error, log))
+        self.input_clock.start()  # the input's age counts from here
+        if start_worker:
+            self.loop.start()
+        if self.settings.adaptation:
+            self.adaptation.start()
+
+    def _declare_parameters(self) -> parameters.Settings:
+        """Declare every parameter of the table and return their values as given at start-up."""
         # registered first, so values given at start-up (--params-file, -p) are validated too
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         for spec in parameters.PARAMETERS:
             self.declare_parameter(spec.name, spec.default, descriptor(spec))
-        settings = parameters.Settings(**{spec.name: self.get_parameter(spec.name).value
-                                          for spec in parameters.PARAMETERS})
-        self.frame = settings.map_frame
-        raster = None
-        if settings.map_file:
-            from ..data.interaction import read_lanelet_map
-            raster = MapRaster.from_lanelet_map(read_lanelet_map(settings.map_file))
-            raster.lit_pixels()
+        return parameters.Settings(**{spec.name: self.get_parameter(spec.name).value
+                                      for spec in parameters.PARAMETERS})
+
+    def _map_file(self) -> MapRaster | None:
+        """Rasterize ``map_file`` if one is given (else the map comes on /map)."""
+        if not self.settings.map_file:
+            return None
+        from ..data.interaction import read_lanelet_map
+        raster = MapRaster.from_lanelet_map(read_lanelet_map(self.settings.map_file))
+        raster.lit_pixels()
+        return raster
+
+    def _log_startup(self, startup, checkpoint: str | None, raster) -> None:
         log = self.get_logger()
-        checkpoint = settings.checkpoint or None
-        adapted = adapted_checkpoint(settings.adaptation_dir) if settings.adaptation else None
-        model = None
-        if adapted is not None:
-            model, why_not = resume_adapted(adapted, checkpoint, settings.device)
-            if model is None:
-                log.warning(why_not)
-            else:
-                checkpoint = str(adapted)
-        startup = start_predictor(settings, raster, model=model)
-        self.core = startup.predictor
         log.info(f"{startup.info[0]}; from {checkpoint or 'the packaged checkpoint'}; "
                  f"map: {'map_file' if raster else 'waiting for /map'}")
         for line in startup.info[1:]:
             log.info(line)
         for line in startup.warnings:
             log.warning(line)
-        if raster is None and self.core.no_map_runner is not None:
-            log.info(f"no map yet: predicting with the {self.core.active_variant} model (no map "
+        status = self.core.status()
+        if raster is None and status.no_map_model:
+            log.info(f"no map yet: predicting with the {status.active_variant} model (no map "
                      "node) until a map arrives")
-        self.health = NodeHealth()
-        self.fatal: str | None = None  # why the node cannot go on; main() exits non-zero
-        self.maps = MapWorker(self.core, self.frame, log,
-                              "map_file" if raster is not None else "none",
-                              lambda error: self.health.worker_failed("map", error, log))
-        self._inbox: deque = deque()
-        self.loop = TickLoop(self.core, self.health, self._inbox, log, self.frame, self.clock_ns,
-                             lambda: self.get_parameter("use_sim_time").value, self._publish,
-                             1.0 / settings.rate_hz, self._on_fatal)
 
+    def _connect(self) -> None:
+        """Make the subscriptions, publishers and timers of docs/interface.md."""
         # one message per object per update: room for 1 s of 100+ objects while a tick runs
         inputs = QoSProfile(depth=INPUT_QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                             history=HistoryPolicy.KEEP_LAST)
@@ -142,13 +162,6 @@ class PredictorNode(Node):
         self.timer = self.create_timer(self.loop.period_s, self.loop.request)
         self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics,
                                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.adaptation = LiveAdaptation(
-            self.core, settings, checkpoint, log,
-            lambda error: self.health.worker_failed("adaptation", error, log))
-        if start_worker:
-            self.loop.start()
-        if settings.adaptation:
-            self.adaptation.start()
 
     # ---------------------------------------------------------------- parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -160,7 +173,7 @@ class PredictorNode(Node):
             try:
                 value = parameters.check(param.name, param.value)
                 if core is not None:
-                    parameters.check_against_model(param.name, value, core.config)
+                    parameters.check_against_model(param.name, value, self.models.config)
                 if core is not None and param.name == "adaptation" and value:  # run time
                     check_folder(self.get_parameter("adaptation_dir").value)
             except (ValueError, RecogError) as error:
@@ -175,7 +188,7 @@ class PredictorNode(Node):
         for param in params:
             spec = parameters.BY_NAME.get(param.name)
             if spec is not None and not spec.read_only:
-                core.update(param.name, param.value)
+                core.set_parameter(param.name, param.value)
             if param.name == "adaptation" and hasattr(self, "adaptation"):
                 (self.adaptation.start if param.value else self.adaptation.stop)()
 
@@ -191,9 +204,7 @@ class PredictorNode(Node):
 
         Stamps are judged against these, not against the time a busy tick gets to them.
         """
-        now = time.monotonic()
-        self.health.last_input_s = now
-        return now, self.clock_ns()
+        return self.input_clock.arrived(), self.clock_ns()
 
     def _on_odometry(self, raw: bytes) -> None:
         """One Odometry, as CDR bytes (a raw subscription: see odometry_cdr_to_state)."""
@@ -228,7 +239,8 @@ class PredictorNode(Node):
         self.pub_predictions.publish(encode_predictions_cdr(
             result.stamp_ns, self.frame, result.labels, result.paths, result.yaws,
             result.velocities))
-        modes, probabilities, counts = result.all_modes()
+        modes, probabilities, counts = (result.modes, result.mode_probabilities,
+                                        result.mode_counts)
         self.pub_modes.publish(encode_modes_cdr(result.stamp_ns, self.frame, modes,
                                                 probabilities, counts))
         if self.pub_markers.get_subscription_count():  # visual only: skip when unwatched
@@ -239,8 +251,9 @@ class PredictorNode(Node):
 
     def status(self) -> tuple[bytes, str, dict]:
         """(level, message, values) of ``/diagnostics`` (``diagnostics.NodeHealth.status``)."""
-        return self.health.status(self.core, self.maps, self.clock_ns() is not None,
-                                  len(self._inbox), self.adaptation)
+        return self.health.status(self.core.status(), self.settings, self.input_clock, self.maps,
+                                  self.clock_ns() is not None, len(self._inbox),
+                                  self.adaptation)
 
     def _on_fatal(self, reason: str) -> None:
         """Note that a worker cannot go on: say so, and let ``main`` end the process non-zero."""

@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..common.errors import BagError
-from ..data.bag import bag_connections, iter_bag_messages
+from ..data.bag import bag_connections, iter_bag_messages, TOPIC_OBJECTS as OBJECTS
 
 
 def _message_class(msgtype: str):
@@ -53,9 +53,16 @@ class BagPlayer(Node):
                 self.publishers_by_topic[connection.topic] = self.create_publisher(
                     _message_class(connection.msgtype), connection.topic, _qos(connection))
 
-    def play_once(self, should_stop=lambda: False, duration_s: float | None = None) -> int:
-        """Publish every message once (the first ``duration_s`` after start); return the count."""
-        count, first_log, wall0 = 0, None, None
+    def play_once(self, should_stop=lambda: False, duration_s: float | None = None,
+                  before_frame=None) -> int:
+        """
+        Publish every message once (the first ``duration_s`` after start); return the count.
+
+        ``before_frame(log_ns)``, if given, is called before the first ``/tracking/objects``
+        message of each log time and may wait (a replay that waits for its reader); pacing by
+        ``rate`` goes on from where the wait left off.
+        """
+        count, first_log, wall0, last_log = 0, None, None, None
         for topic, msgtype, log_ns, raw, connection in iter_bag_messages(self.bag):
             if topic not in self.publishers_by_topic:
                 self.publishers_by_topic[topic] = self.create_publisher(_message_class(msgtype),
@@ -67,6 +74,11 @@ class BagPlayer(Node):
                 continue
             if duration_s is not None and offset_s >= self.start_s + duration_s:
                 break
+            if before_frame is not None and topic == OBJECTS and log_ns != last_log:
+                waited = time.monotonic()
+                before_frame(log_ns)
+                wall0 += time.monotonic() - waited
+                last_log = log_ns
             delay = wall0 + (offset_s - self.start_s) / self.rate - time.monotonic()
             if delay > 0:
                 time.sleep(delay)

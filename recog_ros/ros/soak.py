@@ -66,36 +66,37 @@ def _faulty(rng, stamp_ns: int, frame_count: int):
     return out
 
 
-def run_soak(minutes: float, seed: int = 0, bag: Path = BUNDLED_BAG,
-             checkpoint: str | None = None, domain_id: int | None = None) -> dict:
-    """Run the soak (see the module) on ``domain_id`` and return its summary, with ``ok``."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from trajectory_msgs.msg import MultiDOFJointTrajectory
-    from visualization_msgs.msg import MarkerArray
-    from nav_msgs.msg import Odometry
-    from .node import PredictorNode
-    from .process import make_executor
+def _cycles(bag: Path) -> list[list[bytes]]:
+    """Read the bag's Odometry messages as CDR bytes, grouped by frame in time order."""
     frames: dict[int, list[bytes]] = {}
     for _, _, log_ns, raw, _ in iter_bag_messages(bag, (TOPIC_OBJECTS,)):
         frames.setdefault(log_ns, []).append(bytes(raw))
-    cycles = [frames[k] for k in sorted(frames)]
-    rng = np.random.default_rng(seed)
-    args = ["--ros-args", "-p", "use_sim_time:=false"]
-    if checkpoint:
-        args += ["-p", f"checkpoint:={checkpoint}"]
-    rclpy.init(args=args, domain_id=domain_id)
-    node = PredictorNode()
-    tracker = rclpy.create_node("recog_soak_tracker")
-    listener = rclpy.create_node("recog_soak_listener")
-    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    objects = tracker.create_publisher(Odometry, TOPIC_OBJECTS,
-                                       QoSProfile(depth=1000,
-                                                  reliability=ReliabilityPolicy.RELIABLE))
-    got = {"predictions": 0, "non_finite": 0, "markers": 0, "stamps": set()}
+    return [frames[k] for k in sorted(frames)]
 
-    def on_prediction(msg):
+
+class _Peers:
+    """The soak's tracker (publishing the cycles) and its planner-like listener, with counts."""
+
+    def __init__(self):
+        import rclpy
+        from nav_msgs.msg import Odometry
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from trajectory_msgs.msg import MultiDOFJointTrajectory
+        from visualization_msgs.msg import MarkerArray
+        self.tracker = rclpy.create_node("recog_soak_tracker")
+        self.listener = rclpy.create_node("recog_soak_listener")
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.objects = self.tracker.create_publisher(
+            Odometry, TOPIC_OBJECTS, QoSProfile(depth=1000,
+                                                reliability=ReliabilityPolicy.RELIABLE))
+        self.got = {"predictions": 0, "non_finite": 0, "markers": 0, "stamps": set()}
+        self.listener.create_subscription(MultiDOFJointTrajectory, "/predictor/predictions",
+                                          self._on_prediction, reliable)
+        self.listener.create_subscription(MarkerArray, "/predictor/markers", self._on_markers,
+                                          reliable)
+
+    def _on_prediction(self, msg) -> None:
+        got = self.got
         got["predictions"] += 1
         got["stamps"].add((msg.header.stamp.sec, msg.header.stamp.nanosec))
         for point in msg.points[::10]:
@@ -103,70 +104,107 @@ def run_soak(minutes: float, seed: int = 0, bag: Path = BUNDLED_BAG,
                        for t in point.transforms):
                 got["non_finite"] += 1
 
-    def on_markers(_):
-        got["markers"] += 1
-    listener.create_subscription(MultiDOFJointTrajectory, "/predictor/predictions",
-                                 on_prediction, reliable)
-    listener.create_subscription(MarkerArray, "/predictor/markers", on_markers, reliable)
-    # the node on the executor its main() uses, the peers on their own, each in its own thread
-    executors = [make_executor(), SingleThreadedExecutor()]
-    executors[0].add_node(node)
-    for peer in (tracker, listener):
-        executors[1].add_node(peer)
-    spinning = threading.Event()
-    spinning.set()
+    def _on_markers(self, _) -> None:
+        self.got["markers"] += 1
 
-    def spin(executor):
-        while spinning.is_set():
+    def destroy(self) -> None:
+        self.tracker.destroy_node()
+        self.listener.destroy_node()
+
+
+class _Spinners:
+    """The node on the executor its main() uses, the peers on their own, each in a thread."""
+
+    def __init__(self, node, peers: _Peers):
+        from rclpy.executors import SingleThreadedExecutor
+        from .process import make_executor
+        self.executors = [make_executor(), SingleThreadedExecutor()]
+        self.executors[0].add_node(node)
+        for peer in (peers.tracker, peers.listener):
+            self.executors[1].add_node(peer)
+        self.spinning = threading.Event()
+        self.spinning.set()
+        self.threads = [threading.Thread(target=self._spin, args=(executor,),
+                                         name="recog_soak_spin", daemon=True)
+                        for executor in self.executors]
+        for thread in self.threads:
+            thread.start()
+
+    def _spin(self, executor) -> None:
+        while self.spinning.is_set():
             executor.spin_once(timeout_sec=0.05)
-    spinners = [threading.Thread(target=spin, args=(executor,), name="recog_soak_spin",
-                                 daemon=True) for executor in executors]
-    for spinner in spinners:
-        spinner.start()
-    started = time.monotonic()
-    sent = 0  # cycles published
-    try:
-        while objects.get_subscription_count() == 0 and time.monotonic() - started < 30:
-            time.sleep(0.1)
-        start = time.monotonic()
-        while time.monotonic() - start < minutes * 60.0 and node.fatal is None:
-            time.sleep(max(0.0, start + 0.1 * sent - time.monotonic()))
-            stamp = node.get_clock().now().nanoseconds
-            # the bag loops: its objects jump back to where they started, as a tracker's
-            # reused ids may
-            for raw in cycles[sent % len(cycles)]:
-                objects.publish(_restamp(raw, stamp))
-            for raw in _faulty(rng, stamp, sent):
-                objects.publish(raw)
-            sent += 1
-        time.sleep(1.0)
-        health = node.health
-        summary = {"minutes": minutes, "seed": seed, "cycles_sent": sent,
-                   "predictions": got["predictions"], "distinct_stamps": len(got["stamps"]),
-                   "non_finite_points": got["non_finite"], "markers": got["markers"],
-                   "tick_thread_alive": node.loop.alive, "fatal": node.fatal,
-                   "thread_failures": dict(health.failures),
-                   "failed_ticks": health.stats["failed_ticks"],
-                   "rejected": dict(node.core.rejections.by_reason),
-                   "updates_skipped": node.core.updates.skipped,
-                   "late_observations": node.core.updates.late}
-    finally:
-        spinning.clear()
-        for spinner in spinners:
-            spinner.join(timeout=5)
-        for executor in executors:
+
+    def stop(self) -> None:
+        self.spinning.clear()
+        for thread in self.threads:
+            thread.join(timeout=5)
+        for executor in self.executors:
             executor.shutdown()
-        node.destroy_node()
-        tracker.destroy_node()
-        listener.destroy_node()
-        rclpy.try_shutdown()
-    summary["checks"] = {
+
+
+def _publish_cycles(node, peers: _Peers, cycles: list, minutes: float, rng) -> int:
+    """Publish a cycle every 0.1 s, re-stamped, with its faults; return how many were sent."""
+    started = time.monotonic()
+    while peers.objects.get_subscription_count() == 0 and time.monotonic() - started < 30:
+        time.sleep(0.1)
+    start, sent = time.monotonic(), 0
+    while time.monotonic() - start < minutes * 60.0 and node.fatal is None:
+        time.sleep(max(0.0, start + 0.1 * sent - time.monotonic()))
+        stamp = node.get_clock().now().nanoseconds
+        # the bag loops: its objects jump back to where they started, as a tracker's reused
+        # ids may
+        for raw in cycles[sent % len(cycles)]:
+            peers.objects.publish(_restamp(raw, stamp))
+        for raw in _faulty(rng, stamp, sent):
+            peers.objects.publish(raw)
+        sent += 1
+    return sent
+
+
+def _checks(summary: dict) -> dict:
+    """Judge what a supervisor and a planner need, each check named."""
+    sent = summary["cycles_sent"]
+    return {
         "tick thread alive": summary["tick_thread_alive"] and summary["fatal"] is None,
         "no thread failed": not any(summary["thread_failures"].values())
         and summary["failed_ticks"] == 0,
         "a prediction per cycle": summary["distinct_stamps"] >= 0.95 * sent - 20,
         "every point finite": summary["non_finite_points"] == 0,
         "markers drawn": summary["markers"] >= 0.9 * summary["predictions"]}
+
+
+def run_soak(minutes: float, seed: int = 0, bag: Path = BUNDLED_BAG,
+             checkpoint: str | None = None, domain_id: int | None = None) -> dict:
+    """Run the soak (see the module) on ``domain_id`` and return its summary, with ``ok``."""
+    import rclpy
+    from .node import PredictorNode
+    cycles = _cycles(bag)
+    args = ["--ros-args", "-p", "use_sim_time:=false"]
+    if checkpoint:
+        args += ["-p", f"checkpoint:={checkpoint}"]
+    rclpy.init(args=args, domain_id=domain_id)
+    node = PredictorNode()
+    peers = _Peers()
+    spinners = _Spinners(node, peers)
+    try:
+        sent = _publish_cycles(node, peers, cycles, minutes, np.random.default_rng(seed))
+        time.sleep(1.0)
+        health, core, got = node.health, node.core.status(), peers.got
+        summary = {"minutes": minutes, "seed": seed, "cycles_sent": sent,
+                   "predictions": got["predictions"], "distinct_stamps": len(got["stamps"]),
+                   "non_finite_points": got["non_finite"], "markers": got["markers"],
+                   "tick_thread_alive": node.loop.alive, "fatal": node.fatal,
+                   "thread_failures": dict(health.failures),
+                   "failed_ticks": health.stats["failed_ticks"],
+                   "rejected": core.rejected_by_reason,
+                   "updates_skipped": core.updates_skipped,
+                   "late_observations": core.late_observations}
+    finally:
+        spinners.stop()
+        node.destroy_node()
+        peers.destroy()
+        rclpy.try_shutdown()
+    summary["checks"] = _checks(summary)
     summary["ok"] = all(summary["checks"].values())
     return summary
 

@@ -4,7 +4,9 @@ The node's tick loop: queued inputs into the core, each complete update predicte
 The subscriptions only convert and queue (``inbox``); this loop, in a worker thread of its own
 (or called step by step by tests), drains the queue into the core, asks the core for every
 complete update not predicted yet, and hands each result to ``publish`` once. Scoring of earlier
-predictions and the guard's bookkeeping run after the output is out.
+predictions and the guard's bookkeeping run after the output is out. The end of each piece of
+work, and a stall of the whole process, go to the input clock (``predictor.input_clock``), which
+decides when the input counts as quiet.
 
 The worker is supervised: whatever one step raises is caught at the thread's top, logged once
 with its traceback and counted (``diagnostics.NodeHealth.worker_failed``); that step's update
@@ -24,22 +26,26 @@ from msg_adapters.markers import marker_array_to_states
 from visualization_msgs.msg import MarkerArray
 
 from .diagnostics import NodeHealth
-from ..predictor.core import Predictor, TickResult
+from ..predictor.core import Predictor
+from ..predictor.input_clock import InputClock
 from ..predictor.judgement import RejectedObservation
+from ..predictor.result import TickResult
 from ..predictor.updates import MAX_WAITING
 
 MAX_FAILED_STEPS = 50  # steps failed in a row (5 s at 10 Hz): the loop cannot go on
-STALL_PERIODS = 3  # the worker woke this many periods late: the process did not run
 
 
 class TickLoop:
     """Drains ``inbox`` into ``core`` and publishes each complete update once (see the module)."""
 
-    def __init__(self, core: Predictor, health: NodeHealth, inbox: deque, logger, frame: str,
-                 clock_ns: Callable[[], int | None], waiting_for_clock: Callable[[], bool],
+    def __init__(self, core: Predictor, input_clock: InputClock, health: NodeHealth, inbox: deque,
+                 logger, frame: str, clock_ns: Callable[[], int | None],
+                 waiting_for_clock: Callable[[], bool],
                  publish: Callable[[TickResult, float], None], period_s: float,
                  on_fatal: Callable[[str], None] = lambda reason: None):
+        """``clock_ns`` reads the node clock; ``input_clock`` is the one the core asks."""
         self.core = core
+        self.input_clock = input_clock
         self.health = health
         self.inbox = inbox
         self.logger = logger
@@ -53,8 +59,7 @@ class TickLoop:
         self.requested = threading.Event()
         self.stopping = threading.Event()
         self._step_lock = threading.Lock()
-        self._skipped_logged = 0  # core.updates.skipped when the loop last said so
-        self._work_end_s = time.monotonic()
+        self._skipped_logged = 0  # updates skipped when the loop last said so
         self._announced_empty = True   # nothing published yet that an empty message must clear
         self._warned: set[str] = set()
         self._thread: threading.Thread | None = None
@@ -89,16 +94,14 @@ class TickLoop:
 
     def _work(self) -> None:
         try:
-            last_s = time.monotonic()
+            self.input_clock.resting()
             while not self.stopping.is_set():
                 self.requested.wait(timeout=self.period_s)
                 self.requested.clear()
-                # the worker waits a period at most after a step: a longer gap means this process
-                # did not run (an overloaded host, a stopped process), not that input was quiet
-                stalled = time.monotonic() - last_s > STALL_PERIODS * self.period_s
+                stalled = self.input_clock.woke_late(self.period_s)
                 if not self.stopping.is_set():
                     self.supervised_step(stalled)
-                last_s = time.monotonic()
+                self.input_clock.resting()
         except BaseException as error:  # nothing ends this thread unnoticed
             if not self.stopping.is_set():
                 self.health.worker_failed("tick", error, self.logger)
@@ -124,8 +127,8 @@ class TickLoop:
 
         ``stalled``: the worker itself did not run for several periods. Input that arrived in
         that time may still be on its way through the executor, so this step does not call the
-        input quiet: no object is forgotten and no update closed for want of input until a step
-        has seen what came.
+        input quiet (``InputClock.stalled``): no object is forgotten and no update closed for
+        want of input until a step has seen what came.
         """
         with self._step_lock:
             self.busy = True
@@ -144,19 +147,14 @@ class TickLoop:
             self.logger.warning("the node clock jumped back (bag looped or /clock reset): "
                                 "cleared all history")
         drained = self._drain()
-        # input counts as quiet from its last arrival, or from the end of the last step that had
-        # work to do (while that one ran, input may have waited to be taken)
-        quiet_since = max(self.health.last_input_s or 0.0, self._work_end_s)
         if stalled:
-            quiet_since = time.monotonic()
-            self.health.stats["stalls"] += 1
+            self.input_clock.stalled()
         results = []
         while True:
-            now_s = time.monotonic()
             try:
-                result = self.core.tick(clock, now_s, quiet_since)
+                result = self.core.tick()
             except Exception as error:  # a tick must never take the node down
-                self.health.failed(now_s, error)
+                self.health.failed(time.monotonic(), error)
                 self.logger.error(f"tick failed, publishing no targets: {error!r}",
                                   throttle_duration_sec=2.0)
                 return None
@@ -166,29 +164,28 @@ class TickLoop:
             results.append(result)
             change = self.core.score_pending()  # diagnostics and the guard, after the output
             if change is not None:  # one call site per severity: rclpy refuses a change
-                if self.core.guard.engaged:
+                if self.core.status().guard == "engaged":
                     self.logger.warning(change)
                 else:
                     self.logger.info(change)
             # input may have waited while this tick ran: the next one cannot call it quiet
-            quiet_since = max(self.health.last_input_s or 0.0, time.monotonic())
+            self.input_clock.worked()
         self.health.stats["ticks"] += 1
-        self._report_skipped()
-        for agent in sorted(self.core.unknown_types):
+        status = self.core.status()
+        self._report_skipped(status.updates_skipped)
+        for agent in status.unknown_agent_types:
             self.warn_once(f"type:{agent}", f"unknown agent type {agent!r}: predicted by "
                            "constant velocity")
-        if not results and len(self.core.buffers) == 0 and not self._announced_empty:
+        if not results and status.tracks_held == 0 and not self._announced_empty:
             # every track timed out: one empty message clears the planner's object list
             last = self.health.last_result
-            results.append(TickResult.empty(clock or (last.stamp_ns if last else 0),
-                                            self.core.config.tf))
+            results.append(self.core.empty_result(clock or (last.stamp_ns if last else 0)))
             self._publish(results[-1], started)
-        if drained or results:
-            self._work_end_s = time.monotonic()
+        if drained or results:  # input may have waited meanwhile
+            self.input_clock.worked()
         return results[-1] if results else None
 
-    def _report_skipped(self) -> None:
-        skipped = self.core.updates.skipped
+    def _report_skipped(self, skipped: int) -> None:
         if skipped > self._skipped_logged:
             self.logger.warning(
                 f"fell behind the input: skipped {skipped - self._skipped_logged} complete "
@@ -207,13 +204,12 @@ class TickLoop:
         elapsed_ms = (time.perf_counter() - started) * 1e3
         if elapsed_ms > self.period_s * 1e3:
             health.stats["overruns"] += 1
-        if health.last_input_s is not None:
-            health.last_latency_ms = (time.monotonic() - health.last_input_s) * 1e3
+        health.last_latency_ms = self.input_clock.latency_ms()
         health.last_tick_ms = elapsed_ms
 
     # ---------------------------------------------------------------- inputs
     def reject(self, label: str, reason: str, error: Exception) -> None:
-        self.core.rejections.add(label, reason)
+        self.core.reject(label, reason)
         self.logger.warning(f"dropped input: {error}", throttle_duration_sec=2.0)
 
     def _drain(self) -> int:
@@ -223,7 +219,7 @@ class TickLoop:
         for _ in range(count):  # what arrived until now; later messages wait for the next
             item, (received, clock) = inbox.popleft()
             if isinstance(item, MarkerArray):
-                states, errors = marker_array_to_states(item, self.core.buffers.last_observation,
+                states, errors = marker_array_to_states(item, self.core.last_observation,
                                                         self.frame)
                 for error in errors:
                     self.reject(error.label, "malformed", error)

@@ -78,6 +78,10 @@ def _cmd_plot(args) -> int:
     from ..data.raster import MapRaster
     from .plotting import plot_scene
 
+    if args.summaries:
+        from .plotting import plot_learning_curve
+        print(plot_learning_curve(args.summaries, args.out))
+        return 0
     if args.scene:
         root = InteractionRoot(args.root)
         tracks = read_track_csv(root.track_file(args.scene, args.file))
@@ -99,6 +103,8 @@ def _add_plot(sub):
     p.add_argument("--data", type=Path, help="sample cache of `recog dataset` (predictions mode)")
     p.add_argument("--checkpoint", type=Path, help="default: the packaged model")
     p.add_argument("--samples", type=int, default=6, help="how many samples to draw")
+    p.add_argument("--summaries", type=Path, nargs="+",
+                   help="summary.json files of `recog demo` runs: realized ADE by minute")
     p.add_argument("--out", required=True, type=Path, help="PNG to write")
     p.set_defaults(func=_cmd_plot)
 
@@ -336,13 +342,53 @@ def _add_params(sub):
     p.set_defaults(func=_cmd_params)
 
 
+def _cmd_sites(args) -> int:
+    from ..common.sites import SiteFolder, sites
+    if args.pin or args.unpin:
+        site = SiteFolder(args.dir, (args.pin or [args.unpin])[0])
+        if not (site.path / "site.json").is_file():
+            raise RecogError(f"{args.dir}: no site {site.site} (`recog sites {args.dir}` lists "
+                             "them)")
+        try:
+            site.pin(int(args.pin[1]) if args.pin else None)
+        except (KeyError, ValueError) as error:
+            raise RecogError(f"{args.dir}: {error}") from None
+    print(json.dumps([site_report(site) for site in sites(args.dir)], indent=2))
+    return 0
+
+
+def site_report(site) -> dict:
+    """Report one site for ``recog sites``: its map, models, pin and stored samples."""
+    import numpy as np
+    stored = 0
+    for part in site.store_dir.glob("[0-9]*.npz"):
+        with np.load(part) as arrays:
+            stored += int(arrays["target_hist"].shape[0])
+    return {"site": site.site, "map": site.info().get("map", ""), "pinned": site.pinned(),
+            "resumes": getattr(site.resume(), "number", None), "stored_samples": stored,
+            "models": [{"model": m.number, "path": str(m.path),
+                        **{k: m.summary.get(k) for k in (
+                            "written_unix_s", "samples", "validation_ade_before_m",
+                            "validation_ade_after_m", "reference_ade_m",
+                            "reference_base_ade_m")}} for m in site.models()]}
+
+
+def _add_sites(sub):
+    p = sub.add_parser("sites", help="the sites live adaptation learnt, their models and pins")
+    p.add_argument("dir", type=Path, help="the node's adaptation_dir")
+    p.add_argument("--pin", nargs=2, metavar=("SITE", "MODEL"),
+                   help="resume model MODEL (its number) at SITE from now on")
+    p.add_argument("--unpin", metavar="SITE", help="resume SITE's newest model again")
+    p.set_defaults(func=_cmd_sites)
+
+
 def _cmd_bench(args) -> int:
     from .bench import format_table, run_bench
     counts = [int(v) for v in args.vehicles.split(",")]
     result = run_bench(counts, args.ticks, args.device, args.checkpoint, args.naive_ticks,
                        args.json, args.compare_reference, args.inference_threads, args.engine,
                        tuple(e for e in args.compare_engines.split(",") if e), args.adapt,
-                       tuple(args.compare_modes))
+                       tuple(args.compare_modes), args.choice)
     print(format_table(result))
     return 0
 
@@ -375,6 +421,9 @@ def _add_bench(sub):
     p.add_argument("--adapt", action="store_true",
                    help="also time the ticks while the adaptation worker trains, taking turns "
                         "with ticks while it is stopped")
+    p.add_argument("--choice", action="store_true",
+                   help="also time the ticks with the live model choice on (the packaged GR in "
+                        "the shadow), taking turns with ticks with it off")
     p.add_argument("--compare-modes", type=Path, nargs="+", default=[], metavar="CHECKPOINT",
                    help="K-mode checkpoints timed on the same ticks, taking turns with "
                         "--checkpoint's: a column per K, p95 against the first")
@@ -408,7 +457,7 @@ def _add_soak(sub):
 
 
 _PARSERS = [_add_synth, _add_mirror, _add_bag, _add_plot, _add_dataset, _add_train,
-            _add_adapt, _add_eval, _add_replay,
+            _add_adapt, _add_sites, _add_eval, _add_replay,
             _add_demo, _add_bench, _add_soak, _add_params]
 
 

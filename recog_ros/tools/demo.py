@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+import shutil
 import sys
 
 import numpy as np
 
 from .plotting import plot_replay_predictions
+from ..common.frames import constant_velocity
+from ..common.metrics import displacement_errors
 from ..ros.bag_session import run_node_on_bag
 
 
@@ -37,7 +40,11 @@ def summarise(records: dict) -> dict:
             "window_ade_m": float(last.get("realized_ade_m", "nan")),
             "window_min_ade_k_m": float(last.get("realized_min_ade_k_m", "nan")),
             "window_miss_rate": float(last.get("realized_miss_rate", "nan")),
-            "fallbacks_last_tick": int(last.get("fallbacks", 0))}
+            "fallbacks_last_tick": int(last.get("fallbacks", 0)),
+            # which model went out at the end, and how often the choice and the guard switched
+            "model_choice": last.get("model_choice", ""),
+            "model_choice_switches": int(last.get("model_choice_switches", 0)),
+            "guard_switches": int(last.get("guard_switches", 0))}
 
 
 def realized_by_part(records: dict, bag: Path, parts: int = 3) -> list[dict]:
@@ -70,15 +77,21 @@ def realized_by_part(records: dict, bag: Path, parts: int = 3) -> list[dict]:
         steps, columns = steps[inside], columns[inside]
         truth = grid[track[:, None], columns[None, :], :2]
         now = grid[track, frame]
-        cv = now[:, None, :2] + now[:, None, 2:4] * (steps * 0.1)[None, :, None]
+        cv = constant_velocity(now[:, :2], now[:, 2:4], steps)
         valid = np.isfinite(truth).all(-1) & np.isfinite(now[:, :4]).all(-1)[:, None]
         part = min(int(np.searchsorted(edges, stamp, side="right")) - 1, parts - 1)
-        sums[part] += (np.linalg.norm(paths[:, steps] - truth, axis=-1)[valid].sum(),
-                       np.linalg.norm(cv - truth, axis=-1)[valid].sum(), valid.sum())
+        sums[part] += (displacement_errors(paths[:, steps], truth)[valid].sum(),
+                       displacement_errors(cv, truth)[valid].sum(), valid.sum())
     return [{"part": i + 1, "from_s": round((edges[i] - edges[0]) / 1e9, 1),
              "ade_m": round(float(m / n), 4) if n else None,
              "cv_ade_m": round(float(c / n), 4) if n else None, "points": int(n)}
             for i, (m, c, n) in enumerate(sums)]
+
+
+def _span_s(records: dict) -> float:
+    """Seconds from the first prediction's stamp to the last one's."""
+    stamps = [stamp for stamp, labels, _ in records["predictions"] if labels]
+    return (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
 
 
 def run_demo(bag: Path, out: Path, rate: float = 2.0, checkpoint: str | None = None,
@@ -87,21 +100,24 @@ def run_demo(bag: Path, out: Path, rate: float = 2.0, checkpoint: str | None = N
     print(f"replaying {bag} into the predictor at {rate}x (use_sim_time"
           f"{', adaptation on' if adapt else ''}) ...", flush=True)
     extra = []
-    if adapt:  # a fresh site: what an earlier demo accepted is not resumed
+    if adapt:  # a fresh site: what an earlier demo accepted or stored is not resumed
         folder = out / "adaptation"
-        for name in ("site.pt", "site.json"):
-            (folder / name).unlink(missing_ok=True)
+        shutil.rmtree(folder, ignore_errors=True)
         extra = ["-p", "adaptation:=true", "-p", f"adaptation_dir:={folder.resolve()}"]
     records = run_node_on_bag(bag, rate, checkpoint, extra_params=extra)
     summary = {"bag": str(bag), **summarise(records)}
     thirds = realized_by_part(records, bag)
     summary["realized_by_third"] = thirds
+    minutes = max(1, int(round(_span_s(records) / 60)))
+    summary["realized_by_minute"] = realized_by_part(records, bag, parts=minutes)
     summary["last_third_vs_first"] = (round(thirds[-1]["ade_m"] / thirds[0]["ade_m"], 3)
                                       if thirds and thirds[0]["ade_m"] else None)
     if adapt:
         last = records["diagnostics"][-1] if records["diagnostics"] else {}
         summary["adaptation"] = {key: int(last.get(f"adaptation_{key}", 0)) for key in (
             "swaps", "rounds", "samples", "evicted", "worker_deaths")}
+        summary["adaptation"].update({key: last[key] for key in last if key.startswith((
+            "adaptation_refus", "swap_rollbacks", "adaptation_last_ref", "adaptation_reference"))})
         summary["adaptation"]["last_swap_validation_ade_m"] = last.get(
             "adaptation_swap_validation_ade_m", "")
     summary["picture"] = str(plot_replay_predictions(bag, records, out / "predictions.png"))

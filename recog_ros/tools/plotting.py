@@ -60,9 +60,9 @@ def plot_scene(tracks: Tracks, raster: MapRaster, out: str | Path, title: str = 
 
 def plot_predictions(data: Path, checkpoint: Path | None, out: Path, count: int = 6) -> Path:
     """Predictions (model and CV) and ground truth over the local map of a few samples."""
-    from ..learning.evaluate import constant_velocity
+    from ..learning.evaluate import sample_cv
     from ..learning.samples import SampleSet
-    from ..learning.train import predict
+    from ..accel.predict import predict
     from ..model.checkpoint import load_checkpoint
     plt = pyplot()
 
@@ -71,7 +71,7 @@ def plot_predictions(data: Path, checkpoint: Path | None, out: Path, count: int 
     index = np.linspace(0, len(samples) - 1, min(count, len(samples))).astype(int)
     chosen = samples.subset(index)
     prediction = predict(model, chosen)
-    cv = constant_velocity(chosen.target_hist, chosen.tf)
+    cv = sample_cv(chosen)
     crops = chosen.map_crops(np.arange(len(chosen)))
     cols = min(3, len(index))
     rows = int(np.ceil(len(index) / cols))
@@ -93,6 +93,36 @@ def plot_predictions(data: Path, checkpoint: Path | None, out: Path, count: int 
                      fontsize=8)
         if k == 0:
             ax.legend(fontsize=7, loc="lower left")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def plot_learning_curve(summaries: list[Path], out: Path) -> Path:
+    """
+    Realized ADE by minute of ``recog demo`` runs (their ``summary.json``), and CV's.
+
+    Each run is a line; constant velocity on the same predictions is drawn dotted once, from
+    the first run (the same replay gives the same objects to predict).
+    """
+    import json
+    plt, fig = figure((8, 4.5))
+    ax = fig.add_subplot(111)
+    for k, path in enumerate(summaries):
+        summary = json.loads(Path(path).read_text())
+        parts = summary.get("realized_by_minute") or summary["realized_by_third"]
+        minutes = [p["from_s"] / 60 for p in parts]
+        label = Path(path).parent.name
+        ax.plot(minutes, [p["ade_m"] for p in parts], "-o", ms=3, label=label)
+        if k == 0:
+            ax.plot(minutes, [p["cv_ade_m"] for p in parts], "k:", label="constant velocity")
+    ax.set_xlabel("minute of the replay")
+    ax.set_ylabel("realized ADE over 5 s (m)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(out)

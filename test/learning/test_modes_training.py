@@ -5,9 +5,9 @@ import json
 
 import numpy as np
 import pytest
+from recog_ros.accel.predict import predict_modes
 from recog_ros.learning.evaluate import mode_spread
 from recog_ros.learning.samples import build_samples
-from recog_ros.learning.train import predict_modes
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.tools.cli import main as recog

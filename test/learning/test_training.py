@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from recog_ros.common.frames import constant_velocity
 from recog_ros.data.interaction.tracks import Tracks
-from recog_ros.learning.evaluate import (constant_velocity, displacement_metrics, evaluate,
+from recog_ros.learning.evaluate import (displacement_metrics, evaluate,
                                          write_tables)
 from recog_ros.learning.samples import build_recording_samples, build_samples
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
-from recog_ros.model.network import ModelConfig, multimodal_loss, ReCoG
+from recog_ros.model.loss import multimodal_loss
+from recog_ros.model.network import ModelConfig, ReCoG
 from scenes import toy_tracks
 import torch
 
@@ -89,6 +91,24 @@ def test_training_augmentations_make_lone_and_standing_cars(toy_root):
     np.testing.assert_array_equal(half_future[~still].numpy(), plain_future[~still].numpy())
 
 
+def test_the_cruise_augmentation_makes_lone_cars_keep_their_speed_on_a_straight_road(toy_root):
+    from recog_ros.learning.train import make_batch, straight_road_patch
+    samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
+    config = ModelConfig(variant="GH", th=10, tf=10)
+    index = np.arange(len(samples))
+    graph, future = make_batch(samples, index, config, rng=np.random.default_rng(0),
+                               cruise_share=1.0)
+    history = graph.histories[graph.target_vehicle].numpy()
+    speed = history[:, -1, 2]
+    assert graph.num_nodes == 2 * len(index)  # each target alone with its map node
+    assert ((2.0 <= speed) & (speed <= 16.0)).all() and np.allclose(history[..., 1:2], 0)
+    np.testing.assert_allclose(future.numpy()[:, :, 0], speed[:, None] * 0.1 * np.arange(1, 11),
+                               atol=1e-5)  # at that speed along its lane, all 1 s
+    np.testing.assert_allclose(history[:, :, 0], speed[:, None] * 0.1 * np.arange(-9, 1),
+                               atol=1e-5)
+    assert (graph.patches.numpy() == straight_road_patch()).all()
+
+
 def test_metrics_and_table_layout(toy_root, tmp_path):
     future = np.zeros((2, 50, 2), np.float32)
     prediction = future.copy()
@@ -98,7 +118,7 @@ def test_metrics_and_table_layout(toy_root, tmp_path):
     assert metrics["ADE"] == pytest.approx(5.0) and metrics["DE@5s"] == pytest.approx(5.0)
     history = np.zeros((1, 3, 5), np.float32)
     history[0, -1, 2:4] = (2.0, -1.0)
-    cv = constant_velocity(history, 10)
+    cv = constant_velocity(history[:, -1, :2], history[:, -1, 2:4], 10)
     np.testing.assert_allclose(cv[0, -1], (2.0, -1.0))  # 1 s at (2, -1) m/s
     samples = build_samples(toy_root, None, th=10, tf=30, stride_s=1.0, progress=False)
     samples.save(tmp_path / "cache")

@@ -9,7 +9,9 @@ from recog_ros.common.errors import CheckpointError
 from recog_ros.learning.train import initial_model
 from recog_ros.model import checkpoint
 from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, save_checkpoint
-from recog_ros.model.network import ade_loss, ModelConfig, multimodal_loss, ranked_modes, ReCoG
+from recog_ros.model.loss import ade_loss, multimodal_loss
+from recog_ros.model.modes import ranked_modes
+from recog_ros.model.network import ModelConfig, ReCoG
 from scenes import random_graph_batch
 import torch
 

@@ -154,7 +154,7 @@ def _predictor() -> Predictor:
        clock=st.one_of(st.none(), st.integers(1, 2**62)))
 def test_the_judgement_accepts_or_names_the_rule_and_keeps_the_others(stamp, values, clock):
     predictor = _predictor()
-    predictor.reset()
+    predictor.inputs.reset()
     predictor.observe("car/keep", "car", 10**9, 1.0, 2.0, 3.0, 0.0, 0.0)
     try:
         outcome = predictor.observe("car/fuzz", "car", stamp, *values, clock_ns=clock)

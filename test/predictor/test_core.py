@@ -54,13 +54,14 @@ def test_a_restart_without_a_clock_resets_once_a_whole_update_jumped_back():
     assert predictor.tick() is not None
     assert predictor.observe("car/1", "car", 5 * STEP_NS, 0, 0, 10, 0, 0) == "held"
     predictor.observe("car/0", "car", 130 * STEP_NS, 0, 0, 10, 0, 0)  # normal: not a restart
-    assert predictor.rejections.by_reason == {"jumped_back": 1} and predictor.resets == 0
+    assert predictor.status().rejected_by_reason == {"jumped_back": 1}
+    assert predictor.history_resets == 0
     outcomes = [predictor.observe(f"car/{v}", "car", 5 * STEP_NS, 8.0 * v, 0, 10, 0, 0)
                 for v in range(4)]
     outcomes.append(predictor.observe("pedestrian/bicycle/P1", "pedestrian/bicycle", 5 * STEP_NS,
                                       5, 5, 0, 1, 1.5))
     assert outcomes == ["held"] * 4 + ["reset"]  # the last update had 5 objects
-    assert predictor.resets == 1 and len(predictor.buffers) == 5
+    assert predictor.history_resets == 1 and len(predictor.buffers) == 5
     # the held ones were kept
     assert predictor.buffers.last_observation("car/3")[0] == 5 * STEP_NS
 
@@ -139,7 +140,7 @@ def test_sharded_forward_gives_the_single_forward_paths():
     assert one.labels == three.labels and len(one.labels) == 31
     assert three.fallback.sum() == 1  # the pedestrian: constant velocity
     np.testing.assert_allclose(three.paths, one.paths, rtol=1e-5, atol=1e-5)
-    assert sharded.forward.threads == 1  # closed: later ticks run on the calling thread
+    assert sharded.sharded.threads == 1  # closed: later ticks run on the calling thread
     for predictor in (single, sharded):
         feed_straight_road(predictor, vehicles=30, steps=1, start=12)
     np.testing.assert_allclose(newest_tick(sharded).paths, newest_tick(single).paths, rtol=1e-5,
@@ -189,7 +190,7 @@ def test_tick_predicts_every_present_target_in_one_pass():
     feed_straight_road(predictor, steps=8)
     assert predictor.tick().stamp_ns == 3 * STEP_NS  # five complete updates wait, oldest first
     early = newest_tick(predictor)
-    assert early.stamp_ns == 7 * STEP_NS and predictor.updates.skipped == 3
+    assert early.stamp_ns == 7 * STEP_NS and predictor.status().updates_skipped == 3
     assert early.fallback.all() and len(early.labels) == 5  # too little history: constant velocity
     cars = [i for i, label in enumerate(early.labels) if label.startswith("car/")]
     np.testing.assert_allclose(early.paths[cars, -1, 0] - early.paths[cars, 0, 0], 12.0,
@@ -207,8 +208,8 @@ def test_tick_predicts_every_present_target_in_one_pass():
     for i, label in enumerate(result.labels[:4]):
         v = int(label.split("/")[1])
         np.testing.assert_allclose(result.paths[i, 0], (10.0 * 2.7 + 8.0 * v, 3.5 * (v % 2)))
-    predictor.update("max_targets", 2)
-    predictor.update("fallback", "none")
+    predictor.set_parameter("max_targets", 2)
+    predictor.set_parameter("fallback", "none")
     feed_straight_road(predictor, steps=1, start=28)
     assert len(predictor.tick().labels) == 2
 
@@ -218,15 +219,16 @@ def test_realized_accuracy_is_measured_once_the_future_arrives():
     predictor = Predictor(ReCoG(config), None, min_history_steps=5)
     feed_straight_road(predictor, steps=10)
     predictor.tick()
-    assert predictor.score.constant_velocity.summary()[2] == 0
+    assert predictor.online_score.constant_velocity.summary()[2] == 0
     feed_straight_road(predictor, steps=10, start=10)
     predictor.tick()
-    assert predictor.score.constant_velocity.summary()[2] == 0  # scored after the output is out
+    # scored after the output is out
+    assert predictor.online_score.constant_velocity.summary()[2] == 0
     predictor.score_pending()
-    ade, fde, n = predictor.score.constant_velocity.summary()
+    ade, fde, n = predictor.online_score.constant_velocity.summary()
     assert n == 4 and ade == pytest.approx(0.0,
                                            abs=1e-9)  # constant velocity is exact on this road
-    assert predictor.score.model.summary()[2] == 4
+    assert predictor.online_score.model.summary()[2] == 4
 
 
 def test_inference_threads_split_the_cores_between_the_shards(monkeypatch):
@@ -257,7 +259,7 @@ def test_a_slow_tick_does_not_make_the_objects_look_unheard_of():
     import time
     predictor = Predictor(ReCoG(ModelConfig(variant="R", th=5, tf=5)), None,
                           min_history_steps=5, history_timeout_s=0.2)
-    runner = predictor.forward.runner
+    runner = predictor.models.main
 
     class SlowRunner:
         config, engine = runner.config, runner.engine
@@ -266,13 +268,13 @@ def test_a_slow_tick_does_not_make_the_objects_look_unheard_of():
             time.sleep(0.3)
             return runner(graph)
 
-    predictor.forward.runner = SlowRunner()
+    predictor.models.swap(SlowRunner())
     feed_straight_road(predictor, steps=8)
     results = []
     while (result := predictor.tick()) is not None:  # the caller drains, as the node does
         results.append(result)
     assert len(results) >= 2 and len(predictor.buffers) == 5
-    predictor.forward.runner = runner
+    predictor.models.swap(runner)
     feed_straight_road(predictor, steps=1, start=8)
     assert newest_tick(predictor).reason.tolist() == [0, 0, 0, 0, 2]  # the cars by the model
 

@@ -15,9 +15,11 @@ from recog_ros.data.interaction.lanelet_map import LaneletMap, MapWay
 from recog_ros.data.raster import MapRaster
 from recog_ros.model.checkpoint import (load_checkpoint, PACKAGED, PACKAGED_MODES,
                                         PACKAGED_MODES_NO_MAP, PACKAGED_NO_MAP)
+from recog_ros.model.fit import ModelMismatch
 from recog_ros.model.network import ModelConfig, ReCoG
-from recog_ros.predictor.core import GUARD, MODEL, Predictor
+from recog_ros.predictor.core import Predictor
 from recog_ros.predictor.guard import ModelGuard
+from recog_ros.predictor.result import GUARD, MODEL
 from recog_ros.predictor.scoring import OnlineScore
 
 packaged = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_NO_MAP.is_file()),
@@ -66,7 +68,7 @@ def packaged_predictor(with_map: bool, kind: str = "K1") -> Predictor:
     else:
         gr, _ = load_checkpoint(no_map)
         predictor = Predictor(gh, None, no_map_model=gr, model_guard=False)
-    assert predictor.active_variant == ("GH" if with_map else "GR")
+    assert predictor.status().active_variant == ("GH" if with_map else "GR")
     return predictor
 
 
@@ -128,12 +130,16 @@ def test_no_map_predictions_are_the_no_map_model_s_and_a_map_switches_back():
             for label, (x0, y, speed) in cars.items():
                 predictor.observe(label, "car", k * STEP_NS, x0 + speed * k * 0.1, y, speed,
                                   0.0, 0.0)
-    assert switching.active_variant == "GR" and "without a map: GR" in switching.describe()
+    assert switching.status().active_variant == "GR"
+    assert "without a map: GR" in switching.models.describe()
     np.testing.assert_allclose(switching.tick().paths, alone.tick().paths, atol=1e-6)
     switching.raster = straight_road_raster()
-    assert switching.active_variant == "GH"
-    with pytest.raises(Exception, match="no-map model must be GR or R"):
+    assert switching.status().active_variant == "GH"
+    with pytest.raises(ModelMismatch, match="no-map model must be of the same Tf as the main "
+                       "model: it is GR Th=10 Tf=20, the main model GH Th=10 Tf=12"):
         Predictor(gh, None, no_map_model=ReCoG(ModelConfig(variant="GR", th=10, tf=20)))
+    with pytest.raises(ModelMismatch, match="no-map model must be a GR or R model"):
+        Predictor(gh, None, no_map_model=gh)
 
 
 class _Scores:
@@ -150,16 +156,16 @@ class _Scores:
 
 def test_the_guard_engages_beyond_the_margin_and_releases_only_when_the_model_is_better():
     scores, guard = _Scores(), ModelGuard(enabled=True, margin=0.2)
-    assert guard.update(scores.set(1.1, 1.0, n=40)) is None   # window under half full
-    assert guard.update(scores.set(1.1, 1.0)) is None         # worse, within the margin
+    assert guard.decide(scores.set(1.1, 1.0, n=40)) is None   # window under half full
+    assert guard.decide(scores.set(1.1, 1.0)) is None         # worse, within the margin
     assert not guard.engaged
-    line = guard.update(scores.set(1.5, 1.0))
+    line = guard.decide(scores.set(1.5, 1.0))
     assert guard.engaged and "engaged" in line and "1.50 m" in line and "1.00 m" in line
-    assert guard.update(scores.set(1.1, 1.0)) is None and guard.engaged  # hysteresis
-    assert "released" in guard.update(scores.set(0.8, 1.0)) and not guard.engaged
+    assert guard.decide(scores.set(1.1, 1.0)) is None and guard.engaged  # hysteresis
+    assert "released" in guard.decide(scores.set(0.8, 1.0)) and not guard.engaged
     assert guard.state.switches == 2
     guard.enabled = False
-    guard.update(scores.set(5.0, 1.0))
+    guard.decide(scores.set(5.0, 1.0))
     assert not guard.engaged
 
 
@@ -188,6 +194,6 @@ def test_a_model_of_random_weights_is_guarded_and_runs_on_in_the_shadow():
                                            9.0, atol=1e-6)
     assert predictor.guard.engaged and len(changes) == 1 and "engaged" in changes[0]
     assert (reasons[-1] == GUARD).all() and any((r == MODEL).all() for r in reasons)
-    model_ade, _, n = predictor.score.model.summary()
-    cv_ade, _, _ = predictor.score.constant_velocity.summary()
+    model_ade, _, n = predictor.online_score.model.summary()
+    cv_ade, _, _ = predictor.online_score.constant_velocity.summary()
     assert n == 20 and model_ade > 1.0 and cv_ade < 1e-6  # the shadow model is still scored

@@ -58,3 +58,22 @@ def finite(msg) -> bool:
 def status(node):
     level, message, values = node.status()
     return level, message, values
+
+
+def unpredicted(tracks, predicted: dict[int, list[str]]) -> tuple[set, set]:
+    """
+    (frame ms, label) of the bag's objects missing from their frame's prediction, and joiners.
+
+    ``predicted`` maps a frame's stamp (ms) to the labels predicted in it. An object's first
+    frame may go unpredicted by the update rule (docs/interface.md): a synchronous tracker's
+    cycle is complete once every object of the previous one reported, so an object joining
+    after them is a late member of it, counted in ``late_observations``; the second set holds
+    every object's first frame.
+    """
+    labels = [f"car/{t}" for t in tracks.track_id]
+    missing = {(int(ms), label) for ms, label in zip(tracks.timestamp_ms, labels)
+               if int(ms) in predicted and label not in predicted[int(ms)]}
+    first = {}
+    for ms, label in zip(tracks.timestamp_ms, labels):
+        first[label] = min(first.get(label, int(ms)), int(ms))
+    return missing, {(ms, label) for label, ms in first.items()}

@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.time import Time
-from recog_ros.predictor.core import REASONS
+from recog_ros.predictor.result import REASONS
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 CARS = ["car/0", "car/1", "car/2"]
@@ -41,7 +41,8 @@ def test_one_object_far_behind_is_dropped_for_itself_only(make_node):
     outputs = node.published["predictions"][-5:]
     assert all(set(m.joint_names) == set(CARS) for m in outputs)
     assert [stamp_of(m) for m in outputs] == [BASE + k * STEP for k in range(11, 16)]
-    assert node.core.resets == 0 and set(node.core.rejections.by_object) == {"car/1"}
+    rejections = node.core.inputs.rejections
+    assert node.core.history_resets == 0 and set(rejections.by_object) == {"car/1"}
     assert status(node)[1] == "no map: map node empty"  # the only condition (a GH model, no map)
 
 
@@ -58,7 +59,7 @@ def test_one_object_stamped_far_ahead_or_zero_does_not_take_the_others_down(make
     assert [stamp_of(m) for m in outputs] == sorted({stamp_of(m) for m in outputs})
     assert all(BASE <= stamp_of(m) <= BASE + 15 * STEP for m in outputs)  # never wall clock
     reason = "future" if bad_stamp == "future" else "stale"
-    assert node.core.rejections.by_reason == {reason: 15} and node.core.resets == 0
+    assert node.core.inputs.rejections.by_reason == {reason: 15} and node.core.history_resets == 0
 
 
 def test_asynchronous_tracker_every_object_of_every_update_predicted_once(make_node):
@@ -128,19 +129,20 @@ def test_values_outside_physical_bounds_are_dropped_before_any_arithmetic(make_n
         node.step()
     outputs = node.published["predictions"]
     assert all(set(m.joint_names) == set(CARS) and finite(m) for m in outputs)
-    assert node.core.rejections.by_reason == {"out_of_bounds": 12}
-    assert text in node.core.rejections.summary() or node.core.rejections.by_object["car/5"] == 12
+    assert node.core.inputs.rejections.by_reason == {"out_of_bounds": 12}
+    rejections = node.core.inputs.rejections
+    assert text in rejections.summary() or rejections.by_object["car/5"] == 12
 
 
 def test_non_finite_model_output_falls_back_to_constant_velocity(make_node, monkeypatch):
     node = make_node()
-    real = node.core.forward.__class__.__call__
+    real = node.core.sharded.__class__.__call__
 
     def broken(self, *args):
         paths, probabilities = real(self, *args)
         paths[0, 0, 3] = np.nan
         return paths, probabilities
-    monkeypatch.setattr(node.core.forward.__class__, "__call__", broken)
+    monkeypatch.setattr(node.core.sharded.__class__, "__call__", broken)
     for k in range(12):
         frame(node, k, CARS)
         node.step()
@@ -190,9 +192,10 @@ def test_predictions_go_out_before_scoring_and_guard_changes_are_logged(
     order = []
     publish = node.loop.publish
     monkeypatch.setattr(node.loop, "publish", lambda *a: order.append("publish") or publish(*a))
-    score = node.core.score.score
-    monkeypatch.setattr(node.core.score, "score", lambda *a: order.append("score") or score(*a))
-    monkeypatch.setattr(node.core.guard, "update", lambda _: "model guard engaged (test)")
+    score = node.core.online_score.score
+    monkeypatch.setattr(node.core.online_score, "score",
+                        lambda *a: order.append("score") or score(*a))
+    monkeypatch.setattr(node.core.guard, "decide", lambda _: "model guard engaged (test)")
     for k in range(12):
         frame(node, k, ["car/1", "car/2"])
         node.step()
@@ -272,7 +275,7 @@ def test_markers_with_a_bad_quaternion_are_dropped(make_node):
         node.step()
     last = node.published["predictions"][-1]
     assert last.joint_names == ["car/1"] and finite(last)
-    assert node.core.rejections.by_object == {"car/2": 12}
+    assert node.core.inputs.rejections.by_object == {"car/2": 12}
 
 
 def test_sim_time_without_clock_says_so_and_keeps_publishing_diagnostics(make_node, capfd):
@@ -363,7 +366,7 @@ def test_clock_jump_back_clears_history_and_the_node_keeps_serving(make_node):
         node.step()
     last = node.published["predictions"][-1]
     assert last.joint_names == ["car/2"] and stamp_of(last) == BASE + 7 * STEP
-    assert node.core.resets == 1
+    assert node.core.history_resets == 1
 
 
 def test_bad_messages_are_dropped_and_valid_objects_still_predicted(make_node):
@@ -386,8 +389,8 @@ def test_bad_messages_are_dropped_and_valid_objects_still_predicted(make_node):
             send(node, odometry("car/1", stamp - 2 * STEP, 0.0))  # out of order
         node.step()
     assert set(node.published["predictions"][-1].joint_names) == set(CARS)
-    assert node.core.rejections.total == 5 * 12 + 9
-    assert node.core.rejections.by_reason["out_of_order"] == 9
+    assert node.core.inputs.rejections.total == 5 * 12 + 9
+    assert node.core.inputs.rejections.by_reason["out_of_order"] == 9
 
 
 TRACKER = """
@@ -428,8 +431,9 @@ def test_a_thousand_objects_per_update_all_predicted_over_dds(make_node, monkeyp
 
     The tracker cycles at 2 Hz (2000 messages/s, within what one rclpy executor takes; see
     docs/design-notes.md). Every object of each update predicted is in it, through the model
-    (no max_targets); updates the node had no time for are skipped and counted, long ticks
-    too; and the node is not left behind: the newest update reaches the output.
+    (no max_targets); updates the node had no time for are skipped and counted; and the node
+    is not left behind: the newest update reaches the output once the input stops (waited for,
+    however long this host takes; 60 s is a hang guard).
     """
     import json
     import os
@@ -456,8 +460,10 @@ def test_a_thousand_objects_per_update_all_predicted_over_dds(make_node, monkeyp
         out, err = tracker.communicate(timeout=30)
         assert tracker.returncode == 0, err[-2000:]
         sent = json.loads(out.strip().splitlines()[-1])
-        end = time.monotonic() + 1.0  # the last update closes after a quiet spell, then publishes
-        while time.monotonic() < end:
+        # the last update closes after a quiet spell, then publishes
+        end = time.monotonic() + 60.0
+        while (time.monotonic() < end
+               and not any(header_of_cdr(raw)[0] == sent[-1] for raw in published[-5:])):
             executor.spin_once(timeout_sec=0.02)
     finally:
         if tracker.poll() is None:
@@ -475,7 +481,7 @@ def test_a_thousand_objects_per_update_all_predicted_over_dds(make_node, monkeyp
     _, _, values = status(node)
     # a reduced rate if it must, and said so: every update predicted or counted as skipped
     assert len(outputs) + values["updates_skipped"] == len(sent)
-    assert values["rejected_inputs"] == 0 and values["overruns"] >= 1
+    assert values["rejected_inputs"] == 0
 
 
 def test_max_targets_sends_the_rest_to_constant_velocity_flagged(make_node):

@@ -1,21 +1,22 @@
 """
 The real node on real DDS (localhost, a private ROS_DOMAIN_ID), fed a bundled bag.
 
-What a planner would receive is checked against the bag and against the offline evaluation.
+What a planner would receive is checked against the bag and against the offline evaluation. The
+replay waits for the node (``lockstep``), so a slow host changes nothing of what is checked; a
+stall of the node's process is ``test_stall.py``'s, through the input clock.
 """
 from __future__ import annotations
 
 import os
 from pathlib import Path
-import signal
-import time
 
+from node_harness import unpredicted
 import numpy as np
 import pytest
+from recog_ros.accel.predict import predict
 from recog_ros.common.frames import local_to_map
 from recog_ros.data.bag import iter_bag_messages, read_bag
 from recog_ros.learning.samples import build_recording_samples, SampleSet
-from recog_ros.learning.train import predict
 from recog_ros.model.checkpoint import load_checkpoint, PACKAGED
 from recog_ros.tools.demo import run_node_on_bag, summarise
 
@@ -24,63 +25,41 @@ pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")]
 
 
-WINDOW_S = 40.0  # of the bag, replayed at 1x
+WINDOW_S = 40.0  # of the bag, each frame waiting for the node's prediction (at most 4x)
 
 
 @pytest.fixture(scope="module")
 def replayed():
     domain = 100 + os.getpid() % 100  # parallel runs do not collide
-    return run_node_on_bag(BAG, rate=1.0, domain_id=domain, duration_s=WINDOW_S)
+    return run_node_on_bag(BAG, rate=4.0, domain_id=domain, duration_s=WINDOW_S, lockstep=True)
 
 
-def account_for_missed(replayed: dict, window_s: float) -> tuple[list, list, list, tuple]:
-    """
-    Check that every replayed frame without a prediction is counted, and return what was seen.
-
-    A frame goes unpredicted only as a skipped update (the node fell behind) or when every one of
-    its objects was rejected (a stalled node finds them too far behind its clock); rejections are
-    counted per observation, so the unexplained frames' objects must be among them.
-    Returns (missed frames, predicted stamps, replayed frames, the counters for a message).
-    """
-    tracks, _ = read_bag(BAG)
-    stamps = [s for s, names, _ in replayed["predictions"] if names]
+def replayed_frames(tracks, window_s: float) -> list[int]:
+    """List the stamps (ns) of the bag's frames the player sent in the window."""
     first_log_ns = next(iter_bag_messages(BAG))[2]  # the player's window starts there
     frames = np.unique(tracks.timestamp_ms) * 1_000_000
-    replayed_frames = frames[frames < first_log_ns + window_s * 1e9].tolist()
-    missed = sorted(set(replayed_frames) - set(stamps))
-    last = replayed["diagnostics"][-1]
-    counters = {k: last.get(k) for k in ("updates_skipped", "late_observations", "rejected_inputs",
-                                         "ticks_skipped", "overruns", "rejected_detail")}
-    why = (missed[:12], len(stamps), len(replayed_frames), counters)
-    # none repeated, in order, none invented
-    assert stamps == sorted(set(stamps)) and set(stamps) <= set(replayed_frames), why
-    skipped, rejected = int(last["updates_skipped"]), int(last["rejected_inputs"])
-    unexplained = len(missed) - skipped
-    assert unexplained >= 0, why
-    sizes = sorted(np.count_nonzero(tracks.timestamp_ms == m // 1_000_000) for m in missed)
-    assert sum(sizes[:unexplained]) <= rejected, why
-    return missed, stamps, replayed_frames, why
+    return frames[frames < first_log_ns + window_s * 1e9].tolist()
 
 
 def test_every_update_predicted_exactly_once_with_input_stamps_and_ids(replayed):
+    """A replay that waits for the node: every frame predicted once, in order, complete."""
     tracks, _ = read_bag(BAG)
     predictions = [p for p in replayed["predictions"] if p[1]]
-    # a stalled host may make the node skip an update that waited too long (design: long ticks
-    # never starve input), but never silently, and the node kept up with nearly all of them
-    missed, stamps, replayed_frames, why = account_for_missed(replayed, WINDOW_S)
-    assert len(missed) <= 0.05 * len(replayed_frames), why
-    assert stamps[-1] == replayed_frames[-1], why  # no backlog left at the end
-    input_stamps = set((tracks.timestamp_ms * 1_000_000).tolist())
-    assert all(int(s) in input_stamps for s in stamps)  # copied from the inputs, never wall clock
-    # every object of each frame is in its prediction
-    for stamp, names, _ in predictions[::25]:
-        rows = tracks.timestamp_ms == stamp // 1_000_000
-        assert sorted(names) == sorted(f"car/{t}" for t in tracks.track_id[rows])
-    labels = {f"car/{t}" for t in np.unique(tracks.track_id)}
-    seen = {label for _, names, _ in predictions for label in names}
-    assert seen and seen <= labels
-    # point 0 is the current pose of the object at the stamp (DDS may, rarely, lose a sample;
-    # the node then interpolates between its neighbours, so allow a few cm on 1 % of the checks)
+    stamps = [s for s, _, _ in predictions]
+    frames = replayed_frames(tracks, WINDOW_S)
+    last = replayed["diagnostics"][-1]
+    counters = {k: last.get(k) for k in ("updates_skipped", "late_observations", "rejected_inputs",
+                                         "ticks_skipped", "overruns", "rejected_detail")}
+    assert stamps == frames, (sorted(set(frames) - set(stamps))[:12], counters)
+    assert int(last["updates_skipped"]) == 0 and int(last["rejected_inputs"]) == 0, counters
+    # every object of each frame is in its prediction, but for an object joining late in its
+    # first frame (counted as a late member)
+    missing, joining = unpredicted(tracks, {s // 1_000_000: names for s, names, _ in predictions})
+    assert missing <= joining and len(missing) <= int(last["late_observations"]), missing
+    assert all(set(names) <= set(f"car/{t}" for t in tracks.track_id[tracks.timestamp_ms == s
+                                                                     // 1_000_000])
+               for s, names, _ in predictions)
+    # point 0 is the current pose of the object at the stamp
     errors = []
     for stamp, names, paths in predictions[::10]:
         for i, label in enumerate(names):
@@ -88,8 +67,7 @@ def test_every_update_predicted_exactly_once_with_input_stamps_and_ids(replayed)
                                  (tracks.timestamp_ms == stamp // 1_000_000))
             errors.append(np.abs(paths[i, 0] - (tracks.x[row[0]], tracks.y[row[0]])).max())
     errors = np.array(errors)
-    worst = np.sort(errors)[-5:]
-    assert errors.size > 100 and np.mean(errors < 1e-6) >= 0.99 and errors.max() < 0.5, worst
+    assert errors.size > 100 and errors.max() < 1e-6, np.sort(errors)[-5:]
     assert summarise(replayed)["targets_per_tick_mean"] > 1
 
 
@@ -124,32 +102,3 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     cv_ade = np.linalg.norm(local_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map,
                             axis=-1).mean()
     assert online_ade < cv_ade
-
-
-STALL_AT_S, STALL_S, STALL_WINDOW_S = 6.0, 1.6, 14.0
-CATCH_UP_S = 3.0
-
-
-def test_a_stalled_node_counts_what_it_dropped_and_catches_up():
-    """The node's process stopped for 1.6 s (an overloaded host): it names what it lost."""
-    def stall(process):
-        time.sleep(STALL_AT_S)
-        process.send_signal(signal.SIGSTOP)
-        time.sleep(STALL_S)
-        process.send_signal(signal.SIGCONT)
-
-    replayed = run_node_on_bag(BAG, rate=1.0, domain_id=231, duration_s=STALL_WINDOW_S,
-                               during_replay=stall)
-    missed, stamps, replayed_frames, why = account_for_missed(replayed, STALL_WINDOW_S)
-    first_s = replayed_frames[0] / 1e9
-    # the input queued during the stall is over the history timeout when the node gets to it
-    assert missed and "stale" in why[3]["rejected_detail"], why
-    # what is lost was stamped during the stall or the catch-up after it: from a second before it
-    # (start-up jitter) to CATCH_UP_S after it (a slow host works through the backlog for longer)
-    offsets = [round(m / 1e9 - first_s, 1) for m in missed]
-    assert all(STALL_AT_S - 1 <= t <= STALL_AT_S + STALL_S + CATCH_UP_S for t in offsets), (
-        offsets, why)
-    assert stamps[-1] == replayed_frames[-1], why  # caught up: nothing left behind at the end
-    assert "dropped input (stale)" in replayed["log"], replayed["log"][-2000:]
-    # the tick worker saw that it had not run: that step forgot no object for want of input
-    assert int(replayed["diagnostics"][-1]["stalls"]) >= 1, why

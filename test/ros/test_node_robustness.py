@@ -95,7 +95,7 @@ def test_an_object_rejoining_an_asynchronous_stream_is_predicted_from_its_first_
         node.step()
         seen.append(set(node.published["predictions"][-1].joint_names)
                     if node.published["predictions"] else set())
-    assert node.core.rejections.by_reason.get("stale", 0) == 20
+    assert node.core.inputs.rejections.by_reason.get("stale", 0) == 20
     # from its first complete update on (its history is short: constant velocity first)
     missing = [k for k in range(41, 80) if "car/x" not in seen[k]]
     assert not missing, missing
@@ -229,7 +229,7 @@ def test_the_guard_switching_both_ways_is_logged_without_failing(make_node, monk
     def switch(_score):
         guard.state.engaged = not guard.state.engaged
         return "model guard " + ("engaged" if guard.state.engaged else "released") + " (test)"
-    monkeypatch.setattr(guard, "update", switch)
+    monkeypatch.setattr(guard, "decide", switch)
     for k in range(12):
         frame(node, k, CARS)
         node.loop.supervised_step()

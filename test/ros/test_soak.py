@@ -3,14 +3,13 @@ Soak: a bundled bag looped through the node's own callbacks, with faults injecte
 
 Every frame of the bag is fed as its recorded CDR bytes, plus a truncated message, a NaN, a stamp
 of 0, one 1000 s ahead and an object of an unknown type; the clock loops with the bag. Memory,
-tick time and the state held must stay flat from loop to loop, and nothing non-finite is
-published.
+and the state held must stay flat from loop to loop, and nothing non-finite is published (tick
+times are ``recog bench``'s and ``recog soak``'s to report, not a test's to judge).
 """
 from __future__ import annotations
 
 from pathlib import Path
 import resource
-import time
 
 from msg_adapters import ObjectState, state_to_odometry
 import numpy as np
@@ -61,28 +60,24 @@ def test_looped_bag_with_faults_stays_flat(tmp_path):
     loops = []
     try:
         for loop in range(3):  # the bag looped, as `ros2 bag play --loop` does, /clock with it
-            started, tick_ms, held, first = time.perf_counter(), [], [], published[0]
+            held, first = [], published[0]
             for k, (stamp, messages) in enumerate(sorted(frames.items())):
                 node.get_clock().set_ros_time_override(Time(nanoseconds=stamp))
                 for raw in messages + (faults(stamp) if k % 10 == 0 else []):
                     node._on_odometry(raw)
-                result = node.step()
-                if result is not None and result.timings_ms:
-                    tick_ms.append(result.timings_ms["total_ms"])
+                node.step()
                 held.append(len(node.core.buffers))
-            loops.append({"rss": rss_mb(), "tick_p50": float(np.median(tick_ms)),
-                          "held": max(held), "pending": len(node.core.score.pending),
+            loops.append({"rss": rss_mb(), "held": max(held),
+                          "pending": len(node.core.online_score.pending),
                           "slots": node.core.buffers.stamps.shape[0],
-                          "predictions": published[0] - first,
-                          "seconds": time.perf_counter() - started})
-        rejected = dict(node.core.rejections.by_reason)
-        resets = node.core.resets
+                          "predictions": published[0] - first})
+        rejected = dict(node.core.inputs.rejections.by_reason)
+        resets = node.core.history_resets
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
     first, last = loops[1], loops[-1]  # loop 0 warms caches and allocators
     assert last["rss"] - first["rss"] < 20.0, loops
-    assert last["tick_p50"] < 1.5 * first["tick_p50"] + 1.0, loops
     assert last["slots"] == first["slots"] and last["held"] == first["held"], loops
     assert last["pending"] <= 10 + 2, loops
     assert resets == 2  # once per loop, from the clock

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import pytest
-from recog_ros.accel import floor
-from recog_ros.accel.floor import gru_gflop, product_shapes, ProductFloor
 from recog_ros.model.network import ModelConfig, ReCoG
+from recog_ros.tools.bench import floor
+from recog_ros.tools.bench.floor import gru_gflop, product_shapes, ProductFloor
 
 
 def test_the_products_are_those_the_kernels_run():

@@ -7,7 +7,7 @@ the products the kernels really make: none for a zero state), through the kernel
 (``blas.matmul``), on as many threads at once as the tick runs shards, they take a time no
 implementation of this network can go below on this host at that moment. ``recog bench`` states
 the tick's latency against it (docs/benchmarks.md), measured beside each row because a shared
-host's speed changes within minutes.
+host's speed changes within minutes. A bench instrument, not part of the node.
 """
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ import time
 from numba.typed import List
 import numpy as np
 
-from .blas import jit, matmul
-from ..model.network import ReCoG
+from ...accel.blas import jit, matmul
+from ...model.network import ReCoG
 
 
 def product_shapes(model: ReCoG, targets: int, rows: int) -> list[tuple[int, int, int, int]]:

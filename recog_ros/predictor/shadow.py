@@ -1,0 +1,135 @@
+"""
+Models that predict in the shadow of the published one, on a share of the same targets.
+
+After live adaptation swaps a model in, the model it replaced runs in the shadow (the watch,
+:class:`SwapWatch`): once both have been scored on ``watch_samples`` of the same predictions, a
+new model whose realized ADE is worse than the old one's by the margin is swapped back out.
+
+Each tick a shadow predicts a block of the targets (``share`` of them, the next block each tick,
+so every target takes its turn), from the tick's own histories and map; its paths and the
+published ones for the same targets are scored alike once their future is in
+(``scoring.PairedScore``). The published output never waits for them: they run after it is made.
+"""
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from .forward import target_inputs
+from .scoring import PairedScore
+from ..common.frames import local_to_map
+
+
+class _NoTimer:
+    """A stage timer that times nothing (the shadows' inputs are not the tick's stages)."""
+
+    ms: dict = {}
+
+    def stage(self, name: str):
+        return nullcontext()
+
+
+@dataclass
+class Shadow:
+    """One runner in the shadow: which model slot it would fill, and its paired score."""
+
+    name: str
+    runner: object
+    role: str
+    score: PairedScore
+    offset: int = field(default=0)
+
+
+class Shadows:
+    """The runners predicting in the shadow of the published one (see the module)."""
+
+    def __init__(self, tf: int, share: float = 0.2, window: int = 500):
+        self.tf, self.share, self.window = tf, share, window
+        self.entries: dict[str, Shadow] = {}
+
+    def add(self, name: str, runner, role: str) -> Shadow:
+        self.entries[name] = Shadow(name, runner, role, PairedScore(self.tf, self.window))
+        return self.entries[name]
+
+    def remove(self, name: str) -> None:
+        self.entries.pop(name, None)
+
+    def clear_pending(self) -> None:
+        """Forget unscored pairs (after a reset their future can never be observed)."""
+        for shadow in self.entries.values():
+            shadow.score.pending.clear()
+
+    def run(self, sharded, roles: set[str], inputs: dict, published: np.ndarray,
+            labels: np.ndarray, stamp_ns: int) -> None:
+        """
+        Let every shadow of one of ``roles`` predict its block of the published targets.
+
+        ``inputs``: the tick's ``history``, ``valid``, ``heading``, ``targets`` (the rows the
+        published model predicted, in the order of ``published``: their (T, Tf, 2) paths in
+        ``map``), ``raster`` and ``radius_m``.
+        """
+        targets = inputs["targets"]
+        for shadow in [s for s in self.entries.values() if s.role in roles]:
+            if not targets.size:
+                continue
+            count = max(1, math.ceil(self.share * targets.size))
+            block = (shadow.offset + np.arange(count)) % targets.size
+            shadow.offset = int((shadow.offset + count) % targets.size)
+            rows = targets[block]
+            histories, patches = target_inputs(
+                shadow.runner, inputs["history"], inputs["valid"], inputs["heading"], rows,
+                inputs["raster"], inputs["radius_m"], _NoTimer())
+            local, _ = sharded(histories, patches, shadow.runner)
+            current = inputs["history"][rows, -1, :2]
+            paths = local_to_map(local[:, 0].astype(np.float64), current,
+                                 inputs["heading"][rows])
+            shadow.score.add(stamp_ns, labels[rows].tolist(), paths, published[block])
+
+    def score(self, now_ns: int, buffers) -> None:
+        for shadow in self.entries.values():
+            shadow.score.score(now_ns, buffers)
+
+
+class SwapWatch:
+    """A swap watched: the replaced model in the shadow, the swap undone if it proves worse."""
+
+    NAME = "replaced"
+
+    def __init__(self, models, shadows: Shadows, samples: int = 300, margin: float = 0.02):
+        self.models, self.shadows = models, shadows
+        self.samples, self.margin = samples, margin
+        self.watching: tuple | None = None  # (role, the replaced runner, the new runner)
+        self.rollbacks = 0
+        self.kept = 0
+        self.last: str | None = None
+
+    def check(self) -> None:
+        """Start watching a swap that happened since the last tick."""
+        replaced = self.models.take_replaced()
+        if replaced is not None:
+            role, previous, new = replaced
+            self.watching = replaced
+            self.shadows.add(self.NAME, previous, role)
+
+    def decide(self) -> str | None:
+        """Once both models are scored enough: keep the new one, or swap back (a log line)."""
+        shadow = self.shadows.entries.get(self.NAME)
+        if self.watching is None or shadow is None or shadow.score.samples < self.samples:
+            return None
+        role, previous, new = self.watching
+        self.watching = None
+        self.shadows.remove(self.NAME)
+        old_ade, _, n = shadow.score.a.cumulative()
+        new_ade, _, _ = shadow.score.b.cumulative()
+        if not new_ade > old_ade * (1.0 + self.margin) or self.models.runner(role) is not new:
+            self.kept += 1
+            return None
+        self.models.swap(previous, role, watch=False)
+        self.rollbacks += 1
+        self.last = (f"rolled back the swap of the {role} model: realized ADE {new_ade:.3f} m "
+                     f"against the model it replaced {old_ade:.3f} m on the same {n} "
+                     "predictions")
+        return self.last

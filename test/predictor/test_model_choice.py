@@ -1,0 +1,70 @@
+"""With a map, the node publishes whichever of its map and no-map models does better live."""
+from __future__ import annotations
+
+from recog_ros.learning.sanity import straight_road_raster
+from recog_ros.model.network import ModelConfig, ReCoG
+from recog_ros.predictor.core import Predictor
+from test_core import feed_straight_road
+import torch
+
+WINDOW = 40  # scored pairs in the choice's window (it decides on a half-full one)
+
+
+def offset_model(variant: str, lateral_m: float) -> ReCoG:
+    """Make a model whose every path is constant velocity shifted ``lateral_m`` sideways."""
+    model = ReCoG(ModelConfig(variant=variant, th=10, tf=10, output="cv_offset"))
+    with torch.no_grad():
+        model.fc4.weight.zero_()
+        model.fc4.bias.copy_(torch.tensor([0.0, lateral_m / 10.0]))  # the OUTPUT_SCALE
+    return model.eval()
+
+
+def drive(core: Predictor, start: int, steps: int) -> None:
+    for k in range(start, start + steps):
+        feed_straight_road(core, steps=1, start=k)
+        while core.tick() is not None:
+            core.score_pending()
+
+
+def choosing(gh_offset: float, gr_offset: float, **settings) -> Predictor:
+    return Predictor(offset_model("GH", gh_offset), straight_road_raster(), min_history_steps=10,
+                     no_map_model=offset_model("GR", gr_offset), score_window=WINDOW,
+                     guard_margin=0.1, model_guard=False, **settings)
+
+
+def test_the_better_model_is_published_and_the_switch_said():
+    core = choosing(1.0, 0.0)
+    drive(core, 0, 40)
+    status = core.status()
+    assert status.choice == "GR" and status.choice_switches == 1
+    assert "publishing GR instead of GH" in core.choice.last
+    assert core.models.current(True) is core.models.no_map
+    before = core.tick()  # drained: the next update comes with the next frame
+    feed_straight_road(core, steps=1, start=40)
+    result = core.tick()
+    assert before is None and abs(result.paths[:4, 1:, 1] - result.paths[:4, :1, 1]).max() < 1e-6
+
+
+def test_within_the_margin_nothing_switches_and_back_needs_the_margin_too():
+    core = choosing(1.0, 0.95)  # GR better, but by less than the margin (10 %)
+    drive(core, 0, 40)
+    assert core.status().choice == "GH" and core.status().choice_switches == 0
+    core = choosing(1.0, 0.5)
+    drive(core, 0, 40)
+    assert core.status().choice == "GR"
+    drive(core, 40, 40)  # GH in the shadow, worse: stays out
+    assert core.status().choice == "GR" and core.status().choice_switches == 1
+    # the map model becomes better by more than the margin: it goes out again
+    core.models.swap(core.models.prepare(offset_model("GH", 0.1)), watch=False)
+    drive(core, 80, 40)
+    status = core.status()
+    assert status.choice == "GH" and status.choice_switches == 2
+
+
+def test_no_choice_without_a_map_with_adaptation_on_or_turned_off():
+    core = choosing(1.0, 0.0, model_choice=False)
+    drive(core, 0, 40)
+    assert core.status().choice == "" and not core.shadows.entries
+    core = choosing(1.0, 0.0, adaptation=True)
+    drive(core, 0, 40)
+    assert core.status().choice == "" and core.models.current(True) is core.models.main
