@@ -25,6 +25,7 @@
     max_speed_mps: 100.0                         # speeds above this are dropped [1.0, 1000.0]
     model_guard: true                            # publish constant velocity while the model's realized ADE is worse than constant velocity's by guard_margin (the model runs on in the shadow)
     model_choice: true                           # with a map and adaptation off, publish whichever of the map model and the no-map model did better live, both scored on the same predictions (the other runs in the shadow on a fifth of the targets)
+    model_choice_window: 2000                    # paired predictions of the published and the shadow model in the choice's rolling window; a switch needs a full one [10, 1000000]
     guard_margin: 0.1                            # how much worse (a fraction of constant velocity's ADE) engages the guard; it releases once the model is better again [0.0, 10.0]
     score_window: 500                            # scored predictions in the rolling realized ADE of diagnostics and of the model guard [10, 100000]
     adaptation: false                            # learn the site's traffic: a worker process fine-tunes the model on the node's own realized futures and swaps in a candidate only when it beats the live model on the newest samples (docs/interface.md); off stops the worker and keeps the live model
@@ -35,5 +36,5 @@
     adaptation_min_samples: 300                  # samples stored before the first round [16, 1000000] (read-only)
     adaptation_round_growth: 0.25                # a new round once the store grew by this share of its size at the last round [0.0, 100.0] (read-only)
     adaptation_watch_predictions: 300            # after a swap, predictions of the new model and of the one it replaced scored on the same targets before the swap is kept or rolled back (by adaptation_margin) [10, 100000] (read-only)
-    adaptation_round_passes: 1.0                 # passes over the training samples per round (at most 1000 batches of 64) [0.05, 100.0] (read-only)
+    adaptation_round_passes: 2.0                 # passes over the training samples per round (at most 1000 batches of 64) [0.05, 100.0] (read-only)
     max_map_cells: 50000000                      # maps with more cells are refused (a float32 raster of this many cells is 200 MB) [1, 1000000000]

@@ -61,7 +61,7 @@ class Rounds:
 
     min_samples: int = 300
     growth: float = 0.25
-    passes: float = 1.0
+    passes: float = 2.0
     max_steps: int = 1000
     MIN_NEW = 50
 

@@ -5,9 +5,11 @@ A map model (GH) reads the site's roads; where they read unlike the ones it was 
 keeping left, other geometry) the vehicle-graph model it runs without a map (GR) can do better, on
 real recordings at every site measured. With ``model_choice`` on (and live adaptation off), while
 there is a map the model not published predicts in the shadow (``shadow``) on a share of each
-tick's targets, both scored on the same predictions; when its realized ADE over a half-full window
-is below the published one's by ``guard_margin``, it is published instead, and the other goes
-into the shadow (the margin and the fresh window are the hysteresis). Constant velocity is the
+tick's targets, both scored on the same predictions; when its realized ADE over a full window of
+``model_choice_window`` pairs is below the published one's by ``guard_margin``, it is published
+instead, and the other goes into the shadow with a fresh window (the margin and the fresh full
+window are the hysteresis: over a window of a few seconds of traffic two close models trade
+places on noise, each switch a little late). Constant velocity is the
 guard's, against whichever model is published. Each switch is logged and counted. It needs no
 training, and for a given stream it decides the same every time.
 """
@@ -46,17 +48,17 @@ class ModelChoice:
         other = "main" if self.published() == "no_map" else "no_map"
         shadow = self.shadows.entries.get(self.NAME)
         if shadow is None or shadow.runner is not self.models.runner(other):
-            self.shadows.add(self.NAME, self.models.runner(other), self.NAME)
+            self.shadows.add(self.NAME, self.models.runner(other), self.NAME,
+                             self.settings.model_choice_window)
 
     def decide(self) -> str | None:
         """After scoring: publish the shadow's model once it did better by the margin."""
         shadow = self.shadows.entries.get(self.NAME)
         if shadow is None:
             return None
-        window = self.settings.score_window
         shadow_ade, _, n = shadow.score.a.summary()
         published_ade, _, _ = shadow.score.b.summary()
-        if n < window // 2 or not shadow_ade < published_ade * (1.0 - self.settings.guard_margin):
+        if n < self.settings.model_choice_window or not shadow_ade < published_ade * (1.0 - self.settings.guard_margin):
             return None
         before = self.published()
         self.models.prefer_no_map = before == "main"

@@ -96,6 +96,8 @@ class Predictor:
             self.guard.configure(self.settings.model_guard, self.settings.guard_margin)
         elif name == "score_window":
             self.online_score.resize(value)
+        elif name == "model_choice_window":
+            self.shadows.remove(self.choice.NAME)  # a fresh window of the new size
 
     def use_map(self, raster: MapRaster) -> None:
         """Predict from ``raster`` from the next tick on (the map worker's conversion)."""

@@ -74,6 +74,9 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("model_choice", True, "with a map and adaptation off, publish whichever of the "
               "map model and the no-map model did better live, both scored on the same "
               "predictions (the other runs in the shadow on a fifth of the targets)"),
+    Parameter("model_choice_window", 2000, "paired predictions of the published and the "
+              "shadow model in the choice's rolling window; a switch needs a full one",
+              (10, 1_000_000)),
     Parameter("guard_margin", 0.1, "how much worse (a fraction of constant velocity's ADE) "
               "engages the guard; it releases once the model is better again", (0.0, 10.0)),
     Parameter("score_window", 500, "scored predictions in the rolling realized ADE of "
@@ -99,7 +102,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("adaptation_watch_predictions", 300, "after a swap, predictions of the new model "
               "and of the one it replaced scored on the same targets before the swap is kept or "
               "rolled back (by adaptation_margin)", (10, 100000), read_only=True),
-    Parameter("adaptation_round_passes", 1.0, "passes over the training samples per round (at "
+    Parameter("adaptation_round_passes", 2.0, "passes over the training samples per round (at "
               "most 1000 batches of 64)", (0.05, 100.0), read_only=True),
     Parameter("max_map_cells", 50_000_000, "maps with more cells are refused (a float32 raster of "
               "this many cells is 200 MB)", (1, 1_000_000_000)),

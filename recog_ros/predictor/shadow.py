@@ -50,8 +50,10 @@ class Shadows:
         self.tf, self.share, self.window = tf, share, window
         self.entries: dict[str, Shadow] = {}
 
-    def add(self, name: str, runner, role: str) -> Shadow:
-        self.entries[name] = Shadow(name, runner, role, PairedScore(self.tf, self.window))
+    def add(self, name: str, runner, role: str, window: int | None = None) -> Shadow:
+        """Start a shadow; its rolling window is ``window`` paired predictions (default ours)."""
+        self.entries[name] = Shadow(name, runner, role,
+                                    PairedScore(self.tf, window or self.window))
         return self.entries[name]
 
     def remove(self, name: str) -> None:

@@ -7,7 +7,7 @@ from recog_ros.predictor.core import Predictor
 from test_core import feed_straight_road
 import torch
 
-WINDOW = 40  # scored pairs in the choice's window (it decides on a half-full one)
+WINDOW = 20  # scored pairs in the choice's window (it decides on a full one)
 
 
 def offset_model(variant: str, lateral_m: float) -> ReCoG:
@@ -28,7 +28,7 @@ def drive(core: Predictor, start: int, steps: int) -> None:
 
 def choosing(gh_offset: float, gr_offset: float, **settings) -> Predictor:
     return Predictor(offset_model("GH", gh_offset), straight_road_raster(), min_history_steps=10,
-                     no_map_model=offset_model("GR", gr_offset), score_window=WINDOW,
+                     no_map_model=offset_model("GR", gr_offset), model_choice_window=WINDOW,
                      guard_margin=0.1, model_guard=False, **settings)
 
 
