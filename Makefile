@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab site-left \
-	adapt-left adapt-left-live model-modes eval-modes decoder-ab bench-modes reference-set
+	adapt-left adapt-left-live choice-left model-modes eval-modes decoder-ab bench-modes reference-set
 
 setup: $(STAMP)
 
@@ -130,6 +130,15 @@ adapt-left-live: site-left
 	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_zero
 	$(BIN)/recog plot --summaries out/live_left_adapt/summary.json out/live_left_zero/summary.json \
 	    --out docs/figures/live_left.png
+
+# the live model choice where the map misleads (docs/adaptation.md): the mirrored intersection of
+# seed 300, 5 minutes at 1x with the default node (adaptation off)
+choice-left: setup
+	$(BIN)/recog synth --family intersection --seed 300 --minutes 6 --out data/choice_base
+	$(BIN)/recog mirror --root data/choice_base --out data/choice_left
+	$(BIN)/recog bag --root data/choice_left --scenario SUMO_Intersection_s300 --file 0 \
+	    --duration 300 --out data/bags/left_intersection_s300_5min
+	$(BIN)/recog demo --rate 1 --bag data/bags/left_intersection_s300_5min --out out/choice_left_int
 
 # The reference set live adaptation holds every candidate to (docs/adaptation.md): 60 samples of
 # each held-out scene (seeds 101-102), spread in time; written into the package

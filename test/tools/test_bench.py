@@ -123,3 +123,16 @@ def test_the_stages_beyond_their_products_name_the_costly_one():
     assert beyond["forward, other shards and hand-over"] == 15.0 - 14.0
     add_ratios(row, [10.0], 0.5, {"encoder": 3.0, "decoder": 4.0})
     assert "costing most beyond the products: decoder 3.00 ms" in row["verdicts"][0]
+
+
+@pytest.mark.slow
+def test_adapt_and_choice_time_the_ticks_with_the_worker_and_the_shadow(tmp_path):
+    """`--adapt` starts the node's own worker on the scene; `--choice` runs GR in the shadow."""
+    result = run_bench([25], ticks=3, device="cpu", naive_ticks=0, adapt=True, choice=True,
+                       inference_threads=1)
+    row = result["ticks"][0]
+    assert row["adaptation"]["alone"]["p95_ms"] > 0 and row["adaptation"]["training"]["p95_ms"] > 0
+    assert row["adaptation"]["p95_training_vs_alone"] > 0
+    assert row["choice"]["off"]["p95_ms"] > 0 and row["choice"]["on"]["p95_ms"] > 0
+    verdicts = " ".join(row["verdicts"])
+    assert "while the adaptation worker trains" in verdicts and "model choice on" in verdicts

@@ -36,8 +36,9 @@ def training_worker(checkpoint, tracks, lanelet_map, timeout_s: float = 300.0):
     its first round trains.
     """
     folder = Path(tempfile.mkdtemp(prefix="recog_bench_adapt_"))
-    setup = {"live": str(checkpoint or PACKAGED), "folder": str(folder), "cap_bytes": 256 << 20,
-             "margin": live.MARGIN, "rounds": {"min_samples": 200, "growth": 0.0}}
+    setup = {"live": str(checkpoint or PACKAGED), "adaptation_dir": str(folder), "site": "bench",
+             "cap_bytes": 256 << 20, "margin": live.MARGIN,
+             "rounds": {"min_samples": 200, "growth": 0.0}}
     process, inbox, outbox = protocol.start_worker(setup)
     try:
         inbox.put(protocol.Raster(MapRaster.from_lanelet_map(lanelet_map)))

@@ -77,9 +77,10 @@ def _predictors(model, raster, device: str, variants: list[Variant]) -> list[Pre
     th = model.config.th
     for variant in variants:
         torch.set_num_threads(variant.torch_threads)
-        settings = Settings(min_history_steps=th, device=device, model_guard=False,
-                            inference_threads=variant.inference_threads, no_map_checkpoint="none",
-                            model_choice=False, **dict(variant.settings))
+        values = {"min_history_steps": th, "device": device, "model_guard": False,
+                  "inference_threads": variant.inference_threads, "no_map_checkpoint": "none",
+                  "model_choice": False, **dict(variant.settings)}  # the variant's win
+        settings = Settings(**values)
         out.append(start_predictor(settings, raster, variant.model or model, variant.engine,
                                    configure_threads=False).predictor)
     return out
