@@ -73,6 +73,7 @@ class Predictor:
         self.guard = ModelGuard(s.model_guard, s.guard_margin)
         self.guard_change: str | None = None  # the last scoring's guard decision change, if any
         self._unscored_ns: int | None = None  # the last tick's update time, until scored
+        self._shadow_work: tuple | None = None  # the last tick's shadow inputs, until run
         self.shadows = Shadows(self.config.tf, share=0.2, window=s.score_window)
         self.watch = SwapWatch(self.models, self.shadows, s.adaptation_watch_predictions,
                                s.adaptation_margin)
@@ -172,11 +173,12 @@ class Predictor:
             result, (scored, model_modes, _) = self._result(
                 update.newest_ns, labels, current, heading, targets, reasons, local_modes)
         result.timings_ms = timer.finish()
-        roles = {self.models.role(self.raster is not None), ModelChoice.NAME}
-        self.shadows.run(self.sharded, roles, {
-            "history": history, "valid": valid, "heading": heading, "targets": scored,
-            "raster": self.raster, "radius_m": self.neighbour_radius_m},
-            model_modes[:, 0], labels, update.newest_ns)
+        if self.shadows.entries:  # run once the output is out (``score_pending``)
+            roles = {self.models.role(self.raster is not None), ModelChoice.NAME}
+            self._shadow_work = (self.sharded, roles, {
+                "history": history, "valid": valid, "heading": heading, "targets": scored,
+                "raster": self.raster, "radius_m": self.neighbour_radius_m},
+                model_modes[:, 0], labels, update.newest_ns)
         self.clock.worked()
         return result
 
@@ -215,14 +217,19 @@ class Predictor:
         """Forget every unscored prediction: after a reset its future can never be observed."""
         self.online_score.clear_pending()
         self.shadows.clear_pending()
+        self._shadow_work = None
 
     def score_pending(self) -> str | None:
         """
-        Score the predictions whose future the last tick's update completed; update the guard.
+        Run the last tick's shadows, score what its update completed; update the guard.
 
-        The node calls it once the tick's output is out; ``tick`` calls it first for what a
-        caller left unscored. Returns the guard's decision change, if any (``guard_change``).
+        The shadows predict that tick's targets here, so that no output waits on them. The node
+        calls it once the tick's output is out; ``tick`` calls it first for what a caller left
+        undone. Returns the guard's (or the choice's) decision change, if any (``guard_change``).
         """
+        if self._shadow_work is not None:  # the shadows predict the last tick's targets
+            work, self._shadow_work = self._shadow_work, None
+            self.shadows.run(*work)
         if self._unscored_ns is None:
             return None
         self.online_score.score(self._unscored_ns, self.buffers)

@@ -8,7 +8,8 @@ new model whose realized ADE is worse than the old one's by the margin is swappe
 Each tick a shadow predicts a block of the targets (``share`` of them, the next block each tick,
 so every target takes its turn), from the tick's own histories and map; its paths and the
 published ones for the same targets are scored alike once their future is in
-(``scoring.PairedScore``). The published output never waits for them: they run after it is made.
+(``scoring.PairedScore``). The published output never waits for them: they run once it is out
+(``Predictor.score_pending``).
 """
 from __future__ import annotations
 

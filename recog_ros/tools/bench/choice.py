@@ -4,7 +4,9 @@
 With the choice on, the model not published (the packaged GR beside the bench's GH) predicts in
 the shadow on a fifth of each tick's targets (``predictor.choice``). Both variants load the same
 two models and take turns tick by tick; ``report.TARGETS`` holds the choice to
-``p95_choice_vs_alone`` of the tick without it.
+``p95_choice_vs_alone`` of the tick without it. The shadow runs once the output is out
+(``Predictor.score_pending``), so it delays no output; what it costs the core afterwards is
+``after_output_ms`` (the shadow and the scoring, median), which the next tick must not need.
 """
 from __future__ import annotations
 
@@ -24,8 +26,10 @@ def choice_pass(row: dict, model, tracks, lanelet_map, ticks: int, device: str,
                           [alone, choosing])
     ratio = round(on["p95_ms"] / off["p95_ms"], 3)
     limit = TARGETS["p95_choice_vs_alone"]
-    row["choice"] = {"off": latency_summary(off), "on": latency_summary(on),
-                     "p95_choice_vs_alone": ratio}
+    row["choice"] = {name: {**latency_summary(part),
+                            "after_output_ms": part["breakdown_ms"]["score_ms"]}
+                     for name, part in (("off", off), ("on", on))}
+    row["choice"]["p95_choice_vs_alone"] = ratio
     row.setdefault("verdicts", []).append(
         f"p95 with the model choice on {ratio}x the p95 without it: "
         + ("met" if ratio <= limit else "missed") + f" (target {limit}x)")

@@ -173,11 +173,12 @@ def _adaptation_table(rows: list[dict]) -> list[str]:
 
 def _choice_table(rows: list[dict]) -> list[str]:
     lines = ["", "| vehicles | choice off p50 ms | off p95 ms | choice on p50 ms | on p95 ms | "
-             "p95 on / off |", "|" + "---|" * 6]
+             "p95 on / off | after the output, off / on (median ms) |", "|" + "---|" * 7]
     for r in rows:
         c = r["choice"]
         lines.append(f"| {r['vehicles']} | {c['off']['p50_ms']} | {c['off']['p95_ms']} | "
-                     f"{c['on']['p50_ms']} | {c['on']['p95_ms']} | {c['p95_choice_vs_alone']}x |")
+                     f"{c['on']['p50_ms']} | {c['on']['p95_ms']} | {c['p95_choice_vs_alone']}x | "
+                     f"{c['off']['after_output_ms']} / {c['on']['after_output_ms']} |")
     return lines
 
 
