@@ -237,7 +237,7 @@ class SampleStore:
         return int(self._parts[0]["frame_id"].min()) if self._parts else None
 
     def arrays(self) -> dict[str, np.ndarray] | None:
-        """Every stored sample, oldest first, as one set of arrays (None while empty)."""
+        """Return every stored sample, oldest first, in one dict of arrays; None while empty."""
         if not self._parts:
             return None
         return {k: np.concatenate([p[k] for p in self._parts]) for k in self._parts[0]}

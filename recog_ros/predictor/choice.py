@@ -58,7 +58,8 @@ class ModelChoice:
             return None
         shadow_ade, _, n = shadow.score.a.summary()
         published_ade, _, _ = shadow.score.b.summary()
-        if n < self.settings.model_choice_window or not shadow_ade < published_ade * (1.0 - self.settings.guard_margin):
+        better = shadow_ade < published_ade * (1.0 - self.settings.guard_margin)
+        if n < self.settings.model_choice_window or not better:
             return None
         before = self.published()
         self.models.prefer_no_map = before == "main"

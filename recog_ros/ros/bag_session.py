@@ -117,14 +117,17 @@ def _stop(predictor: subprocess.Popen) -> str:
 def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
                     extra_params: list[str] = (),
                     domain_id: int | None = None, timeout_s: float = 120.0,
-                    duration_s: float | None = None, lockstep: bool = False) -> dict:
+                    duration_s: float | None = None, lockstep: bool = False,
+                    before_stop=None) -> dict:
     """
     Start the predictor, replay the bag into it, and return what a subscriber received.
 
     ``duration_s`` replays only the bag's first seconds. ``lockstep`` holds each
     frame back until the node predicted the one two frames before (a replay that waits for the
     node, so a slow host loses nothing); otherwise the bag plays at ``rate`` as a stack's would.
-    Either way, the end waits until the node reported the last frame (or 30 s).
+    Either way, the end waits until the node reported the last frame (or 30 s), then calls
+    ``before_stop`` (if given) while the node still runs: a subscriber of its own that is
+    still reading must not lose what the node had sent when it stops.
     """
     domain = domain_id if domain_id is not None else random.randint(1, 200)
     predictor = _start_node(checkpoint, extra_params, domain)
@@ -149,6 +152,8 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
         published = player.play_once(duration_s=duration_s,
                                      before_frame=gate if lockstep else gate.frames.append)
         _wait_for_last_frame(records, gate.frames[-1] if gate.frames else None, 30.0)
+        if before_stop is not None:
+            before_stop()
     finally:
         stop.set()
         thread.join(timeout=5)

@@ -179,7 +179,9 @@ class TickLoop:
         if not results and status.tracks_held == 0 and not self._announced_empty:
             # every track timed out: one empty message clears the planner's object list
             last = self.health.last_result
-            results.append(self.core.empty_result(clock or (last.stamp_ns if last else 0)))
+            # after the last update, never at its stamp: a bag that ended stops the clock there
+            stamp = (clock or 0) if last is None else max(clock or 0, last.stamp_ns + 1)
+            results.append(self.core.empty_result(stamp))
             self._publish(results[-1], started)
         if drained or results:  # input may have waited meanwhile
             self.input_clock.worked()

@@ -109,6 +109,8 @@ def test_inputs_that_stop_are_not_republished_and_end_in_one_empty_message(make_
         node.step()
     outputs = node.published["predictions"]
     assert len(outputs) == published + 1 and outputs[-1].joint_names == []
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in outputs]
+    assert stamps[-1] > stamps[-2]  # a later time than the last update, never the same stamp
     level, message, _ = status(node)
     assert level == DiagnosticStatus.ERROR and "every track timed out" in message
 

@@ -37,7 +37,10 @@ def read(tmp_path_factory):
                               cwd="/")  # nothing of the project on its path
     try:
         replay = run_node_on_bag(BAG, rate=4.0, checkpoint=str(PACKAGED_MODES),
-                                 domain_id=domain, duration_s=WINDOW_S, lockstep=True)
+                                 domain_id=domain, duration_s=WINDOW_S, lockstep=True,
+                                 # the client parses every point in Python and may lag: the
+                                 # node stays up until it has read all and left
+                                 before_stop=lambda: client.wait(timeout=60))
         assert client.wait(timeout=60) == 0
     finally:
         client.kill()
@@ -81,6 +84,6 @@ def test_the_client_reads_k_modes_per_model_target_and_one_per_fallback(read):
                                        atol=1e-3, rtol=0)
     # every object of every frame, but for one joining late in its first frame (a late member)
     missing, joining = unpredicted(tracks.select(window), {
-        int(stamp) // 1_000_000: p["labels"] for stamp, p in predictions.items()})
+        int(stamp) // 1_000_000: p["labels"] for stamp, p in predictions.items() if p["labels"]})
     assert missing <= joining and seen_model + seen_fallback + len(missing) == window.sum()
     assert seen_model and seen_fallback  # both kinds were on the bag
