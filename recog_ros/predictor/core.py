@@ -236,7 +236,8 @@ class Predictor:
         self.shadows.score(self._unscored_ns, self.buffers)
         self._unscored_ns = None
         self.watch.decide()
-        changes = [self.guard.decide(self.online_score), self.choice.decide()]
+        changes = [self.guard.decide(self.online_score), self.choice.decide(),
+                   *self.shadows.take_failed()]
         self.guard_change = "; ".join(c for c in changes if c) or None
         return self.guard_change
 

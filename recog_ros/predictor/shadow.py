@@ -50,6 +50,8 @@ class Shadows:
     def __init__(self, tf: int, share: float = 0.2, window: int = 500):
         self.tf, self.share, self.window = tf, share, window
         self.entries: dict[str, Shadow] = {}
+        self.failures = 0  # shadow runs that raised; each such shadow is removed
+        self.failed: list[str] = []  # what they raised, for the caller to log once
 
     def add(self, name: str, runner, role: str, window: int | None = None) -> Shadow:
         """Start a shadow; its rolling window is ``window`` paired predictions (default ours)."""
@@ -59,6 +61,11 @@ class Shadows:
 
     def remove(self, name: str) -> None:
         self.entries.pop(name, None)
+
+    def take_failed(self) -> list[str]:
+        """Return what failed shadows raised since the last call, once each."""
+        failed, self.failed = self.failed, []
+        return failed
 
     def clear_pending(self) -> None:
         """Forget unscored pairs (after a reset their future can never be observed)."""
@@ -82,14 +89,25 @@ class Shadows:
             block = (shadow.offset + np.arange(count)) % targets.size
             shadow.offset = int((shadow.offset + count) % targets.size)
             rows = targets[block]
-            histories, patches = target_inputs(
-                shadow.runner, inputs["history"], inputs["valid"], inputs["heading"], rows,
-                inputs["raster"], inputs["radius_m"], _NoTimer())
-            local, _ = sharded(histories, patches, shadow.runner)
-            current = inputs["history"][rows, -1, :2]
-            paths = local_to_map(local[:, 0].astype(np.float64), current,
-                                 inputs["heading"][rows])
+            try:
+                paths = self._paths(sharded, shadow, inputs, rows)
+            except Exception as error:  # a shadow must never cost the published output
+                self.remove(shadow.name)
+                self.failures += 1
+                self.failed.append(f"the {shadow.name} model in the shadow failed and was "
+                                   f"removed: {error!r}")
+                continue
             shadow.score.add(stamp_ns, labels[rows].tolist(), paths, published[block])
+
+    @staticmethod
+    def _paths(sharded, shadow: Shadow, inputs: dict, rows: np.ndarray) -> np.ndarray:
+        """(R, Tf, 2) the shadow's most likely paths for ``rows``, in ``map``."""
+        histories, patches = target_inputs(
+            shadow.runner, inputs["history"], inputs["valid"], inputs["heading"], rows,
+            inputs["raster"], inputs["radius_m"], _NoTimer())
+        local, _ = sharded(histories, patches, shadow.runner)
+        current = inputs["history"][rows, -1, :2]
+        return local_to_map(local[:, 0].astype(np.float64), current, inputs["heading"][rows])
 
     def score(self, now_ns: int, buffers) -> None:
         for shadow in self.entries.values():

@@ -68,3 +68,19 @@ def test_no_choice_without_a_map_with_adaptation_on_or_turned_off():
     core = choosing(1.0, 0.0, adaptation=True)
     drive(core, 0, 40)
     assert core.status().choice == "" and core.models.current(True) is core.models.main
+
+
+def test_a_shadow_that_raises_is_removed_and_said_and_the_output_goes_on(monkeypatch):
+    from recog_ros.predictor.shadow import Shadows
+    core = choosing(1.0, 0.0)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("injected shadow failure")
+    monkeypatch.setattr(Shadows, "_paths", staticmethod(broken))
+    drive(core, 0, 12)  # from the 10th step on, the shadow is put back each tick and fails
+    feed_straight_road(core, steps=1, start=12)
+    result = core.tick()
+    assert result is not None and result.paths.shape[0] > 0  # published, from the map model
+    assert core.shadows.failures >= 1
+    change = core.score_pending() or ""
+    assert "injected shadow failure" in change and "removed" in change
