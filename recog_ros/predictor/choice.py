@@ -47,6 +47,8 @@ class ModelChoice:
             return
         other = "main" if self.published() == "no_map" else "no_map"
         shadow = self.shadows.entries.get(self.NAME)
+        if self.shadows.is_broken(self.models.runner(other)):
+            return  # it raised in the shadow: the published model stays, without a choice
         if shadow is None or shadow.runner is not self.models.runner(other):
             self.shadows.add(self.NAME, self.models.runner(other), self.NAME,
                              self.settings.model_choice_window)

@@ -52,6 +52,7 @@ class Shadows:
         self.entries: dict[str, Shadow] = {}
         self.failures = 0  # shadow runs that raised; each such shadow is removed
         self.failed: list[str] = []  # what they raised, for the caller to log once
+        self.broken: list = []  # the runners that raised: not put in the shadow again
 
     def add(self, name: str, runner, role: str, window: int | None = None) -> Shadow:
         """Start a shadow; its rolling window is ``window`` paired predictions (default ours)."""
@@ -61,6 +62,10 @@ class Shadows:
 
     def remove(self, name: str) -> None:
         self.entries.pop(name, None)
+
+    def is_broken(self, runner) -> bool:
+        """Whether ``runner`` raised in the shadow before (it is not run there again)."""
+        return any(runner is other for other in self.broken)
 
     def take_failed(self) -> list[str]:
         """Return what failed shadows raised since the last call, once each."""
@@ -93,6 +98,7 @@ class Shadows:
                 paths = self._paths(sharded, shadow, inputs, rows)
             except Exception as error:  # a shadow must never cost the published output
                 self.remove(shadow.name)
+                self.broken.append(shadow.runner)
                 self.failures += 1
                 self.failed.append(f"the {shadow.name} model in the shadow failed and was "
                                    f"removed: {error!r}")

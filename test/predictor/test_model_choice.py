@@ -77,10 +77,14 @@ def test_a_shadow_that_raises_is_removed_and_said_and_the_output_goes_on(monkeyp
     def broken(*args, **kwargs):
         raise RuntimeError("injected shadow failure")
     monkeypatch.setattr(Shadows, "_paths", staticmethod(broken))
-    drive(core, 0, 12)  # from the 10th step on, the shadow is put back each tick and fails
-    feed_straight_road(core, steps=1, start=12)
-    result = core.tick()
-    assert result is not None and result.paths.shape[0] > 0  # published, from the map model
-    assert core.shadows.failures >= 1
-    change = core.score_pending() or ""
-    assert "injected shadow failure" in change and "removed" in change
+    said, published = [], []
+    for k in range(21):
+        feed_straight_road(core, steps=1, start=k)
+        while (result := core.tick()) is not None:
+            published.append(result.paths.shape[0])
+            said.append(core.score_pending() or "")  # the shadow runs here, after the output
+    failures = [text for text in said if "injected shadow failure" in text]
+    assert len(failures) == 1 and "removed" in failures[0]  # said once
+    assert published and all(count > 0 for count in published)  # every output went out
+    assert core.shadows.failures == 1 and not core.shadows.entries  # not put back
+    assert core.status().choice == "GH" and core.status().choice_switches == 0
