@@ -35,6 +35,7 @@ class PredictorStatus:
     last_rollback: str
     choice: str              # "" while the model choice does not run, else the published variant
     choice_switches: int
+    shadow_failures: int     # shadow models that raised (each removed, not run there again)
 
 
 def snapshot(core) -> PredictorStatus:
@@ -55,7 +56,8 @@ def snapshot(core) -> PredictorStatus:
         swap_watch="watching" if core.watch.watching is not None else "",
         rollbacks=core.watch.rollbacks, last_rollback=core.watch.last or "",
         choice=(core.models.runner(core.choice.published()).config.variant
-                if core.choice.active else ""), choice_switches=core.choice.switches)
+                if core.choice.active else ""), choice_switches=core.choice.switches,
+        shadow_failures=core.shadows.failures)
 
 
 def score_values(score) -> dict:

@@ -124,7 +124,8 @@ class NodeHealth:
                   "engine": core.engine, "model_guard": core.guard,
                   "guard_switches": core.guard_switches, "swap_watch": core.swap_watch,
                   "swap_rollbacks": core.rollbacks, "model_choice": core.choice,
-                  "model_choice_switches": core.choice_switches, **core.scores}
+                  "model_choice_switches": core.choice_switches,
+                  "shadow_failures": core.shadow_failures, **core.scores}
         if adaptation is not None:
             values.update(adaptation.values())
         if self.last_result is not None:

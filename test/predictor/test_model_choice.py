@@ -88,3 +88,4 @@ def test_a_shadow_that_raises_is_removed_and_said_and_the_output_goes_on(monkeyp
     assert published and all(count > 0 for count in published)  # every output went out
     assert core.shadows.failures == 1 and not core.shadows.entries  # not put back
     assert core.status().choice == "GH" and core.status().choice_switches == 0
+    assert core.status().shadow_failures == 1
