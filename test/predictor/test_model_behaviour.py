@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from recog_ros.common.frames import STEP_NS
-from recog_ros.data.interaction.lanelet_map import LaneletMap, MapWay
-from recog_ros.data.raster import MapRaster
+from recog_ros.learning.sanity import straight_road_raster
 from recog_ros.model.checkpoint import (load_checkpoint, PACKAGED, PACKAGED_MODES,
                                         PACKAGED_MODES_NO_MAP, PACKAGED_NO_MAP)
 from recog_ros.model.fit import ModelMismatch
@@ -25,15 +24,6 @@ from recog_ros.predictor.scoring import OnlineScore
 packaged = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_NO_MAP.is_file()),
                               reason="packaged models not built yet")
 TH, TF = 30, 50
-
-
-def straight_road_raster() -> MapRaster:
-    """Two lanes of 3.5 m along +x, curbs outside, a dashed line between, 400 m long."""
-    x = np.array([-200.0, 200.0])
-    ways = [MapWay(1, "curbstone", "high", np.stack([x, [-3.5, -3.5]], 1)),
-            MapWay(2, "line_thin", "dashed", np.stack([x, [0.0, 0.0]], 1)),
-            MapWay(3, "curbstone", "high", np.stack([x, [3.5, 3.5]], 1))]
-    return MapRaster.from_lanelet_map(LaneletMap("straight road", ways))
 
 
 def predict_once(predictor: Predictor, cars: dict[str, tuple[float, float, float]]):
