@@ -160,26 +160,31 @@ def _engine_table(rows: list[dict]) -> list[str]:
     return lines
 
 
-def _adaptation_table(rows: list[dict]) -> list[str]:
-    lines = ["", "| vehicles | alone p50 ms | alone p95 ms | training p50 ms | "
-             "training p95 ms | p95 training / alone |", "|" + "---|" * 6]
+def _turns_table(rows: list[dict], key: str, turns: tuple[str, str], labels: list[str],
+                 ratio: str, extra=None) -> list[str]:
+    """Two variants timed in turns: p50 and p95 of each, their p95 ratio, ``extra``'s cell."""
+    header = ["vehicles", *labels]
+    lines = ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
-        a = r["adaptation"]
-        lines.append(f"| {r['vehicles']} | {a['alone']['p50_ms']} | {a['alone']['p95_ms']} | "
-                     f"{a['training']['p50_ms']} | {a['training']['p95_ms']} | "
-                     f"{a['p95_training_vs_alone']}x |")
+        part = r[key]
+        first, second = (part[turn] for turn in turns)
+        cells = [r["vehicles"], first["p50_ms"], first["p95_ms"], second["p50_ms"],
+                 second["p95_ms"], f"{part[ratio]}x"] + ([extra(part)] if extra else [])
+        lines.append("| " + " | ".join(str(cell) for cell in cells) + " |")
     return lines
+
+
+def _adaptation_table(rows: list[dict]) -> list[str]:
+    return _turns_table(rows, "adaptation", ("alone", "training"), [
+        "alone p50 ms", "alone p95 ms", "training p50 ms", "training p95 ms",
+        "p95 training / alone"], "p95_training_vs_alone")
 
 
 def _choice_table(rows: list[dict]) -> list[str]:
-    lines = ["", "| vehicles | choice off p50 ms | off p95 ms | choice on p50 ms | on p95 ms | "
-             "p95 on / off | after the output, off / on (median ms) |", "|" + "---|" * 7]
-    for r in rows:
-        c = r["choice"]
-        lines.append(f"| {r['vehicles']} | {c['off']['p50_ms']} | {c['off']['p95_ms']} | "
-                     f"{c['on']['p50_ms']} | {c['on']['p95_ms']} | {c['p95_choice_vs_alone']}x | "
-                     f"{c['off']['after_output_ms']} / {c['on']['after_output_ms']} |")
-    return lines
+    return _turns_table(rows, "choice", ("off", "on"), [
+        "choice off p50 ms", "off p95 ms", "choice on p50 ms", "on p95 ms", "p95 on / off",
+        "after the output, off / on (median ms)"], "p95_choice_vs_alone",
+        lambda c: f"{c['off']['after_output_ms']} / {c['on']['after_output_ms']}")
 
 
 def _modes_table(rows: list[dict]) -> list[str]:
