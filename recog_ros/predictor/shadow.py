@@ -50,7 +50,6 @@ class Shadows:
     def __init__(self, tf: int, share: float = 0.2, window: int = 500):
         self.tf, self.share, self.window = tf, share, window
         self.entries: dict[str, Shadow] = {}
-        self.failures = 0  # shadow runs that raised; each such shadow is removed
         self.failed: list[str] = []  # what they raised, for the caller to log once
         self.broken: list = []  # the runners that raised: not put in the shadow again
 
@@ -62,6 +61,11 @@ class Shadows:
 
     def remove(self, name: str) -> None:
         self.entries.pop(name, None)
+
+    @property
+    def failures(self) -> int:
+        """Shadow runs that raised (each such shadow removed, its runner not run there again)."""
+        return len(self.broken)
 
     def is_broken(self, runner) -> bool:
         """Whether ``runner`` raised in the shadow before (it is not run there again)."""
@@ -99,7 +103,6 @@ class Shadows:
             except Exception as error:  # a shadow must never cost the published output
                 self.remove(shadow.name)
                 self.broken.append(shadow.runner)
-                self.failures += 1
                 self.failed.append(f"the {shadow.name} model in the shadow failed and was "
                                    f"removed: {error!r}")
                 continue
