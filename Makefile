@@ -6,7 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab site-left \
-	adapt-left adapt-left-live choice-left model-modes eval-modes decoder-ab bench-modes reference-set
+	adapt-left adapt-left-live choice-left model-modes modes-defaults-ab eval-modes decoder-ab bench-modes \
+	reference-set
 
 setup: $(STAMP)
 
@@ -59,19 +60,37 @@ model: setup
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt out/models/GR.pt out/models/R.pt \
 	    --out out/eval/ablation --json out/eval/ablation.json
 
-# The six-mode models (docs/model.md): each starts from its packaged single-mode model (every
-# weight but the mode heads), 4 epochs of winner-takes-all + the scores' cross-entropy + the
-# most likely mode's ADE; then recog eval of both kinds side by side on the held-out seeds.
+# The six-mode models (docs/model.md), in two stages from the packaged single-path models. The
+# first is the earlier recipe (4 epochs of winner-takes-all on ADE + the scores' cross-entropy +
+# the most likely mode's ADE); the second fine-tunes that for 3 epochs at half the learning rate
+# with `recog train`'s K > 1 defaults: the end point in the winner's error, lone cruising cars,
+# the temperature fitted on the validation recordings at the end.
 PACKAGED_DIR := recog_ros/model/packaged
-MODES_FLAGS := --modes 6 --top-mode-weight 1 --epochs 4 --seed 0
+MODES_FIRST_FLAGS := --modes 6 --top-mode-weight 1 --endpoint-weight 0 --cruise-share 0 \
+	--epochs 4 --seed 0
+MODES_FLAGS := --epochs 3 --lr 5e-4 --seed 0
 model-modes: setup
-	$(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
-	    $(MODES_FLAGS) --out out/models/GH_k6.pt
-	$(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_gr_gru_gat_d4_th30_tf50.pt \
-	    $(MODES_FLAGS) --out out/models/GR_k6.pt
-	cp out/models/GH_k6.pt $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt
-	cp out/models/GR_k6.pt $(PACKAGED_DIR)/recog_gr_k6_gru_gat_d4_th30_tf50.pt
+	for v in gh gr; do \
+	  $(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_$${v}_gru_gat_d4_th30_tf50.pt \
+	      $(MODES_FIRST_FLAGS) --out out/models/$${v}_k6_first.pt || exit 1; \
+	  $(BIN)/recog train --data data/train_th30_tf50 --init out/models/$${v}_k6_first.pt \
+	      $(MODES_FLAGS) --out out/models/$${v}_k6.pt || exit 1; \
+	  cp out/models/$${v}_k6.pt $(PACKAGED_DIR)/recog_$${v}_k6_gru_gat_d4_th30_tf50.pt; done
 	$(MAKE) eval-modes
+
+# `recog train --modes 6` with no other flag against one path, both from scratch on the same
+# subset and schedule, and the K > 1 defaults switched off (docs/model.md): how the defaults
+# were measured
+MODES_AB_FLAGS := --max-samples 30000 --epochs 3 --seed 0
+modes-defaults-ab: setup
+	$(BIN)/recog train --data data/train_th30_tf50 $(MODES_AB_FLAGS) --out out/models/ab_single.pt
+	$(BIN)/recog train --data data/train_th30_tf50 --modes 6 $(MODES_AB_FLAGS) \
+	    --out out/models/ab_k6_defaults.pt
+	$(BIN)/recog train --data data/train_th30_tf50 --modes 6 --top-mode-weight 0 \
+	    --endpoint-weight 0 --cruise-share 0 $(MODES_AB_FLAGS) --out out/models/ab_k6_plain.pt
+	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/ab_single.pt \
+	    out/models/ab_k6_defaults.pt out/models/ab_k6_plain.pt --out out/eval/modes_defaults_ab \
+	    --json out/eval/modes_defaults_ab.json
 
 eval-modes: setup
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
@@ -83,15 +102,17 @@ eval-modes: setup
 decoder-ab: setup
 	for decoder in heads embedding; do \
 	  $(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
-	      --modes 6 --top-mode-weight 1 --epochs 1 --seed 0 --max-samples 20000 \
-	      --mode-decoder $$decoder --out out/models/GH_k6_$$decoder.pt || exit 1; done
+	      --modes 6 --top-mode-weight 1 --endpoint-weight 0 --cruise-share 0 --epochs 1 --seed 0 \
+	      --max-samples 20000 --mode-decoder $$decoder --out out/models/GH_k6_$$decoder.pt || exit 1; done
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH_k6_heads.pt \
 	    out/models/GH_k6_embedding.pt --out out/eval/decoder_ab --json out/eval/decoder_ab.json
 
-# K = 6 against K = 1 in one bench run: both decoders, taking turns tick by tick (docs/benchmarks.md)
+# the default six-mode GH against the single path in one bench run, taking turns tick by tick
+# (docs/benchmarks.md)
 bench-modes: setup
 	$(BIN)/recog bench --vehicles 50,200 --ticks 100 --naive-ticks 0 \
-	    --compare-modes $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt out/models/GH_k6_embedding.pt \
+	    --checkpoint $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
+	    --compare-modes $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt \
 	    --json out/bench/modes.json
 
 # The A/B of the decoder output (docs/model.md): GH trained on the paper's plain positions against

@@ -5,7 +5,7 @@
 # Use: predictor --ros-args --params-file config/predictor.param.yaml
 /**:
   ros__parameters:
-    checkpoint: ""                               # model checkpoint file, or a packaged model's file name (recog_gh_k6_gru_gat_d4_th30_tf50.pt: six modes); empty = the packaged single-mode GH model (read-only)
+    checkpoint: ""                               # model checkpoint file, or a packaged model's file name (recog_gh_gru_gat_d4_th30_tf50.pt: one path); empty = the packaged six-mode GH model (read-only)
     no_map_checkpoint: ""                        # model used while no map is loaded (a GR or R checkpoint); empty = the packaged GR model of the main model's number of modes; 'none' = the main model on an empty map (read-only)
     rate_hz: 10.0                                # ticks per second (sim time when use_sim_time is true) [0.5, 50.0] (read-only)
     neighbour_radius_m: 0.0                      # neighbours within this distance join a target's graph; 0 = the checkpoint's radius (the one its training graphs had) [0.0, 100.0]
@@ -37,4 +37,7 @@
     adaptation_round_growth: 0.25                # a new round once the store grew by this share of its size at the last round [0.0, 100.0] (read-only)
     adaptation_watch_predictions: 300            # after a swap, predictions of the new model and of the one it replaced scored on the same targets before the swap is kept or rolled back (by adaptation_margin) [10, 100000] (read-only)
     adaptation_round_passes: 2.0                 # passes over the training samples per round (at most 1000 batches of 64) [0.05, 100.0] (read-only)
+    modes_max: 6                                 # the most modes per object on ~/predictions/modes, most likely first [1, 64]
+    modes_probability_floor: 0.05                # modes less likely than this are not sent on ~/predictions/modes (the most likely always is); the sent keep their calibrated probabilities, so an object's may sum to less than 1 [0.0, 1.0]
+    modes_point_stride: 5                        # ~/predictions/modes carries every n-th point of a mode (0.1 s x n apart) and always its first and last; each point's step field keeps its time [1, 100]
     max_map_cells: 50000000                      # maps with more cells are refused (a float32 raster of this many cells is 200 MB) [1, 1000000000]

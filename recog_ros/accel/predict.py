@@ -39,7 +39,8 @@ def predict_modes(model: ReCoG | PreparedModel, samples, batch_size: int = 256,
     paths, probabilities = [], []
     for start in range(0, len(samples), batch_size):
         index = np.arange(start, min(start + batch_size, len(samples)))
-        ranked = ranked_modes(*runner(sample_graph(samples, index, config, device)))
+        ranked = ranked_modes(*runner(sample_graph(samples, index, config, device)),
+                              config.mode_temperature)
         paths.append(ranked[0].cpu().numpy())
         probabilities.append(ranked[1].cpu().numpy())
     if not paths:

@@ -24,14 +24,14 @@ import numpy as np
 
 from .evaluate import displacement_metrics, sample_cv
 from .samples import build_recording_samples, SampleSet, select
-from .train import augmentation_of, fit, initial_model, top_weight_of
+from .train import augmentation_of, fit, initial_model, mode_loss_of
 from ..accel.predict import most_likely_ade
 from ..common.adaptation_protocol import writable_folder
 from ..common.errors import RecogError
 from ..common.frames import STEP_S
 from ..data.interaction import InteractionRoot, read_lanelet_map, Tracks
 from ..data.raster import MapRaster
-from ..model.checkpoint import PACKAGED, PACKAGED_NO_MAP, save_checkpoint
+from ..model.checkpoint import PACKAGED, PACKAGED_PARTNER, save_checkpoint
 
 HELD_OUT_SHARE = 0.2     # the last fifth of each recording: scored, never trained on
 VALIDATION_SHARE = 0.1   # the tenth before it: picks the epoch
@@ -154,7 +154,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     check_writable(out)
     has_map = all(r.raster is not None for r in recordings)
     if init is None:
-        init = PACKAGED if has_map else PACKAGED_NO_MAP
+        init = PACKAGED if has_map else PACKAGED_PARTNER
     model, payload = initial_model(init)
     config = model.config
     if config.variant == "GH" and not has_map:
@@ -177,10 +177,10 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
         kept.update(state=weights(), epoch=history[-1]["epoch"])
 
     augmentation = augmentation_of(payload)  # the starting model's, and its loss
-    top_weight = top_weight_of(payload)
+    mode_loss = mode_loss_of(payload)
     result = fit(model, train, np.arange(len(train)), validation, improved, epochs, batch_size,
                  lr, np.random.default_rng(seed), progress=progress, augmentation=augmentation,
-                 best=before["validation_ade_m"], top_weight=top_weight)
+                 best=before["validation_ade_m"], mode_loss=mode_loss)
     model.load_state_dict(kept["state"])
     model.eval()
     after = {"held_out_ade_m": most_likely_ade(model, held),
@@ -198,7 +198,9 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
               "history": result["history"], "seconds": round(time.time() - started, 1)}
     summary = {k: report[k] for k in ("init", "site", "recordings", "samples", "epochs", "lr",
                                       "chosen_epoch")}
-    save_checkpoint(out, model, {**summary, **augmentation, "top_mode_weight": top_weight,
+    save_checkpoint(out, model, {**summary, **augmentation,
+                                 "top_mode_weight": mode_loss["top_weight"],
+                                 "endpoint_weight": mode_loss["endpoint_weight"],
                                  "output": config.output,
                                  "stride_s": stride_s, "held_out_share": held_out},
                     {k: v for k, v in report.items() if k.endswith("_m")}

@@ -5,7 +5,9 @@ Errors are in metres, root of squared error, laid out like the paper's appendix 
 multi-mode model is scored there by its most likely mode, so single- and multi-mode models
 compare on one line. Beside it, every model is scored as the INTERACTION benchmark scores: over
 all its modes (minADE_K, minFDE_K, miss rate, brier-minFDE) at 3 s and 5 s, the calibration of
-its top mode's probability, and how far apart its modes are (``mode_spread``).
+its top mode's probability (its table and expected calibration error), how far apart its modes
+are (``mode_spread``), and whether they take the exit the target took (``learning.routes``,
+where the cache's maps are at hand).
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .calibration import best_mode, expected_calibration_error
 from .samples import SampleSet
 from ..common.frames import constant_velocity, STEP_S
 from ..common.metrics import displacement_errors, misses
@@ -88,6 +91,8 @@ def benchmark_table(modes: np.ndarray, probabilities: np.ndarray,
         if steps <= future.shape[1]:
             table[f"{seconds}s"] = {
                 **benchmark_metrics(modes, probabilities, future, steps),
+                "ece": expected_calibration_error(
+                    probabilities, best_mode(modes[:, :, :steps], future[:, :steps])),
                 "calibration": calibration(modes[:, :, :steps], probabilities, future[:, :steps])}
     return table
 
@@ -128,7 +133,9 @@ def evaluate(data: Path, checkpoints: list[Path | None], device: str = "cpu") ->
     from ..model.checkpoint import load_checkpoint, resolve
     from ..model.fit import samples_problem
 
+    from .routes import coverage, road_maps
     samples = SampleSet.load(data)
+    roads = road_maps(samples)  # none where the cache's root and its maps are not here
     single = sample_cv(samples)
     methods = [("CV", single[:, None], np.ones((len(single), 1)))]
     taken = {"CV"}
@@ -154,8 +161,13 @@ def evaluate(data: Path, checkpoints: list[Path | None], device: str = "cpu") ->
                      # as the INTERACTION benchmark scores (a single path: K = 1, p = 1)
                      "benchmark": benchmark_table(modes, probabilities, samples.future),
                      "calibration": calibration(modes, probabilities, samples.future),
-                     "mode_spread": mode_spread(modes)})
+                     "mode_spread": mode_spread(modes),
+                     "routes": coverage(modes, samples, roads) if roads else None})
     return rows
+
+
+def _share(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
 
 
 def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | None) -> str:
@@ -187,6 +199,10 @@ def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | No
         several = [r for r in scored if r["benchmark"] and
                    next(iter(r["benchmark"].values()))["K"] > 1]
         if several:
+            lines += ["", "| method | horizon | expected calibration error of the top mode |",
+                      "|---|---|---|"]
+            lines += [f"| {r['method']} | {horizon} | {b['ece']:.3f} |"
+                      for r in several for horizon, b in r["benchmark"].items()]
             lines += ["", "| method | horizon | top-mode p | n | mean p | share best |",
                       "|---|---|---|---|---|---|"]
             for r in several:
@@ -200,6 +216,16 @@ def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | No
                       "mode (m) |", "|---|---|---|"]
             lines += [f"| {r['method']} | {r['mode_spread']['pairwise_m']:.3f} | "
                       f"{r['mode_spread']['from_top_m']:.3f} |" for r in several]
+    routed = [r for r in scored if r.get("routes") and r["routes"]["all"]["targets"]]
+    if routed:
+        lines += ["", "| method | route coverage, intersections and roundabouts (targets) | "
+                  "most likely mode's | a mode on the exit road by 5 s | all scenes (targets) |",
+                  "|---|---|---|---|---|"]
+        for r in routed:
+            j, a = r["routes"]["junctions"], r["routes"]["all"]
+            lines.append(f"| {r['method']} | {_share(j['route_coverage'])} ({j['targets']}) | "
+                         f"{_share(j['top_share'])} | {_share(j['reached_share'])} | "
+                         f"{_share(a['route_coverage'])} ({a['targets']}) |")
     markdown = "\n".join(lines) + "\n"
     if out_prefix is not None:
         out_prefix.parent.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,8 @@ evicted first; its newest slice in time validates.
 
 A round fine-tunes a copy of the live model on the older samples and scores both on the newest
 slice, which neither trained on. The candidate is accepted only when it is finite and better than
-the live model by the margin; it is then written whole (``save_checkpoint``) to the adaptation
+the live model by the margin (a K > 1 model on its modes' brier-minFDE, its most likely mode no
+worse: :func:`accept_scores`); it is then written whole (``save_checkpoint``) to the adaptation
 folder with a summary, and the node is told its path. The node loads and prepares it off the
 tick and swaps it in between two ticks.
 """
@@ -99,10 +100,21 @@ class Gate:
         self.required = passed_cases(start)
         self.baseline = (most_likely_ade(base, reference) if reference is not None else None)
 
-    def refusal(self, candidate, candidate_ade: float, live_ade: float) -> tuple[str | None, dict]:
-        """Judge a candidate: (the first rule it breaks or None, the figures it was judged by)."""
-        figures = {"validation_ade_before_m": live_ade, "validation_ade_after_m": candidate_ade}
-        broken = [] if accept(candidate_ade, live_ade, self.margin) else ["validation"]
+    def refusal(self, candidate, candidate_scores: dict, live_scores: dict
+                ) -> tuple[str | None, dict]:
+        """
+        Judge a candidate: (the first rule it breaks or None, the figures it was judged by).
+
+        The scores are :func:`validation_scores`' on the newest slice, the candidate's and the
+        live model's.
+        """
+        figures = {"validation_ade_before_m": live_scores["ade"],
+                   "validation_ade_after_m": candidate_scores["ade"]}
+        if "brier_min_fde" in live_scores:
+            figures.update(validation_brier_min_fde_before_m=live_scores["brier_min_fde"],
+                           validation_brier_min_fde_after_m=candidate_scores["brier_min_fde"])
+        broken = ([] if accept_scores(candidate_scores, live_scores, self.margin)
+                  else ["validation"])
         if self.reference is not None:
             ade = most_likely_ade(candidate, self.reference)
             figures.update(reference_ade_m=ade, reference_base_ade_m=self.baseline)
@@ -118,6 +130,36 @@ class Gate:
 def accept(candidate_ade: float, live_ade: float, margin: float = MARGIN) -> bool:
     """Whether a candidate goes live: finite, and better than the live model by the margin."""
     return bool(np.isfinite(candidate_ade) and candidate_ade < live_ade * (1.0 - margin))
+
+
+def validation_scores(model, samples) -> dict[str, float]:
+    """
+    Score a model as candidates are judged on a slice: its most likely mode, and K > 1 modes.
+
+    A K > 1 model publishes all its modes and their probabilities, so it is scored on them too:
+    brier-minFDE, the final error of its best mode plus how unsure it was of that mode.
+    """
+    if model.config.modes == 1:
+        return {"ade": most_likely_ade(model, samples)}
+    from .evaluate import benchmark_metrics
+    from ..accel.predict import predict_modes
+    modes, probabilities = predict_modes(model, samples)
+    scored = benchmark_metrics(modes, probabilities, samples.future, samples.tf)
+    return {"ade": scored["top_ADE"], "brier_min_fde": scored["brier_minFDE"]}
+
+
+def accept_scores(candidate: dict[str, float], live: dict[str, float],
+                  margin: float = MARGIN) -> bool:
+    """
+    Whether a candidate goes live by :func:`validation_scores`' figures.
+
+    One path: :func:`accept` on the ADE. K modes: brier-minFDE better by the margin, and the
+    most likely mode's ADE (``~/predictions``) finite and not worse.
+    """
+    if "brier_min_fde" not in live:
+        return accept(candidate["ade"], live["ade"], margin)
+    return bool(accept(candidate["brier_min_fde"], live["brier_min_fde"], margin)
+                and np.isfinite(candidate["ade"]) and candidate["ade"] <= live["ade"])
 
 
 def lowest_priority() -> str:
@@ -166,13 +208,13 @@ class LiveWorker:
 
     def __init__(self, inbox, outbox, setup: dict):
         from ..model.checkpoint import load_checkpoint
-        from .train import augmentation_of, top_weight_of
+        from .train import augmentation_of, mode_loss_of
         self.inbox, self.outbox, self.setup = inbox, outbox, setup
         self.live, self.payload = load_checkpoint(setup["live"])
         self.config = self.live.config
         self.augmentation = {**augmentation_of(self.payload),
                              "cruise_share": setup.get("cruise_share", CRUISE_SHARE)}
-        self.top_weight = top_weight_of(self.payload)
+        self.mode_loss = mode_loss_of(self.payload)
         self.refused: Counter[str] = Counter()  # samples refused by the track checks, by reason
         self.refusals: Counter[str] = Counter()  # candidates refused by the gate, by reason
         self.rounds = Rounds.of(setup)
@@ -266,19 +308,22 @@ class LiveWorker:
         self.trained_at, self.stored_at_last = self.store.added, len(self.store)
         train, validation = parts
         self.live.eval()
-        live_ade = most_likely_ade(self.live, validation)
+        live_scores = validation_scores(self.live, validation)
+        live_ade = live_scores["ade"]
         candidate = copy.deepcopy(self.live).train()
         steps = self.rounds.steps(len(train))
         index = self.rng.permutation(np.resize(np.arange(len(train)), steps * BATCH))
         result = fit(candidate, train, index, validation, lambda *_: None, 1, BATCH,
                      self.setup.get("lr", LEARNING_RATE), self.rng, progress=False,
-                     augmentation=self.augmentation, top_weight=self.top_weight)
+                     augmentation=self.augmentation, mode_loss=self.mode_loss)
         candidate.eval()
-        candidate_ade = result["history"][-1]["val_ade"]  # scored by fit on this slice
+        candidate_scores = (validation_scores(candidate, validation) if self.config.modes > 1
+                            else {"ade": result["history"][-1]["val_ade"]})  # fit's, one path
+        candidate_ade = candidate_scores["ade"]
         self.status.update(rounds=self.status["rounds"] + 1, last_live_ade_m=round(live_ade, 4),
                            last_candidate_ade_m=round(candidate_ade, 4),
                            last_round_train=len(train), last_round_validation=len(validation))
-        reason, figures = self.gate.refusal(candidate, candidate_ade, live_ade)
+        reason, figures = self.gate.refusal(candidate, candidate_scores, live_scores)
         self.status["last_round"] = {"refused": reason, **figures}
         figures = {k: v for k, v in figures.items() if k != "broken"}
         if reason is not None:

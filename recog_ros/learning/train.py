@@ -125,13 +125,16 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
           progress: bool = True, max_samples: int | None = None, map_dropout: float = 0.0,
           neighbour_dropout: float = 0.0, standing_share: float = 0.0,
           init: Path | None = None, lr: float = LEARNING_RATE, modes: int | None = None,
-          mode_decoder: str | None = None, top_mode_weight: float = 0.0) -> dict:
+          mode_decoder: str | None = None, top_mode_weight: float | None = None,
+          endpoint_weight: float | None = None, cruise_share: float | None = None) -> dict:
     """
     Train on a sample cache and write the best-on-validation checkpoint to ``out``.
 
     ``init`` fine-tunes from a checkpoint: the architecture, Th and Tf are then the checkpoint's
     (``config`` must be None), and samples of another Th / Tf are refused; ``modes`` with it
-    starts a multi-mode model from a single-mode one (``initial_model``).
+    starts a multi-mode model from a single-mode one (``initial_model``). The mode settings left
+    None take ``MODE_DEFAULTS`` for K > 1 and 0 for one path; a K > 1 model's temperature is
+    fitted on the validation data at the end (``learning.calibration``).
     """
     rank, world = _distributed()
     if world > 1:
@@ -159,6 +162,8 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
         train_index = rng.permutation(train_index)[:max_samples]
     if init is None:
         model = ReCoG(config).to(device)
+    chosen = mode_settings(config.modes, top_mode_weight=top_mode_weight,
+                           endpoint_weight=endpoint_weight, cruise_share=cruise_share)
     summary = {"train_data": str(data), "val_data": str(val or data),
                "train_samples": int(len(train_index)), "val_samples": len(val_samples),
                "scenarios": samples.scenarios, "stride_s": samples.meta.get("stride_s"),
@@ -166,7 +171,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
                "init": str(init) if init is not None else None,
                "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
                "standing_share": standing_share, "output": config.output, "modes": config.modes,
-               "top_mode_weight": top_mode_weight, "world_size": world}
+               **chosen, "world_size": world}
 
     def improved(model: ReCoG, best: float, history: list) -> None:
         if rank == 0:
@@ -175,15 +180,42 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     result = fit(model, samples, train_index, val_samples, improved, epochs, batch_size, lr, rng,
                  device, progress and not rank, augmentation={
                      "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
-                     "standing_share": standing_share}, rank=rank, world=world,
-                 top_weight=top_mode_weight)
+                     "standing_share": standing_share, "cruise_share": chosen["cruise_share"]},
+                 rank=rank, world=world, mode_loss=mode_loss_of({"data_summary": chosen}))
+    if config.modes > 1 and rank == 0 and Path(out).is_file():
+        result["calibration"] = calibrate_checkpoint(out, val_samples, device)
     if world > 1:
         import torch.distributed as dist
         dist.destroy_process_group()
     return result
 
 
-AUGMENTATIONS = ("map_dropout", "neighbour_dropout", "standing_share")  # recog train's
+#: what ``recog train --modes K`` (K > 1) uses for the settings not given; each was measured
+#: against one path trained on the same data (docs/model.md, "How the training choices were
+#: decided"): the most likely mode's ADE in the loss, the end point in the winner's error, and
+#: lone cars cruising a straight road, without which the most likely mode sped a lone car up
+MODE_DEFAULTS = {"top_mode_weight": 1.0, "endpoint_weight": 1.0, "cruise_share": 0.05}
+
+
+def mode_settings(modes: int, **given: float | None) -> dict[str, float]:
+    """Give a training's mode settings: those given, the rest ``MODE_DEFAULTS`` (K > 1) or 0."""
+    return {name: float(given.get(name) if given.get(name) is not None
+                        else default if modes > 1 else 0.0)
+            for name, default in MODE_DEFAULTS.items()}
+
+
+def calibrate_checkpoint(path: Path, samples: SampleSet, device: str = "cpu") -> dict:
+    """Fit the temperature of the K > 1 checkpoint at ``path`` on ``samples``; store it there."""
+    from .calibration import calibrate
+    from ..model.checkpoint import load_checkpoint, with_temperature
+    model, _ = load_checkpoint(path, device)
+    record = calibrate(model, samples, device)
+    with_temperature(path, path, record)
+    return record
+
+
+AUGMENTATIONS = ("map_dropout", "neighbour_dropout", "standing_share",
+                 "cruise_share")  # recog train's
 
 
 def augmentation_of(payload: dict) -> dict[str, float]:
@@ -192,9 +224,11 @@ def augmentation_of(payload: dict) -> dict[str, float]:
     return {name: float(summary.get(name, 0.0)) for name in AUGMENTATIONS}
 
 
-def top_weight_of(payload: dict) -> float:
-    """Return the weight of the top mode's ADE a checkpoint was trained with (0 if unset)."""
-    return float(payload.get("data_summary", {}).get("top_mode_weight", 0.0))
+def mode_loss_of(payload: dict) -> dict[str, float]:
+    """Return the mode loss weights a checkpoint was trained with (``multimodal_loss``'s)."""
+    summary = payload.get("data_summary", {})
+    return {"top_weight": float(summary.get("top_mode_weight", 0.0)),
+            "endpoint_weight": float(summary.get("endpoint_weight", 0.0))}
 
 
 def initial_model(path: Path, device: str = "cpu", modes: int | None = None,
@@ -230,12 +264,13 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: 
         improved: Callable[[ReCoG, float, list], None], epochs: int, batch_size: int, lr: float,
         rng: np.random.Generator, device: str = "cpu", progress: bool = True,
         augmentation: dict | None = None, best: float = float("inf"), rank: int = 0,
-        world: int = 1, top_weight: float = 0.0) -> dict:
+        world: int = 1, mode_loss: dict | None = None) -> dict:
     """
     Run the paper's schedule over ``train_index``; call ``improved`` at each new best val ADE.
 
     ``best`` is the validation ADE to beat (a fine-tuning passes its starting model's, so that
-    an epoch that does not beat it is never taken). ``top_weight``: ``multimodal_loss``'s.
+    an epoch that does not beat it is never taken). ``mode_loss``: ``multimodal_loss``'s
+    weights (``mode_loss_of``).
     """
     from tqdm import tqdm
 
@@ -262,7 +297,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray, val_samples: 
                 index = order[:batch_size]
             graph, future = make_batch(samples, index, model.config, device, rng=rng,
                                        **augmentation)
-            loss = multimodal_loss(*wrapped(graph), future, top_weight)
+            loss = multimodal_loss(*wrapped(graph), future, **(mode_loss or {}))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()

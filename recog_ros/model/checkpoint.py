@@ -10,6 +10,7 @@ loading a network it cannot run; a single-mode model is still written as version
 """
 from __future__ import annotations
 
+from dataclasses import replace
 import os
 from pathlib import Path
 import zipfile
@@ -30,12 +31,16 @@ LEGACY_LAYER_NAMES = {f"map_encoder.{part}.{index}.": f"map_encoder.{part}.{name
                                           ("fc", {1: "hidden", 3: "out"}))
                       for index, name in names.items()}
 PACKAGED_DIR = Path(__file__).parent / "packaged"
-PACKAGED = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
-# the vehicle-graph model the node predicts with while it has no map
+# the single-path models: ReCoG GH as the paper has it, and the vehicle-graph GR the node
+# predicts with while it has no map
+PACKAGED_SINGLE = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
 PACKAGED_NO_MAP = PACKAGED_DIR / "recog_gr_gru_gat_d4_th30_tf50.pt"
 # the six-mode models (docs/model.md): the main one and its no-map partner
 PACKAGED_MODES = PACKAGED_DIR / "recog_gh_k6_gru_gat_d4_th30_tf50.pt"
 PACKAGED_MODES_NO_MAP = PACKAGED_DIR / "recog_gr_k6_gru_gat_d4_th30_tf50.pt"
+#: the default (``checkpoint`` empty, ``recog`` commands without one): the six-mode GH
+PACKAGED = PACKAGED_MODES
+PACKAGED_PARTNER = PACKAGED_MODES_NO_MAP  # the default's no-map model
 
 
 def packaged_no_map(modes: int) -> Path:
@@ -80,6 +85,21 @@ def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
         os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)
+
+
+def with_temperature(path: str | Path, out: str | Path, calibration: dict) -> None:
+    """
+    Write the checkpoint at ``path`` to ``out`` with the fitted ``calibration['temperature']``.
+
+    Weights, summary and metrics are kept; the calibration record joins the metrics.
+    """
+    model, payload = load_checkpoint(path)
+    if model.config.modes == 1:
+        raise CheckpointError(resolve(path), "a single-mode model has no mode probabilities to "
+                              "calibrate")
+    model.config = replace(model.config, mode_temperature=calibration["temperature"])
+    save_checkpoint(out, model, payload.get("data_summary", {}),
+                    {**payload.get("metrics", {}), "calibration": calibration})
 
 
 def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tuple[ReCoG, dict]:

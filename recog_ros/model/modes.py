@@ -77,9 +77,15 @@ def logits(model: nn.Module, decoder_input: torch.Tensor, paths: torch.Tensor,
     return model.mode_scores(per_mode).squeeze(2)
 
 
-def ranked_modes(paths: torch.Tensor, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B, K, Tf, 2) paths, (B, K) logits -> paths and probabilities, most likely first."""
-    probabilities = torch.softmax(logits.float(), dim=1)
+def ranked_modes(paths: torch.Tensor, logits: torch.Tensor, temperature: float = 1.0
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """
+    (B, K, Tf, 2) paths, (B, K) logits -> paths and probabilities, most likely first.
+
+    ``temperature`` is the model's fitted one (``ModelConfig.mode_temperature``): it changes how
+    sure the probabilities are, never which mode comes first.
+    """
+    probabilities = torch.softmax(logits.float() / temperature, dim=1)
     order = torch.argsort(probabilities, dim=1, descending=True, stable=True)
     return (paths.gather(1, order[:, :, None, None].expand_as(paths)),
             probabilities.gather(1, order))

@@ -62,6 +62,9 @@ class ModelConfig:
     # futures per target (K) and how the decoder makes them; K = 1: the single-path network
     modes: int = 1
     mode_decoder: str = "heads"
+    # the modes' probabilities are softmax(logits / temperature), fitted on held-out data after
+    # training (``learning.calibration``); 1 until fitted
+    mode_temperature: float = 1.0
 
     def __post_init__(self):
         checks = {"variant": (self.variant, VARIANTS), "rnn": (self.rnn, ("gru", "lstm")),
@@ -77,6 +80,10 @@ class ModelConfig:
         if isinstance(self.modes, bool) or not isinstance(self.modes, int) or self.modes < 1:
             raise ValueError(f"model config: modes must be a whole number of at least 1, got "
                              f"{self.modes!r}")
+        if not (isinstance(self.mode_temperature, (int, float))
+                and 0.05 <= self.mode_temperature <= 20.0):
+            raise ValueError(f"model config: mode_temperature must be within 0.05-20, got "
+                             f"{self.mode_temperature!r}")
         if not self.neighbour_radius_m > 0:
             raise ValueError(f"model config: neighbour_radius_m must be positive, got "
                              f"{self.neighbour_radius_m}")
@@ -85,7 +92,7 @@ class ModelConfig:
         """Return the config as stored; a single-mode one without the mode fields, as before."""
         stored = asdict(self)
         if self.modes == 1:
-            del stored["modes"], stored["mode_decoder"]
+            del stored["modes"], stored["mode_decoder"], stored["mode_temperature"]
         return stored
 
 

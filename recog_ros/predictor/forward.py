@@ -131,7 +131,7 @@ class ShardedForward:
             graph = build(config, rows, counts, None if patches is None else patches[lo:hi],
                           self.device)
             inputs_ms = (time.perf_counter() - started) * 1e3
-            paths, probabilities = ranked_modes(*runner(graph))
+            paths, probabilities = ranked_modes(*runner(graph), config.mode_temperature)
             if k == 0:
                 self.last_stages = {SHARD_STAGES[0]: inputs_ms,
                                     **getattr(runner, "stage_ms", dict)()}

@@ -33,8 +33,8 @@ class Parameter:
 
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("checkpoint", "", "model checkpoint file, or a packaged model's file name "
-              "(recog_gh_k6_gru_gat_d4_th30_tf50.pt: six modes); empty = the packaged "
-              "single-mode GH model", read_only=True),
+              "(recog_gh_gru_gat_d4_th30_tf50.pt: one path); empty = the packaged six-mode GH "
+              "model", read_only=True),
     Parameter("no_map_checkpoint", "", "model used while no map is loaded (a GR or R "
               "checkpoint); empty = the packaged GR model of the main model's number of modes; "
               "'none' = the main model on an empty map", read_only=True),
@@ -104,6 +104,14 @@ PARAMETERS: tuple[Parameter, ...] = (
               "rolled back (by adaptation_margin)", (10, 100000), read_only=True),
     Parameter("adaptation_round_passes", 2.0, "passes over the training samples per round (at "
               "most 1000 batches of 64)", (0.05, 100.0), read_only=True),
+    Parameter("modes_max", 6, "the most modes per object on ~/predictions/modes, most likely "
+              "first", (1, 64)),
+    Parameter("modes_probability_floor", 0.05, "modes less likely than this are not sent on "
+              "~/predictions/modes (the most likely always is); the sent keep their calibrated "
+              "probabilities, so an object's may sum to less than 1", (0.0, 1.0)),
+    Parameter("modes_point_stride", 5, "~/predictions/modes carries every n-th point of a "
+              "mode (0.1 s x n apart) and always its first and last; each point's step field "
+              "keeps its time", (1, 100)),
     Parameter("max_map_cells", 50_000_000, "maps with more cells are refused (a float32 raster of "
               "this many cells is 200 MB)", (1, 1_000_000_000)),
 )

@@ -36,6 +36,7 @@ class NodeHealth:
         self.last_result: TickResult | None = None
         self.last_failure: tuple[float, str] | None = None
         self.incompatible_qos: dict[str, str] = {}
+        self.modes_message_bytes = 0                    # the last ~/predictions/modes message
         self.failures = dict.fromkeys(WORKERS, 0)      # per thread, in all
         self.in_a_row = dict.fromkeys(WORKERS, 0)      # per thread, since its last success
         self.last_worker_failure: dict[str, tuple[float, str]] = {}
@@ -112,6 +113,7 @@ class NodeHealth:
                   "input_age_s": f"{input_age:.2f}",
                   "processing_time_ms": f"{self.last_tick_ms:.2f}",
                   "input_to_output_latency_ms": f"{self.last_latency_ms:.2f}",
+                  "modes_message_bytes": self.modes_message_bytes,
                   **self.stats, "stalls": clock.stalls, "maps_rejected": maps.rejected,
                   **{f"{worker}_thread_failures": n for worker, n in self.failures.items()},
                   "updates_skipped": core.updates_skipped,

@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import AdapterError
 from msg_adapters.diagnostics import ERROR, status_array
 from msg_adapters.markers import predictions_to_markers
-from msg_adapters.modes import encode_modes_cdr
+from msg_adapters.modes import encode_bounded_modes_cdr
 from msg_adapters.odometry import odometry_cdr_to_state
 from msg_adapters.trajectory import encode_predictions_cdr
 from nav_msgs.msg import OccupancyGrid, Odometry
@@ -241,8 +241,12 @@ class PredictorNode(Node):
             result.velocities))
         modes, probabilities, counts = (result.modes, result.mode_probabilities,
                                         result.mode_counts)
-        self.pub_modes.publish(encode_modes_cdr(result.stamp_ns, self.frame, modes,
-                                                probabilities, counts))
+        s = self.settings
+        cloud = encode_bounded_modes_cdr(result.stamp_ns, self.frame, modes, probabilities,
+                                         counts, s.modes_max, s.modes_probability_floor,
+                                         s.modes_point_stride)
+        self.health.modes_message_bytes = len(cloud)
+        self.pub_modes.publish(cloud)
         if self.pub_markers.get_subscription_count():  # visual only: skip when unwatched
             self.pub_markers.publish(predictions_to_markers(
                 result.stamp_ns, self.frame, result.labels, result.paths, result.fallback,

@@ -185,7 +185,8 @@ def _cmd_train(args) -> int:
                    neighbour_dropout=args.neighbour_dropout,
                    standing_share=args.standing_share, init=args.init,
                    lr=args.lr or LEARNING_RATE, modes=args.modes, mode_decoder=args.mode_decoder,
-                   top_mode_weight=args.top_mode_weight)
+                   top_mode_weight=args.top_mode_weight, endpoint_weight=args.endpoint_weight,
+                   cruise_share=args.cruise_share)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
@@ -212,9 +213,16 @@ def _add_train(sub):
     p.add_argument("--mode-decoder", choices=("heads", "embedding"),  # network.MODE_DECODERS
                    help="how K > 1 modes are decoded: heads (one decoder run, K outputs per "
                         "step; default) or embedding (a mode embedding, K x B decoder rows)")
-    p.add_argument("--top-mode-weight", type=float, default=0.0,
+    p.add_argument("--top-mode-weight", type=float,
                    help="K > 1: weight of the most likely mode's ADE in the loss, beside the "
-                        "best mode's (winner-takes-all) and the scores' cross-entropy")
+                        "best mode's (winner-takes-all) and the scores' cross-entropy (default "
+                        "1)")
+    p.add_argument("--endpoint-weight", type=float,
+                   help="K > 1: weight of a mode's final displacement beside its ADE in the "
+                        "winner's error, so that modes end apart (default 1)")
+    p.add_argument("--cruise-share", type=float,
+                   help="share of training targets made a lone car cruising a straight road "
+                        "(default 0.05 for K > 1, 0 for one path)")
     p.add_argument("--map-dropout", type=float, default=0.15,
                    help="share of training map patches blanked (GH)")
     p.add_argument("--neighbour-dropout", type=float, default=0.1,
@@ -305,6 +313,32 @@ def _add_eval(sub):
     p.add_argument("--json", type=Path)
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.set_defaults(func=_cmd_eval)
+
+
+def _cmd_calibrate(args) -> int:
+    from ..learning.samples import SampleSet
+    from ..learning.calibration import calibrate
+    from ..model.checkpoint import load_checkpoint, with_temperature
+    model, _ = load_checkpoint(args.checkpoint, args.device)
+    if model.config.modes == 1:
+        raise RecogError(f"--checkpoint {args.checkpoint}: a single-mode model has no mode "
+                         "probabilities to calibrate")
+    record = {**calibrate(model, SampleSet.load(args.data), args.device),
+              "data": str(args.data)}
+    with_temperature(args.checkpoint, args.out, record)
+    print(json.dumps({"checkpoint": str(args.out), **record}))
+    return 0
+
+
+def _add_calibrate(sub):
+    p = sub.add_parser("calibrate", help="fit a K > 1 model's temperature on held-out samples")
+    p.add_argument("--checkpoint", required=True, type=Path)
+    p.add_argument("--data", required=True, type=Path,
+                   help="sample cache the model did not train on")
+    p.add_argument("--out", required=True, type=Path,
+                   help="checkpoint to write (may be --checkpoint itself)")
+    p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    p.set_defaults(func=_cmd_calibrate)
 
 
 def _cmd_replay(args) -> int:
@@ -457,7 +491,7 @@ def _add_soak(sub):
 
 
 _PARSERS = [_add_synth, _add_mirror, _add_bag, _add_plot, _add_dataset, _add_train,
-            _add_adapt, _add_sites, _add_eval, _add_replay,
+            _add_adapt, _add_sites, _add_eval, _add_calibrate, _add_replay,
             _add_demo, _add_bench, _add_soak, _add_params]
 
 

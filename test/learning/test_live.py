@@ -8,7 +8,7 @@ import queue
 import numpy as np
 import pytest
 from recog_ros.common import adaptation_protocol as protocol
-from recog_ros.learning.live import accept, worker_main
+from recog_ros.learning.live import accept, accept_scores, worker_main
 from recog_ros.learning.live_samples import (grid_states, recording_rows, SampleRecorder,
                                              SampleStore)
 from recog_ros.learning.samples import build_recording_samples
@@ -136,6 +136,18 @@ def test_a_candidate_goes_live_only_when_finite_and_better_by_the_margin():
     assert accept(0.9, 1.0, margin=0.05)
     assert not accept(0.96, 1.0, margin=0.05)
     assert not accept(float("nan"), 1.0) and not accept(float("inf"), 1.0)
+
+
+def test_a_k_mode_candidate_is_judged_on_its_modes_and_its_most_likely_one():
+    live = {"ade": 1.0, "brier_min_fde": 2.0}
+    assert accept_scores({"ade": 1.0, "brier_min_fde": 1.8}, live, margin=0.05)
+    # better modes, but the published path worse: refused
+    assert not accept_scores({"ade": 1.01, "brier_min_fde": 1.5}, live, margin=0.05)
+    # a better path, modes not better by the margin: refused
+    assert not accept_scores({"ade": 0.8, "brier_min_fde": 1.95}, live, margin=0.05)
+    assert not accept_scores({"ade": float("nan"), "brier_min_fde": 1.0}, live)
+    # one path: the ADE alone
+    assert accept_scores({"ade": 0.9}, {"ade": 1.0}, margin=0.05)
 
 
 class Worker:

@@ -39,6 +39,14 @@ def test_modes_below_one_are_refused_in_one_line(cache, tmp_path, capsys, modes)
     assert not (tmp_path / "x.pt").exists()
 
 
+def test_the_mode_settings_default_for_k_modes_and_are_zero_for_one_path():
+    from recog_ros.learning.train import MODE_DEFAULTS, mode_settings
+    assert mode_settings(6) == MODE_DEFAULTS
+    assert mode_settings(1) == dict.fromkeys(MODE_DEFAULTS, 0.0)
+    assert mode_settings(6, endpoint_weight=0.0)["endpoint_weight"] == 0.0
+    assert mode_settings(6, top_mode_weight=None)["top_mode_weight"] == 1.0
+
+
 def test_k_modes_trained_stay_apart(cache, tmp_path, capsys):
     """Winner-takes-all on the toy road: the modes stay apart; the best is the most likely."""
     out = tmp_path / "k3.pt"
@@ -47,6 +55,12 @@ def test_k_modes_trained_stay_apart(cache, tmp_path, capsys):
     capsys.readouterr()
     model, payload = load_checkpoint(out)
     assert model.config.modes == 3 and payload["data_summary"]["modes"] == 3
+    from recog_ros.learning.train import MODE_DEFAULTS
+    assert {k: payload["data_summary"][k] for k in MODE_DEFAULTS} == MODE_DEFAULTS
+    # the temperature was fitted on the validation data and stored with the model
+    fitted = payload["metrics"]["calibration"]
+    assert model.config.mode_temperature == fitted["temperature"]
+    assert fitted["ece_after"] <= fitted["ece_before"] + 1e-9
     from recog_ros.learning.samples import SampleSet
     samples = SampleSet.load(cache)
     modes, probabilities = predict_modes(model, samples)

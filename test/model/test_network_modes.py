@@ -8,7 +8,7 @@ import pytest
 from recog_ros.common.errors import CheckpointError
 from recog_ros.learning.train import initial_model
 from recog_ros.model import checkpoint
-from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, save_checkpoint
+from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_SINGLE, save_checkpoint
 from recog_ros.model.loss import ade_loss, multimodal_loss
 from recog_ros.model.modes import ranked_modes
 from recog_ros.model.network import ModelConfig, ReCoG
@@ -66,6 +66,29 @@ def test_winner_takes_all_pulls_only_each_samples_best_mode():
     assert paths.grad.abs().sum(dim=(2, 3))[:, 0].gt(0).all()
 
 
+def test_with_the_end_point_weighed_in_the_winner_is_the_mode_that_ends_where_the_future_does():
+    future = torch.zeros(1, 10, 2)
+    near_all_along = torch.zeros(1, 10, 2)
+    near_all_along[:, -1] = 3.0                      # ADE 0.42, FDE 4.2
+    near_at_the_end = torch.full((1, 10, 2), 0.7)
+    near_at_the_end[:, -1] = 0.0                     # ADE 0.89, FDE 0
+    for weight, winner in ((0.0, 0), (1.0, 1)):
+        paths = torch.stack([near_all_along, near_at_the_end], 1).requires_grad_(True)
+        multimodal_loss(paths, torch.zeros(1, 2), future, endpoint_weight=weight).backward()
+        moved = paths.grad.abs().sum(dim=(2, 3))[0]
+        assert moved[winner] > 0 and moved[1 - winner] == 0, weight
+
+
+def test_a_temperature_changes_how_sure_the_modes_are_never_their_order():
+    paths = torch.arange(3.0).view(1, 3, 1, 1).expand(2, 3, 4, 2).clone()
+    logits = torch.tensor([[0.0, 2.0, 1.0], [3.0, -1.0, 0.5]])
+    plain, p1 = ranked_modes(paths, logits)
+    hot, p2 = ranked_modes(paths, logits, temperature=2.0)
+    torch.testing.assert_close(plain, hot)
+    assert (p2[:, 0] < p1[:, 0]).all()  # a higher temperature is less sure of the top mode
+    torch.testing.assert_close(p2.sum(1), torch.ones(2))
+
+
 def test_modes_are_ranked_most_likely_first_with_probabilities_that_sum_to_one():
     paths = torch.arange(3.0).view(1, 3, 1, 1).expand(2, 3, 4, 2).clone()
     logits = torch.tensor([[0.0, 2.0, 1.0], [3.0, -1.0, 0.5]])
@@ -92,10 +115,10 @@ def test_a_k_mode_checkpoint_round_trips_and_an_old_loader_refuses_it(tmp_path, 
         load_checkpoint(tmp_path / "k4.pt")
 
 
-@pytest.mark.skipif(not PACKAGED.is_file(), reason="packaged model not built yet")
+@pytest.mark.skipif(not PACKAGED_SINGLE.is_file(), reason="packaged model not built yet")
 def test_a_single_mode_model_starts_a_k_mode_one_with_its_own_weights():
-    single, _ = load_checkpoint(PACKAGED)
-    widened, _ = initial_model(PACKAGED, modes=6)
+    single, _ = load_checkpoint(PACKAGED_SINGLE)
+    widened, _ = initial_model(PACKAGED_SINGLE, modes=6)
     assert widened.config.modes == 6 and widened.training
     own = widened.state_dict()
     for name, value in single.state_dict().items():

@@ -60,3 +60,28 @@ def test_an_update_without_objects_is_an_empty_cloud():
                                                 np.zeros((0, 1)), np.zeros(0, np.int64)),
                                PointCloud2)
     assert read.width == 0 and len(read.data) == 0 and read.header.frame_id == "map"
+
+
+def test_bounds_keep_the_likeliest_modes_over_the_floor_and_every_nth_point(rng):
+    from msg_adapters.modes import bound_modes, encode_bounded_modes_cdr
+    modes = rng.normal(size=(3, 6, 51, 2))
+    probabilities = np.array([[0.5, 0.2, 0.1, 0.08, 0.07, 0.05],
+                              [0.96, 0.01, 0.01, 0.01, 0.005, 0.005],   # one mode over the floor
+                              [1.0, 0, 0, 0, 0, 0]])
+    counts = np.array([6, 6, 1])                                        # object 2: a fallback
+    kept, kept_p, kept_counts, steps = bound_modes(modes, probabilities, counts, 4, 0.09, 5)
+    assert kept_counts.tolist() == [3, 1, 1]
+    assert steps.tolist() == list(range(0, 51, 5))
+    assert kept.shape == (3, 4, 11, 2)
+    np.testing.assert_array_equal(kept[0, 2], modes[0, 2, ::5])
+    np.testing.assert_array_equal(kept_p[0, :3], probabilities[0, :3])  # not renormalised
+    _, _, _, odd = bound_modes(modes, probabilities, counts, 6, 0.0, 7)
+    assert odd.tolist() == [0, 7, 14, 21, 28, 35, 42, 49, 50]  # the last point always
+    # a floor above every mode still sends the most likely one
+    assert bound_modes(modes, probabilities, counts, 6, 1.0, 1)[2].tolist() == [1, 1, 1]
+    points = cloud_to_modes(deserialize_message(encode_bounded_modes_cdr(
+        S, "map", modes, probabilities, counts, 4, 0.09, 5), PointCloud2))
+    assert len(points) == (3 + 1 + 1) * 11
+    assert sorted(set(points["step"].tolist())) == list(range(0, 51, 5))
+    first = points[(points["object"] == 0) & (points["mode"] == 1)]
+    np.testing.assert_allclose(first["x"], modes[0, 1, ::5, 0].astype(np.float32))

@@ -9,10 +9,12 @@ do not depend on how fast this host runs.
 
 Three runs: the packaged GH (one path), the packaged six-mode GH (all modes), and the GH model
 with no map yet (its packaged GR partner predicts). ``python test/predictor/golden_replay.py
---write`` writes ``golden/roundabout_s100.npz``; ``test_golden.py`` runs it in a process of its
-own, with the arithmetic pinned to one instruction set (``PINNED_ENV``) and compares. It was
-written before the structure change of issue 31 and must stay unchanged by any change that
-leaves behaviour as it is.
+--out test/predictor/golden/roundabout_s100.npz`` (in ``PINNED_ENV``) writes the golden file;
+``test_golden.py`` runs it in a process of its own, with the arithmetic pinned to one
+instruction set (``PINNED_ENV``) and compares. It was written before the structure change of
+issue 31 and must stay unchanged by any change that leaves behaviour as it is; the six-mode
+run was written again when issue 33 replaced the packaged six-mode models (the other two runs
+compared equal, to 0 m, before it was).
 """
 from __future__ import annotations
 
@@ -56,13 +58,13 @@ def replay(run: str, raster, cycles) -> list:
     """Return every result of one run, in order: the predictor fed as the tick loop feeds it."""
     import torch
 
-    from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_MODES
+    from recog_ros.model.checkpoint import load_checkpoint, PACKAGED_MODES, PACKAGED_SINGLE
     from recog_ros.predictor.factory import start_predictor
     from recog_ros.predictor.input_clock import InputClock
     from recog_ros.predictor.parameters import Settings
 
     torch.set_num_threads(1)
-    model, _ = load_checkpoint(PACKAGED_MODES if run == "gh_k6" else PACKAGED)
+    model, _ = load_checkpoint(PACKAGED_MODES if run == "gh_k6" else PACKAGED_SINGLE)
     settings = Settings(inference_threads=1, model_choice=False)  # the tick alone, one model
     now = [0.0]  # steady time is the bag's: each message arrives at its stamp
     core = start_predictor(settings, None if run == "gh_no_map" else raster, model,

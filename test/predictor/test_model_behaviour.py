@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from recog_ros.common.frames import STEP_NS
 from recog_ros.learning.sanity import straight_road_raster
-from recog_ros.model.checkpoint import (load_checkpoint, PACKAGED, PACKAGED_MODES,
-                                        PACKAGED_MODES_NO_MAP, PACKAGED_NO_MAP)
+from recog_ros.model.checkpoint import (load_checkpoint, PACKAGED_MODES, PACKAGED_MODES_NO_MAP,
+                                        PACKAGED_NO_MAP, PACKAGED_SINGLE)
 from recog_ros.model.fit import ModelMismatch
 from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.predictor.core import Predictor
@@ -21,7 +21,7 @@ from recog_ros.predictor.guard import ModelGuard
 from recog_ros.predictor.result import GUARD, MODEL
 from recog_ros.predictor.scoring import OnlineScore
 
-packaged = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_NO_MAP.is_file()),
+packaged = pytest.mark.skipif(not (PACKAGED_SINGLE.is_file() and PACKAGED_NO_MAP.is_file()),
                               reason="packaged models not built yet")
 TH, TF = 30, 50
 
@@ -50,7 +50,7 @@ def kind(request) -> str:
 
 def packaged_predictor(with_map: bool, kind: str = "K1") -> Predictor:
     """Set up the packaged models as the node runs them: GH on a straight road, or GR."""
-    main, no_map = ((PACKAGED, PACKAGED_NO_MAP) if kind == "K1"
+    main, no_map = ((PACKAGED_SINGLE, PACKAGED_NO_MAP) if kind == "K1"
                     else (PACKAGED_MODES, PACKAGED_MODES_NO_MAP))
     gh, _ = load_checkpoint(main)
     if with_map:
@@ -83,11 +83,7 @@ def test_a_car_that_stood_still_alone_stays_within_one_metre(with_map, kind):
     pytest.param(True, 10.0, id="straight road (GH), 10 m/s"),
     pytest.param(True, 14.0, id="straight road (GH), 14 m/s")])
 def test_a_car_at_constant_speed_on_a_straight_lane_keeps_its_speed_and_lane(
-        with_map, speed, kind, request):
-    if kind == "K6" and with_map and speed == 6.0:
-        # the reason the six-mode models are not the default (docs/model.md): 6.90 m/s at 5 s
-        reason = "the six-mode GH's most likely mode speeds a lone 6 m/s car up past 10 %"
-        request.applymarker(pytest.mark.xfail(strict=True, reason=reason))
+        with_map, speed, kind):
     result = predict_once(packaged_predictor(with_map, kind), {"car/1": (-40.0, -1.75, speed)})
     path = result.paths[0]
     final_speed = np.linalg.norm(path[TF] - path[TF - 10])  # over the last second

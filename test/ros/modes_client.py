@@ -65,7 +65,7 @@ def main():
                 mode["probability"] = math.nan  # one mode, one probability: flag a change
         modes[stamp_of(msg.header)] = {
             "frame_id": msg.header.frame_id, "fields": [f.name for f in msg.fields],
-            "objects": objects}
+            "data_bytes": len(msg.data), "objects": objects}
 
     def on_markers(msg):
         labels = [m.text for m in msg.markers if m.ns == "recog_label"]

@@ -20,7 +20,7 @@ CPU_FEATURES = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16")
 #: many times the floor of the tick's own products, and at least this many times faster than
 #: the eager reference's p95
 TARGETS = {"p95_vs_floor": 1.3, "speedup_vs_reference": 3.0, "p95_training_vs_alone": 1.25,
-           "p95_modes_vs_single": 1.5, "p95_choice_vs_alone": 1.25}
+           "p95_modes_vs_single": 1.3, "p95_choice_vs_alone": 1.25}
 
 
 def cpu_description(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
@@ -190,14 +190,17 @@ def _choice_table(rows: list[dict]) -> list[str]:
 def _modes_table(rows: list[dict]) -> list[str]:
     names = list(dict.fromkeys(name for r in rows for name in r["modes"]))
     lines = ["", "| vehicles | " + " | ".join(f"{name} p95 ms" for name in names)
-             + " | " + " | ".join(f"{name} / first" for name in names[1:]) + " |",
-             "|" + "---|" * (2 * len(names))]
+             + " | " + " | ".join(f"{name} / first" for name in names[1:]) + " | "
+             + " | ".join(f"{name} modes message (KB)" for name in names) + " |",
+             "|" + "---|" * (3 * len(names))]
     for r in rows:
         columns = r["modes"]
         lines.append(f"| {r['vehicles']} | " + " | ".join(
             str(columns[name]["p95_ms"]) if name in columns else "-" for name in names)
             + " | " + " | ".join(f"{columns[name]['p95_vs_single']}x" if name in columns
-                                 else "-" for name in names[1:]) + " |")
+                                 else "-" for name in names[1:]) + " | "
+            + " | ".join(f"{columns[name]['modes_message_bytes'] / 1000:.1f}" if name in columns
+                         else "-" for name in names) + " |")
     return lines
 
 

@@ -15,7 +15,7 @@ import resource
 import time
 from typing import Callable
 
-from msg_adapters.modes import encode_modes_cdr
+from msg_adapters.modes import encode_bounded_modes_cdr
 from msg_adapters.trajectory import encode_predictions_cdr
 import numpy as np
 import torch
@@ -103,16 +103,20 @@ def _one_tick(predictor: Predictor, labels: list[str], states: np.ndarray, stamp
     return result, observe_ms, score_ms
 
 
-def _timed(result, stamp: int, observe_ms: float, score_ms: float) -> tuple[float, dict]:
-    """Encode the tick's messages: (latency ms up to them, the tick's stage breakdown)."""
+def _timed(result, stamp: int, observe_ms: float, score_ms: float,
+           s: Settings) -> tuple[float, dict]:
+    """Encode the tick's messages as the node does: (latency ms up to them, its breakdown)."""
     t1 = time.perf_counter()
     encode_predictions_cdr(stamp, "map", result.labels, result.paths, result.yaws,
                            result.velocities)
-    encode_modes_cdr(stamp, "map", result.modes, result.mode_probabilities, result.mode_counts)
+    modes_bytes = len(encode_bounded_modes_cdr(
+        stamp, "map", result.modes, result.mode_probabilities, result.mode_counts, s.modes_max,
+        s.modes_probability_floor, s.modes_point_stride))
     message_ms = (time.perf_counter() - t1) * 1e3
     timings = result.timings_ms
     return timings["total_ms"] + message_ms, {
-        "observe_ms": observe_ms, "buffers_ms": timings.get("buffers_ms", 0.0),
+        "modes_message_bytes": modes_bytes, "observe_ms": observe_ms,
+        "buffers_ms": timings.get("buffers_ms", 0.0),
         "graph_ms": timings.get("graph_ms", 0.0), "map_ms": timings.get("map_ms", 0.0),
         "forward_ms": timings.get("forward_ms", 0.0),
         "message_ms": message_ms + timings.get("output_ms", 0.0), "score_ms": score_ms,
@@ -136,8 +140,10 @@ def _row(vehicles: int, latencies: list[float], parts: list[dict], predictor: Pr
             "engine": predictor.models.main.engine,
             # the last tick's shards: (targets, vehicle rows) each
             "shards": [list(shard) for shard in predictor.sharded.last_shards],
+            # the largest ~/predictions/modes message, as the node's defaults bound it
+            "modes_message_bytes": int(max(p["modes_message_bytes"] for p in steady)),
             "breakdown_ms": {key: round(float(np.median([p[key] for p in steady])), 2)
-                             for key in parts[0]}}
+                             for key in parts[0] if key != "modes_message_bytes"}}
 
 
 def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: str,
@@ -166,7 +172,8 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
                 result, observe_ms, score_ms = _one_tick(predictor, labels, states[k], stamp)
                 if k < th - 1 or result is None:
                     continue
-                latency, breakdown = _timed(result, stamp, observe_ms, score_ms)
+                latency, breakdown = _timed(result, stamp, observe_ms, score_ms,
+                                            predictor.settings)
                 latencies[i].append(latency)
                 parts[i].append(breakdown)
                 assert len(result.labels) == vehicles and not result.fallback.any()
@@ -185,7 +192,7 @@ def bench_ticks(model, tracks, lanelet_map, vehicles: int, ticks: int, device: s
 
 def latency_summary(row: dict) -> dict:
     """Pick the percentiles and forward time of one variant's row, as the compared tables show."""
-    return {**{k: row[k] for k in ("p50_ms", "p95_ms", "p99_ms")},
+    return {**{k: row[k] for k in ("p50_ms", "p95_ms", "p99_ms", "modes_message_bytes")},
             "forward_ms": row["breakdown_ms"]["forward_ms"]}
 
 

@@ -1,0 +1,79 @@
+"""
+How sure a multi-mode model may be: a temperature on its scores, fitted on held-out data.
+
+The scores are trained by a cross-entropy on which mode was best, beside a regression that moves
+the modes under them, so the probabilities come out too sure or too unsure by a factor no loss
+term fixes. Temperature scaling (Guo et al., 2017) divides the logits by one number T, chosen on
+data the model did not train on; the
+order of the modes (and so the most likely path) is unchanged. T is the one that minimises the
+expected calibration error of the top mode (below), the figure a planner reads: the usual
+criterion, the negative log-likelihood of the min-FDE mode over all modes, chose T = 1.48 for a
+six-mode GH whose top mode was calibrated to 0.042 at T = 1, and made it 0.068 (the NLL also
+weighs the modes a planner reads least). ``recog train`` fits it after a
+K > 1 training on its validation recordings and stores it in the model config
+(``mode_temperature``); ``recog calibrate`` fits it for a checkpoint on any sample cache.
+
+The measure is the expected calibration error of the top mode: over equal bins of its
+probability, the gap between the mean probability and how often the top mode was the min-FDE
+mode, weighed by the bin's share of the cases.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..common.metrics import displacement_errors
+
+ECE_BINS = 10
+#: the temperatures tried, log-spaced (a grid is exact enough for one number and cannot diverge)
+TEMPERATURES = np.exp(np.linspace(np.log(0.25), np.log(4.0), 121))
+
+
+def best_mode(modes: np.ndarray, future: np.ndarray) -> np.ndarray:
+    """(N,) index of the mode whose last point is nearest the true last point (min-FDE)."""
+    return displacement_errors(modes[:, :, -1], future[:, None, -1]).argmin(1)
+
+
+def expected_calibration_error(probabilities: np.ndarray, best: np.ndarray,
+                               bins: int = ECE_BINS) -> float:
+    """ECE of the top mode's probability against its being the min-FDE mode (0: calibrated)."""
+    if len(best) == 0:
+        return float("nan")
+    top = probabilities.argmax(1)
+    p_top = probabilities[np.arange(len(top)), top]
+    hit = (top == best).astype(np.float64)
+    index = np.clip((p_top * bins).astype(np.int64), 0, bins - 1)
+    count = np.bincount(index, minlength=bins)
+    gap = np.abs(np.bincount(index, p_top, bins) - np.bincount(index, hit, bins))
+    return float(gap.sum() / count.sum())
+
+
+def rescale(probabilities: np.ndarray, factor: float) -> np.ndarray:
+    """Give the probabilities softmax(logits / T) would give at ``factor`` times their T."""
+    logp = np.log(np.clip(probabilities.astype(np.float64), 1e-12, None)) / factor
+    logp -= logp.max(1, keepdims=True)
+    p = np.exp(logp)
+    return p / p.sum(1, keepdims=True)
+
+
+def fit_factor(probabilities: np.ndarray, best: np.ndarray) -> float:
+    """Find the factor on the temperature that minimises the top mode's calibration error."""
+    errors = [expected_calibration_error(rescale(probabilities, t), best) for t in TEMPERATURES]
+    return float(TEMPERATURES[int(np.argmin(errors))])
+
+
+def calibrate(model, samples, device: str = "cpu") -> dict:
+    """
+    Fit ``model``'s temperature on ``samples`` and return it with the ECE before and after.
+
+    The model's config is not changed here: the caller stores ``temperature`` in the checkpoint
+    (``model.checkpoint.with_temperature``).
+    """
+    from ..accel.predict import predict_modes
+    modes, probabilities = predict_modes(model, samples, device=device)
+    best = best_mode(modes, samples.future)
+    factor = fit_factor(probabilities, best)
+    before = model.config.mode_temperature
+    return {"samples": int(len(best)), "temperature_before": before,
+            "temperature": float(np.clip(before * factor, 0.05, 20.0)),
+            "ece_before": expected_calibration_error(probabilities, best),
+            "ece_after": expected_calibration_error(rescale(probabilities, factor), best)}

@@ -1,0 +1,30 @@
+"""The temperature fit and the expected calibration error of the top mode."""
+from __future__ import annotations
+
+import numpy as np
+from recog_ros.learning.calibration import (expected_calibration_error, fit_factor, rescale)
+
+
+def _softmax(logits):
+    e = np.exp(logits - logits.max(1, keepdims=True))
+    return e / e.sum(1, keepdims=True)
+
+
+def test_a_temperature_fitted_on_overconfident_scores_undoes_it(rng):
+    logits = rng.normal(size=(20000, 6)) * 1.5
+    truth = _softmax(logits)
+    best = np.array([rng.choice(6, p=p) for p in truth])   # outcomes drawn from the true p
+    sure = _softmax(logits * 2.0)                           # the model: twice too sure
+    assert expected_calibration_error(sure, best) > 0.1
+    factor = fit_factor(sure, best)
+    assert abs(factor - 2.0) < 0.15
+    assert expected_calibration_error(rescale(sure, factor), best) < 0.02
+    # the order of the modes never changes
+    np.testing.assert_array_equal(rescale(sure, factor).argmax(1), sure.argmax(1))
+
+
+def test_calibrated_scores_keep_a_temperature_of_one_and_a_small_error(rng):
+    p = _softmax(rng.normal(size=(20000, 4)))
+    best = np.array([rng.choice(4, p=row) for row in p])
+    assert abs(fit_factor(p, best) - 1.0) < 0.1
+    assert expected_calibration_error(p, best) < 0.02
