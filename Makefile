@@ -60,21 +60,25 @@ model: setup
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt out/models/GR.pt out/models/R.pt \
 	    --out out/eval/ablation --json out/eval/ablation.json
 
-# The six-mode models (docs/model.md), in two stages from the packaged single-path models. The
+# The six-mode models (docs/model.md), in three stages from the packaged single-path models. The
 # first is the earlier recipe (4 epochs of winner-takes-all on ADE + the scores' cross-entropy +
 # the most likely mode's ADE); the second fine-tunes that for 3 epochs at half the learning rate
-# with `recog train`'s K > 1 defaults: the end point in the winner's error, lone cruising cars,
-# the temperature fitted on the validation recordings at the end.
+# with `recog train`'s K > 1 defaults (the end point in the winner's error, lone cruising cars);
+# the third is one more epoch at an eighth with the most likely mode's ADE weighed twice. Each
+# fits the temperature on the validation recordings at its end.
 PACKAGED_DIR := recog_ros/model/packaged
 MODES_FIRST_FLAGS := --modes 6 --top-mode-weight 1 --endpoint-weight 0 --cruise-share 0 \
 	--epochs 4 --seed 0
 MODES_FLAGS := --epochs 3 --lr 5e-4 --seed 0
+MODES_LAST_FLAGS := --epochs 1 --lr 1.25e-4 --top-mode-weight 2 --seed 0
 model-modes: setup
 	for v in gh gr; do \
 	  $(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_$${v}_gru_gat_d4_th30_tf50.pt \
 	      $(MODES_FIRST_FLAGS) --out out/models/$${v}_k6_first.pt || exit 1; \
 	  $(BIN)/recog train --data data/train_th30_tf50 --init out/models/$${v}_k6_first.pt \
-	      $(MODES_FLAGS) --out out/models/$${v}_k6.pt || exit 1; \
+	      $(MODES_FLAGS) --out out/models/$${v}_k6_second.pt || exit 1; \
+	  $(BIN)/recog train --data data/train_th30_tf50 --init out/models/$${v}_k6_second.pt \
+	      $(MODES_LAST_FLAGS) --out out/models/$${v}_k6.pt || exit 1; \
 	  cp out/models/$${v}_k6.pt $(PACKAGED_DIR)/recog_$${v}_k6_gru_gat_d4_th30_tf50.pt; done
 	$(MAKE) eval-modes
 

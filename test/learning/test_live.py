@@ -222,6 +222,27 @@ def test_a_better_candidate_goes_live_and_its_file_holds_its_weights(tmp_path):
         summary["validation_ade_before_m"], abs=1e-6)
 
 
+def test_a_k_mode_candidate_is_judged_by_the_worker_on_its_modes_and_its_most_likely_mode(
+        tmp_path):
+    """A K = 3 start: the round is judged on brier-minFDE and the most likely mode's ADE."""
+    torch.manual_seed(0)
+    start = tmp_path / "start.pt"
+    save_checkpoint(start, ReCoG(ModelConfig(variant="GR", th=TH, tf=TF, modes=3)), {})
+    worker = Worker(worker_setup(tmp_path, start))
+    try:
+        worker.inbox.put(protocol.Rows(recording_rows(toy_tracks(frames=300))))
+        worker.until(lambda w: w.rounds() >= 1)
+    finally:
+        worker.stop()
+    judged = worker.statuses[-1]["last_round"]
+    assert (judged["validation_brier_min_fde_after_m"]
+            < 0.98 * judged["validation_brier_min_fde_before_m"])
+    assert judged["validation_ade_after_m"] <= judged["validation_ade_before_m"]
+    # better on both, so the modes' rule passed it; the untrained start passed the slow-queue
+    # case by predicting nothing, which the candidate taught by free-flowing toy traffic fails
+    assert "validation" not in judged["broken"]
+
+
 def test_a_candidate_no_better_than_the_live_model_is_refused_and_writes_nothing(tmp_path):
     """Learning rate 0: the candidate is the live model, not better by the margin."""
     start = tmp_path / "start.pt"

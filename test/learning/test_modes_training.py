@@ -98,3 +98,16 @@ def test_a_single_mode_checkpoint_starts_a_k_mode_one_and_not_the_other_way(cach
     # the old single-mode checkpoint still loads and predicts one path
     model, payload = load_checkpoint(single)
     assert model.config.modes == 1 and payload["version"] == 2
+
+
+def test_a_k_mode_model_is_scored_for_adaptation_on_its_modes_and_a_single_path_on_its_ade(
+        cache):
+    from recog_ros.learning.live import validation_scores
+    from recog_ros.learning.samples import SampleSet
+    samples = SampleSet.load(cache)
+    torch.manual_seed(0)
+    k3 = validation_scores(ReCoG(ModelConfig(variant="GR", th=TH, tf=TF, modes=3)).eval(),
+                           samples)
+    assert set(k3) == {"ade", "brier_min_fde"} and all(np.isfinite(v) for v in k3.values())
+    one = validation_scores(ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)).eval(), samples)
+    assert set(one) == {"ade"} and np.isfinite(one["ade"])

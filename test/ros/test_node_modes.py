@@ -121,7 +121,9 @@ def test_the_client_reads_bounded_modes_per_model_target_and_one_per_fallback(re
     assert seen_model and seen_fallback  # both kinds were on the bag
     # the floor and the bound both acted: some objects sent fewer modes than the bound, some it
     assert min(counts) < k and max(counts) == k, np.bincount(counts)
-    sizes = [modes[stamp]["data_bytes"] for stamp in with_objects]
-    assert max(sizes) > 0
-    sent = [d for d in replay["diagnostics"] if "modes_message_bytes" in d]
-    assert sent and max(int(d["modes_message_bytes"]) for d in sent) > max(sizes)
+    # diagnostics report the size of a message the client read: its points and a header
+    sizes = np.array([modes[stamp]["data_bytes"] for stamp in with_objects])
+    reported = [int(d["modes_message_bytes"]) for d in replay["diagnostics"]
+                if int(d.get("modes_message_bytes", 0)) > sizes.min()]
+    assert reported and all(((0 < size - sizes) & (size - sizes < 512)).any()
+                            for size in reported), (reported[:5], sizes[:5])

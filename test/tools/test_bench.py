@@ -54,14 +54,14 @@ def test_bench_writes_the_documented_json(tmp_path):
 @pytest.mark.slow
 def test_k_mode_checkpoints_get_a_column_each_against_the_main_one(tmp_path):
     """--compare-modes: the same ticks, taking turns, p95 against the main checkpoint's."""
-    from recog_ros.model.checkpoint import save_checkpoint
+    from recog_ros.model.checkpoint import PACKAGED_SINGLE, save_checkpoint
     from recog_ros.model.network import ModelConfig, ReCoG
     paths = []
     for decoder in ("heads", "embedding"):
         paths.append(tmp_path / f"k3_{decoder}.pt")
         save_checkpoint(paths[-1], ReCoG(ModelConfig(modes=3, mode_decoder=decoder)), {})
     result = run_bench([12], ticks=3, device="cpu", naive_ticks=0, compare_modes=tuple(paths),
-                       inference_threads=1)
+                       inference_threads=1, checkpoint=PACKAGED_SINGLE)
     columns = result["ticks"][0]["modes"]
     assert list(columns) == ["K=1", "K=3 heads", "K=3 embedding"]
     for name in ("K=3 heads", "K=3 embedding"):
@@ -70,6 +70,8 @@ def test_k_mode_checkpoints_get_a_column_each_against_the_main_one(tmp_path):
         assert column["p95_vs_single"] == round(column["p95_ms"] / columns["K=1"]["p95_ms"], 2)
     table = format_table(result)
     assert "K=3 heads p95 ms" in table and "K=3 embedding / first" in table
+    assert all(column["modes_message_bytes"] > 0 for column in columns.values())
+    assert "K=3 heads modes message (KB)" in table
     assert sum("the K=1 tick's" in verdict for verdict in result["ticks"][0]["verdicts"]) == 2
 
 
