@@ -4,14 +4,13 @@ How sure a multi-mode model may be: a temperature on its scores, fitted on held-
 The scores are trained by a cross-entropy on which mode was best, beside a regression that moves
 the modes under them, so the probabilities come out too sure or too unsure by a factor no loss
 term fixes. Temperature scaling (Guo et al., 2017) divides the logits by one number T, chosen on
-data the model did not train on; the
-order of the modes (and so the most likely path) is unchanged. T is the one that minimises the
-expected calibration error of the top mode (below), the figure a planner reads: the usual
-criterion, the negative log-likelihood of the min-FDE mode over all modes, chose T = 1.48 for a
-six-mode GH whose top mode was calibrated to 0.042 at T = 1, and made it 0.068 (the NLL also
-weighs the modes a planner reads least). ``recog train`` fits it after a
-K > 1 training on its validation recordings and stores it in the model config
-(``mode_temperature``); ``recog calibrate`` fits it for a checkpoint on any sample cache.
+data the model did not train on; the order of the modes (and so the most likely path) is
+unchanged. T is the one that minimises the expected calibration error of the top mode (below),
+the figure a planner reads: the usual criterion, the negative log-likelihood of the min-FDE mode
+over all modes, made a six-mode GH's top mode worse calibrated in a pilot (docs/model.md), as
+it also weighs the modes a planner reads least. ``recog train`` fits it after a K > 1 training
+on its validation recordings and stores it in the model config (``mode_temperature``);
+``recog calibrate`` fits it for a checkpoint on any sample cache.
 
 The measure is the expected calibration error of the top mode: over equal bins of its
 probability, the gap between the mean probability and how often the top mode was the min-FDE
