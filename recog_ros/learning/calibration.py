@@ -65,7 +65,7 @@ def calibrate(model, samples, device: str = "cpu") -> dict:
     Fit ``model``'s temperature on ``samples`` and return it with the ECE before and after.
 
     The model's config is not changed here: the caller stores ``temperature`` in the checkpoint
-    (``model.checkpoint.with_temperature``).
+    (``learning.train.calibrate_checkpoint``).
     """
     from ..accel.predict import predict_modes
     modes, probabilities = predict_modes(model, samples, device=device)

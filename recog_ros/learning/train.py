@@ -204,13 +204,25 @@ def mode_settings(modes: int, **given: float | None) -> dict[str, float]:
             for name, default in MODE_DEFAULTS.items()}
 
 
-def calibrate_checkpoint(path: Path, samples: SampleSet, device: str = "cpu") -> dict:
-    """Fit the temperature of the K > 1 checkpoint at ``path`` on ``samples``; store it there."""
+def calibrate_checkpoint(path: Path, samples: SampleSet, device: str = "cpu",
+                         out: Path | None = None, **noted) -> dict:
+    """
+    Fit the temperature of the K > 1 checkpoint at ``path`` on ``samples``; write it to ``out``.
+
+    ``out`` defaults to ``path``; weights, summary and metrics are kept, and the fit (with
+    ``noted``) joins the metrics as ``calibration``.
+    """
     from .calibration import calibrate
-    from ..model.checkpoint import load_checkpoint, with_temperature
-    model, _ = load_checkpoint(path, device)
-    record = calibrate(model, samples, device)
-    with_temperature(path, path, record)
+    from ..common.errors import CheckpointError
+    from ..model.checkpoint import load_checkpoint, resolve
+    model, payload = load_checkpoint(path, device)
+    if model.config.modes == 1:
+        raise CheckpointError(resolve(path), "a single-mode model has no mode probabilities to "
+                              "calibrate")
+    record = {**calibrate(model, samples, device), **noted}
+    model.config = replace(model.config, mode_temperature=record["temperature"])
+    save_checkpoint(out or path, model, payload.get("data_summary", {}),
+                    {**payload.get("metrics", {}), "calibration": record})
     return record
 
 

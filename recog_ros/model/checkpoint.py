@@ -10,7 +10,6 @@ loading a network it cannot run; a single-mode model is still written as version
 """
 from __future__ import annotations
 
-from dataclasses import replace
 import os
 from pathlib import Path
 import zipfile
@@ -85,21 +84,6 @@ def save_checkpoint(path: str | Path, model: ReCoG, data_summary: dict,
         os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)
-
-
-def with_temperature(path: str | Path, out: str | Path, calibration: dict) -> None:
-    """
-    Write the checkpoint at ``path`` to ``out`` with the fitted ``calibration['temperature']``.
-
-    Weights, summary and metrics are kept; the calibration record joins the metrics.
-    """
-    model, payload = load_checkpoint(path)
-    if model.config.modes == 1:
-        raise CheckpointError(resolve(path), "a single-mode model has no mode probabilities to "
-                              "calibrate")
-    model.config = replace(model.config, mode_temperature=calibration["temperature"])
-    save_checkpoint(out, model, payload.get("data_summary", {}),
-                    {**payload.get("metrics", {}), "calibration": calibration})
 
 
 def load_checkpoint(path: str | Path | None = None, device: str = "cpu") -> tuple[ReCoG, dict]:

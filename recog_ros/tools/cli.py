@@ -317,15 +317,9 @@ def _add_eval(sub):
 
 def _cmd_calibrate(args) -> int:
     from ..learning.samples import SampleSet
-    from ..learning.calibration import calibrate
-    from ..model.checkpoint import load_checkpoint, with_temperature
-    model, _ = load_checkpoint(args.checkpoint, args.device)
-    if model.config.modes == 1:
-        raise RecogError(f"--checkpoint {args.checkpoint}: a single-mode model has no mode "
-                         "probabilities to calibrate")
-    record = {**calibrate(model, SampleSet.load(args.data), args.device),
-              "data": str(args.data)}
-    with_temperature(args.checkpoint, args.out, record)
+    from ..learning.train import calibrate_checkpoint
+    record = calibrate_checkpoint(args.checkpoint, SampleSet.load(args.data), args.device,
+                                  args.out, data=str(args.data))
     print(json.dumps({"checkpoint": str(args.out), **record}))
     return 0
 

@@ -111,3 +111,22 @@ def test_a_k_mode_model_is_scored_for_adaptation_on_its_modes_and_a_single_path_
     assert set(k3) == {"ade", "brier_min_fde"} and all(np.isfinite(v) for v in k3.values())
     one = validation_scores(ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)).eval(), samples)
     assert set(one) == {"ade"} and np.isfinite(one["ade"])
+
+
+def test_recog_calibrate_writes_the_fitted_temperature_and_refuses_one_path(cache, tmp_path,
+                                                                            capsys):
+    k3, one, out = tmp_path / "k3.pt", tmp_path / "one.pt", tmp_path / "k3_calibrated.pt"
+    torch.manual_seed(0)
+    save_checkpoint(k3, ReCoG(ModelConfig(variant="GR", th=TH, tf=TF, modes=3)), {"seed": 7})
+    save_checkpoint(one, ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)), {})
+    assert recog(["calibrate", "--checkpoint", str(k3), "--data", str(cache),
+                  "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    model, payload = load_checkpoint(out)
+    assert model.config.mode_temperature == printed["temperature"]
+    assert payload["metrics"]["calibration"]["data"] == str(cache)
+    assert payload["data_summary"] == {"seed": 7}  # the rest of the checkpoint kept
+    assert recog(["calibrate", "--checkpoint", str(one), "--data", str(cache),
+                  "--out", str(tmp_path / "x.pt")]) == 2
+    assert "single-mode model has no mode probabilities" in one_error_line(capsys)
+    assert not (tmp_path / "x.pt").exists()
