@@ -51,15 +51,22 @@ def bound_modes(modes: np.ndarray, probabilities: np.ndarray, counts: np.ndarray
     Returns (modes, probabilities, counts, steps): the most likely mode of an object is always
     kept; ``steps`` are the kept points' indices in the path, 0 and the last always among them.
     """
-    k, p = modes.shape[1], modes.shape[2]
-    kept_k = max(1, min(int(max_modes), k))
-    likely = (probabilities[:, :kept_k] >= floor) | (np.arange(kept_k) == 0)[None]
-    # modes come most likely first: those over the floor are a prefix
-    new_counts = np.minimum(np.minimum(counts, kept_k), likely.cumprod(1).sum(1))
+    p = modes.shape[2]
+    kept_k = max(1, min(int(max_modes), modes.shape[1]))
     steps = np.unique(np.r_[np.arange(0, p, max(1, int(stride))), p - 1]) if p else \
         np.zeros(0, np.int64)
     return (modes[:, :kept_k][:, :, steps], probabilities[:, :kept_k],
-            new_counts.astype(np.asarray(counts).dtype), steps)
+            kept_counts(probabilities, counts, max_modes, floor), steps)
+
+
+def kept_counts(probabilities: np.ndarray, counts: np.ndarray, max_modes: int,
+                floor: float) -> np.ndarray:
+    """Count the modes ``bound_modes`` keeps per object (``~/markers`` draws the same ones)."""
+    kept_k = max(1, min(int(max_modes), probabilities.shape[1]))
+    likely = (probabilities[:, :kept_k] >= floor) | (np.arange(kept_k) == 0)[None]
+    # modes come most likely first: those over the floor are a prefix
+    new_counts = np.minimum(np.minimum(counts, kept_k), likely.cumprod(1).sum(1))
+    return new_counts.astype(np.asarray(counts).dtype)
 
 
 def modes_to_points(modes: np.ndarray, probabilities: np.ndarray,

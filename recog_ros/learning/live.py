@@ -313,12 +313,11 @@ class LiveWorker:
         candidate = copy.deepcopy(self.live).train()
         steps = self.rounds.steps(len(train))
         index = self.rng.permutation(np.resize(np.arange(len(train)), steps * BATCH))
-        result = fit(candidate, train, index, validation, lambda *_: None, 1, BATCH,
-                     self.setup.get("lr", LEARNING_RATE), self.rng, progress=False,
-                     augmentation=self.augmentation, mode_loss=self.mode_loss)
+        fit(candidate, train, index, None, lambda *_: None, 1, BATCH,
+            self.setup.get("lr", LEARNING_RATE), self.rng, progress=False,
+            augmentation=self.augmentation, mode_loss=self.mode_loss)
         candidate.eval()
-        candidate_scores = (validation_scores(candidate, validation) if self.config.modes > 1
-                            else {"ade": result["history"][-1]["val_ade"]})  # fit's, one path
+        candidate_scores = validation_scores(candidate, validation)
         candidate_ade = candidate_scores["ade"]
         self.status.update(rounds=self.status["rounds"] + 1, last_live_ade_m=round(live_ade, 4),
                            last_candidate_ade_m=round(candidate_ade, 4),

@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import AdapterError
 from msg_adapters.diagnostics import ERROR, status_array
 from msg_adapters.markers import predictions_to_markers
-from msg_adapters.modes import encode_bounded_modes_cdr
+from msg_adapters.modes import encode_bounded_modes_cdr, kept_counts
 from msg_adapters.odometry import odometry_cdr_to_state
 from msg_adapters.trajectory import encode_predictions_cdr
 from nav_msgs.msg import OccupancyGrid, Odometry
@@ -250,7 +250,8 @@ class PredictorNode(Node):
         if self.pub_markers.get_subscription_count():  # visual only: skip when unwatched
             self.pub_markers.publish(predictions_to_markers(
                 result.stamp_ns, self.frame, result.labels, result.paths, result.fallback,
-                modes, probabilities, counts))
+                modes, probabilities, kept_counts(probabilities, counts, s.modes_max,
+                                                  s.modes_probability_floor)))
         self.pub_time.publish(Float64(data=(time.perf_counter() - started) * 1e3))
 
     def status(self) -> tuple[bytes, str, dict]:

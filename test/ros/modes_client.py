@@ -3,9 +3,10 @@ A planner's client of ``~/predictions/modes`` with no recog_ros code: rclpy and 
 
 Run as a script beside a replay: it subscribes to the predictor's ``~/predictions``,
 ``~/predictions/modes`` and ``~/markers``, reads every mode and probability by the cloud's own
-field descriptions (name, offset, datatype), matches the three topics by header stamp, and
-writes what it found as JSON (``modes_client.py OUT.json SECONDS [NAMESPACE]``): after SECONDS,
-or 4 s after the last message once any came. The test that starts it judges the JSON; this
+field descriptions (name, offset, datatype), counts the lines ``~/markers`` draws per object,
+matches the three topics by header stamp, and writes what it found as JSON
+(``modes_client.py OUT.json SECONDS [NAMESPACE]``): after SECONDS, or 4 s after the last message
+once any came. The test that starts it judges the JSON; this
 file judges nothing, so that the reading is independent.
 """
 import json
@@ -47,7 +48,7 @@ def main():
     rclpy.init()
     node = rclpy.create_node("independent_modes_client")
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    paths, modes, fallbacks = {}, {}, {}
+    paths, modes, fallbacks, drawn = {}, {}, {}, {}
 
     def on_predictions(msg):
         paths[stamp_of(msg.header)] = {
@@ -70,8 +71,15 @@ def main():
     def on_markers(msg):
         labels = [m.text for m in msg.markers if m.ns == "recog_label"]
         if labels:
-            fallbacks[stamp_of(msg.markers[-1].header)] = [
+            stamp = stamp_of(msg.markers[-1].header)
+            fallbacks[stamp] = [
                 text[:-len(" (cv)")] for text in labels if text.endswith(" (cv)")]
+            lines = {}  # the lines drawn per marker id: one per mode
+            for m in msg.markers:
+                if m.type == m.LINE_STRIP:
+                    lines[m.id] = lines.get(m.id, 0) + 1
+            drawn[stamp] = {m.text.removesuffix(" (cv)"): lines.get(m.id, 0)
+                            for m in msg.markers if m.ns == "recog_label"}
 
     deadline = time.monotonic() + seconds
     last = [None]
@@ -93,7 +101,8 @@ def main():
     with open(out, "w") as handle:
         json.dump({"predictions": {str(k): v for k, v in paths.items()},
                    "modes": {str(k): v for k, v in modes.items()},
-                   "fallbacks": {str(k): v for k, v in fallbacks.items()}}, handle)
+                   "fallbacks": {str(k): v for k, v in fallbacks.items()},
+                   "drawn": {str(k): v for k, v in drawn.items()}}, handle)
 
 
 if __name__ == "__main__":

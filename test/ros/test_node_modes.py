@@ -85,6 +85,8 @@ def test_the_client_reads_bounded_modes_per_model_target_and_one_per_fallback(re
             mine = objects[str(i)]
             assert sorted(mine, key=int) == [str(m) for m in range(len(mine))]
             assert (len(mine) == 1) if label in fallback else (1 <= len(mine) <= k), (stamp, label)
+            # ~/markers draws the modes the message carries, a line each
+            assert client["drawn"][stamp][label] == len(mine), (stamp, label)
             seen_fallback += label in fallback
             seen_model += label not in fallback
             if label not in fallback:
