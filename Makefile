@@ -63,18 +63,14 @@ model: setup
 # The six-mode models (docs/model.md), in three stages from the packaged single-path models. The
 # first is the earlier recipe (4 epochs of winner-takes-all on ADE + the scores' cross-entropy +
 # the most likely mode's ADE); the second fine-tunes that for 3 epochs at half the learning rate
-# with the end point in the winner's error and lone cruising cars (the K > 1 defaults then);
+# with `recog train`'s K > 1 defaults (the end point in the winner's error, lone cruising cars);
 # the third is one more epoch at an eighth with the most likely mode's ADE weighed twice. Each
-# fits the temperature on the validation recordings at its end. The packaged files were made
-# before a widened model's heads started as copies of the single path's (`widened_model`); the
-# settings are spelled out so that later changes of the defaults do not change the recipe.
+# fits the temperature on the validation recordings at its end.
 PACKAGED_DIR := recog_ros/model/packaged
 MODES_FIRST_FLAGS := --modes 6 --top-mode-weight 1 --endpoint-weight 0 --cruise-share 0 \
 	--epochs 4 --seed 0
-MODES_FLAGS := --epochs 3 --lr 5e-4 --top-mode-weight 1 --endpoint-weight 1 --cruise-share 0.05 \
-	--seed 0
-MODES_LAST_FLAGS := --epochs 1 --lr 1.25e-4 --top-mode-weight 2 --endpoint-weight 1 \
-	--cruise-share 0.05 --seed 0
+MODES_FLAGS := --epochs 3 --lr 5e-4 --seed 0
+MODES_LAST_FLAGS := --epochs 1 --lr 1.25e-4 --top-mode-weight 2 --seed 0
 model-modes: setup
 	for v in gh gr; do \
 	  $(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_$${v}_gru_gat_d4_th30_tf50.pt \

@@ -7,7 +7,7 @@ nccl on CUDA), each rank on its share of the samples, rank 0 writing the best-on
 from __future__ import annotations
 
 from dataclasses import replace
-from functools import lru_cache, partial
+from functools import lru_cache
 import json
 import os
 from pathlib import Path
@@ -126,8 +126,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
           neighbour_dropout: float = 0.0, standing_share: float = 0.0,
           init: Path | None = None, lr: float = LEARNING_RATE, modes: int | None = None,
           mode_decoder: str | None = None, top_mode_weight: float | None = None,
-          endpoint_weight: float | None = None, cruise_share: float | None = None,
-          single_epochs: int | None = None) -> dict:
+          endpoint_weight: float | None = None, cruise_share: float | None = None) -> dict:
     """
     Train on a sample cache and write the best-on-validation checkpoint to ``out``.
 
@@ -135,9 +134,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     (``config`` must be None), and samples of another Th / Tf are refused; ``modes`` with it
     starts a multi-mode model from a single-mode one (``initial_model``). The mode settings left
     None take ``MODE_DEFAULTS`` for K > 1 and 0 for one path; a K > 1 model's temperature is
-    fitted on the validation data at the end (``learning.calibration``). A K > 1 model trained
-    from scratch spends its first ``single_epochs`` (default ``SINGLE_EPOCHS_SHARE`` of them) as
-    one path, then widens it (``widened_model``) for the rest of the same schedule.
+    fitted on the validation data at the end (``learning.calibration``).
     """
     rank, world = _distributed()
     if world > 1:
@@ -163,9 +160,8 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
         val_samples = samples.subset(val_index)
     if max_samples:
         train_index = rng.permutation(train_index)[:max_samples]
-    single_epochs = single_epochs_of(config.modes, epochs, single_epochs, init is None)
     if init is None:
-        model = ReCoG(replace(config, modes=1) if single_epochs else config).to(device)
+        model = ReCoG(config).to(device)
     chosen = mode_settings(config.modes, top_mode_weight=top_mode_weight,
                            endpoint_weight=endpoint_weight, cruise_share=cruise_share)
     summary = {"train_data": str(data), "val_data": str(val or data),
@@ -175,24 +171,17 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
                "init": str(init) if init is not None else None,
                "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
                "standing_share": standing_share, "output": config.output, "modes": config.modes,
-               **chosen, "single_epochs": single_epochs, "world_size": world}
+               **chosen, "world_size": world}
 
     def improved(model: ReCoG, best: float, history: list) -> None:
         if rank == 0:
             save_checkpoint(out, model, summary, {"best_val_ade": best, "history": history})
 
-    run = partial(fit, samples=samples, train_index=train_index, val_samples=val_samples,
-                  batch_size=batch_size, lr=lr, rng=rng, device=device,
-                  progress=progress and not rank, rank=rank, world=world, augmentation={
-                      "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
-                      "standing_share": standing_share, "cruise_share": chosen["cruise_share"]})
-    model, first = one_path_first(model, config, single_epochs, run)
-    result = run(model, improved=lambda model, best, later: improved(
-                     model, best, joined_history(first, later)),
-                 epochs=epochs - single_epochs, first_epoch=single_epochs + 1,
-                 mode_loss=mode_loss_of({"data_summary": chosen}))
-    result.update(history=joined_history(first, result["history"]),
-                  seconds=round(result["seconds"] + (first[-1]["seconds"] if first else 0), 1))
+    result = fit(model, samples, train_index, val_samples, improved, epochs, batch_size, lr, rng,
+                 device, progress and not rank, augmentation={
+                     "map_dropout": map_dropout, "neighbour_dropout": neighbour_dropout,
+                     "standing_share": standing_share, "cruise_share": chosen["cruise_share"]},
+                 rank=rank, world=world, mode_loss=mode_loss_of({"data_summary": chosen}))
     if config.modes > 1 and rank == 0 and Path(out).is_file():
         result["calibration"] = calibrate_checkpoint(out, val_samples, device)
     if world > 1:
@@ -201,57 +190,11 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     return result
 
 
-def one_path_first(model: ReCoG, config: ModelConfig, epochs: int,
-                   run: Callable[..., dict]) -> tuple[ReCoG, list]:
-    """
-    Train the one-path ``model`` for ``epochs`` by ``run`` (``fit`` with the data bound).
-
-    Returns its best epoch widened to ``config``'s K modes, and the epochs' history; with
-    ``epochs`` 0, ``model`` and no history.
-    """
-    if not epochs:
-        return model, []
-    kept = {}
-
-    def improved(single: ReCoG, *_) -> None:
-        kept.update({name: value.detach().clone() for name, value in single.state_dict().items()})
-
-    result = run(model, improved=improved, epochs=epochs)
-    model.load_state_dict(kept)
-    return (widened_model(model, config.modes, config.mode_decoder).train(),
-            [{**entry, "modes": 1} for entry in result["history"]])
-
-
-def joined_history(first: list, later: list) -> list:
-    """Join two ``fit`` histories of one schedule, the later one's seconds from the start."""
-    offset = first[-1]["seconds"] if first else 0.0
-    return first + [{**entry, "seconds": round(entry["seconds"] + offset, 1)} for entry in later]
-
-
 #: what ``recog train --modes K`` (K > 1) uses for the settings not given; each was measured
 #: against one path trained on the same data (docs/model.md, "How the training choices were
 #: decided"): the most likely mode's ADE in the loss, the end point in the winner's error, and
 #: lone cars cruising a straight road, without which the most likely mode sped a lone car up
 MODE_DEFAULTS = {"top_mode_weight": 1.0, "endpoint_weight": 1.0, "cruise_share": 0.05}
-
-
-#: the share of a from-scratch K > 1 training spent as one path before the modes are widened
-#: from it (docs/model.md, "How the training choices were decided")
-SINGLE_EPOCHS_SHARE = 1 / 3
-
-
-def single_epochs_of(modes: int, epochs: int, given: int | None, from_scratch: bool) -> int:
-    """Count the epochs a training spends as one path first: 0 unless K > 1 from scratch."""
-    if modes == 1 or not from_scratch:
-        if given:
-            raise RecogError("--single-epochs: only a K > 1 model trained from scratch starts "
-                             "as one path (drop it, or --init)")
-        return 0
-    chosen = round(epochs * SINGLE_EPOCHS_SHARE) if given is None else given
-    if not 0 <= chosen < epochs:
-        raise RecogError(f"--single-epochs {chosen}: must leave at least one of the {epochs} "
-                         "epochs to the modes")
-    return chosen
 
 
 def mode_settings(modes: int, **given: float | None) -> dict[str, float]:
@@ -305,8 +248,10 @@ def initial_model(path: Path, device: str = "cpu", modes: int | None = None,
     """
     Load the model a fine-tuning starts from (in training mode) and its whole checkpoint.
 
-    ``modes`` K > 1 of a single-mode checkpoint starts a K-mode model from it
-    (``widened_model``). Anything else than widening a single-mode model is refused.
+    ``modes`` K > 1 of a single-mode checkpoint starts a K-mode model from it: every weight of
+    the same name and shape is the checkpoint's (encoders, graph, RNN_dec); the mode heads (FC4
+    of K outputs, the scores, the embeddings) start from their own initialisation, so the modes
+    differ from the first step. Anything else than widening a single-mode model is refused.
     """
     from ..model.checkpoint import load_checkpoint
     model, payload = load_checkpoint(path, device)
@@ -318,40 +263,13 @@ def initial_model(path: Path, device: str = "cpu", modes: int | None = None,
     if model.config.modes != 1:
         raise RecogError(f"--init {path}: a model of {model.config.modes} modes cannot become one "
                          f"of {modes}; only a single-mode model starts a multi-mode one")
-    return widened_model(model, modes, mode_decoder or "heads").train(), payload
-
-
-def widened_model(model: ReCoG, modes: int, mode_decoder: str) -> ReCoG:
-    """
-    Make a K-mode model of a single-mode one whose every mode starts as its path.
-
-    Every weight of the same name and shape is the single path's (encoders, graph, RNN_dec);
-    the ``heads`` decoder's K heads are copies of its FC4, the ``embedding`` decoder's mode
-    embeddings near 0, each with noise of WIDENING_NOISE of the weights' spread so that the
-    winners differ from the first step; the scoring head starts from its own initialisation.
-    Started so, the most likely mode is the single path's at the first step, wherever the
-    scores point (with fresh heads, it was a random path until they learned).
-    """
-    generator = torch.Generator().manual_seed(0)
-    widened = ReCoG(replace(model.config, modes=modes, mode_decoder=mode_decoder))
-    own, single = widened.state_dict(), model.state_dict()
-    taken = {name: value for name, value in single.items()
+    config = replace(model.config, modes=modes, mode_decoder=mode_decoder or "heads")
+    widened = ReCoG(config).to(device)
+    own = widened.state_dict()
+    taken = {name: value for name, value in model.state_dict().items()
              if name in own and own[name].shape == value.shape}
-    if mode_decoder == "heads":
-        for name in ("fc4.weight", "fc4.bias"):
-            value = single[name]
-            tiled = value.repeat((modes,) + (1,) * (value.dim() - 1))
-            taken[name] = tiled + WIDENING_NOISE * value.std() * torch.randn(
-                tiled.shape, generator=generator).to(value)
-    else:
-        taken["mode_embedding.weight"] = WIDENING_NOISE * torch.randn(
-            own["mode_embedding.weight"].shape, generator=generator)
     widened.load_state_dict(taken, strict=False)
-    return widened.to(next(model.parameters()).device)
-
-
-#: the noise a widened model's mode heads start with, a share of the copied weights' spread
-WIDENING_NOISE = 1e-2
+    return widened.train(), payload
 
 
 def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray,
@@ -359,7 +277,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray,
         improved: Callable[[ReCoG, float, list], None], epochs: int, batch_size: int, lr: float,
         rng: np.random.Generator, device: str = "cpu", progress: bool = True,
         augmentation: dict | None = None, best: float = float("inf"), rank: int = 0,
-        world: int = 1, mode_loss: dict | None = None, first_epoch: int = 1) -> dict:
+        world: int = 1, mode_loss: dict | None = None) -> dict:
     """
     Run the paper's schedule over ``train_index``; call ``improved`` at each new best val ADE.
 
@@ -367,8 +285,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray,
 
     ``best`` is the validation ADE to beat (a fine-tuning passes its starting model's, so that
     an epoch that does not beat it is never taken). ``mode_loss``: ``multimodal_loss``'s
-    weights (``mode_loss_of``). ``first_epoch`` > 1 goes on with a schedule begun by another
-    ``fit``: ``epochs`` more, at the rates the paper's schedule gives from that epoch on.
+    weights (``mode_loss_of``).
     """
     from tqdm import tqdm
 
@@ -378,19 +295,16 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray,
         devices = None if device == "cpu" else [torch.cuda.current_device()]
         wrapped = DistributedDataParallel(model, device_ids=devices)
     augmentation = augmentation or {}
-    passed = sum(milestone < first_epoch for milestone in MILESTONES)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr * 0.5 ** passed)
-    schedule = torch.optim.lr_scheduler.MultiStepLR(
-        optimizer, milestones=[m - first_epoch + 1 for m in MILESTONES if m >= first_epoch],
-        gamma=0.5)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    schedule = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=list(MILESTONES),
+                                                    gamma=0.5)
     history, started = [], time.time()
-    last = first_epoch + epochs - 1
-    for epoch in range(first_epoch, last + 1):
+    for epoch in range(1, epochs + 1):
         model.train()
         order = rng.permutation(train_index)[rank::world]
         # every rank runs the same number of steps (DDP needs matching collectives)
         steps = len(train_index) // world // batch_size or 1
-        running, bar = 0.0, tqdm(range(steps), desc=f"epoch {epoch}/{last}",
+        running, bar = 0.0, tqdm(range(steps), desc=f"epoch {epoch}/{epochs}",
                                  disable=not progress)
         for step in bar:
             index = order[step * batch_size:(step + 1) * batch_size]

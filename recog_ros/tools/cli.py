@@ -186,7 +186,7 @@ def _cmd_train(args) -> int:
                    standing_share=args.standing_share, init=args.init,
                    lr=args.lr or LEARNING_RATE, modes=args.modes, mode_decoder=args.mode_decoder,
                    top_mode_weight=args.top_mode_weight, endpoint_weight=args.endpoint_weight,
-                   cruise_share=args.cruise_share, single_epochs=args.single_epochs)
+                   cruise_share=args.cruise_share)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
@@ -223,9 +223,6 @@ def _add_train(sub):
     p.add_argument("--cruise-share", type=float,
                    help="share of training targets made a lone car cruising a straight road "
                         "(default 0.05 for K > 1, 0 for one path)")
-    p.add_argument("--single-epochs", type=int,
-                   help="K > 1 from scratch: epochs trained as one path first, whose decoder "
-                        "then starts every mode (default a third of --epochs)")
     p.add_argument("--map-dropout", type=float, default=0.15,
                    help="share of training map patches blanked (GH)")
     p.add_argument("--neighbour-dropout", type=float, default=0.1,

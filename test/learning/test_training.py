@@ -151,27 +151,3 @@ def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_pa
     summary = json.loads(line)
     _, payload = load_checkpoint(tmp_path / "ddp.pt")
     assert payload["data_summary"]["world_size"] == 2 and summary["best_val_ade"] < 10
-
-
-def test_k_modes_from_scratch_start_as_one_path_on_the_same_schedule(toy_root, tmp_path):
-    from recog_ros.common.errors import RecogError
-    from recog_ros.learning.train import train
-    samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
-    samples.save(tmp_path / "cache")
-    config = ModelConfig(variant="GR", th=10, tf=10, modes=3)
-    result = train(tmp_path / "cache", tmp_path / "k3.pt", config, epochs=3, batch_size=8,
-                   val=tmp_path / "cache", progress=False, single_epochs=1)
-    history = result["history"]
-    # one epoch as one path, two as three modes, at the paper's rates for epochs 1, 2 and 3
-    assert [entry["epoch"] for entry in history] == [1, 2, 3]
-    assert [entry.get("modes") for entry in history] == [1, None, None]
-    assert [entry["lr"] for entry in history] == pytest.approx([1e-3, 5e-4, 2.5e-4])
-    assert [entry["seconds"] for entry in history] == sorted(e["seconds"] for e in history)
-    model, payload = load_checkpoint(tmp_path / "k3.pt")
-    assert model.config.modes == 3 and payload["data_summary"]["single_epochs"] == 1
-    with pytest.raises(RecogError, match="at least one of the 3 epochs"):
-        train(tmp_path / "cache", tmp_path / "no.pt", config, epochs=3, val=tmp_path / "cache",
-              progress=False, single_epochs=3)
-    with pytest.raises(RecogError, match="only a K > 1 model trained from scratch"):
-        train(tmp_path / "cache", tmp_path / "no.pt", ModelConfig(variant="GR", th=10, tf=10),
-              epochs=2, val=tmp_path / "cache", progress=False, single_epochs=1)

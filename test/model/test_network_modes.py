@@ -129,20 +129,6 @@ def test_a_single_mode_model_starts_a_k_mode_one_with_its_own_weights():
     assert np.isclose(widened.config.neighbour_radius_m, single.config.neighbour_radius_m)
 
 
-@pytest.mark.parametrize("decoder", ["heads", "embedding"])
-def test_a_widened_models_modes_all_start_near_the_single_path_and_apart(rng, decoder):
-    """So its most likely mode is the single path's, wherever its fresh scores point."""
-    from recog_ros.learning.train import widened_model
-    single = ReCoG(ModelConfig(variant="GH", th=4, tf=6)).eval()
-    widened = widened_model(single, 4, decoder).eval()
-    graph = random_graph_batch(widened.config, rng)
-    with torch.no_grad():
-        path, paths = single(graph)[0][:, 0], widened(graph)[0]
-    gap = (paths - path[:, None]).norm(dim=-1)
-    assert paths.shape[1] == 4 and float(gap.max()) < 0.1 * float(path.norm(dim=-1).max())
-    assert float((paths[:, 1:] - paths[:, :1]).abs().max()) > 1e-6  # not copies: winners differ
-
-
 def test_a_packaged_models_bare_file_name_names_it_from_any_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert checkpoint.resolve(None) == PACKAGED
