@@ -11,7 +11,9 @@ Each recording is cut in time, never at random (neighbouring anchor frames share
 frames, so a random split scores the model on what it trained on): the first part trains, the
 slice after it picks the epoch, and the last part is held out and scored before and after, next
 to constant velocity. The starting model counts as epoch 0, so a fine-tuning that does not beat
-it on the validation slice keeps it. The cuts leave Th + Tf frames apart, so no sample of one
+it on the validation slice keeps it: the epoch of the best most likely mode is kept only if it
+passes the live worker's rule against the start (``acceptance.accept_scores``, no margin: for
+K > 1 its modes' brier-minFDE better too). The cuts leave Th + Tf frames apart, so no sample of one
 part shares a frame with a sample of another.
 """
 from __future__ import annotations
@@ -22,6 +24,7 @@ import time
 
 import numpy as np
 
+from .acceptance import accept_scores, validation_scores
 from .evaluate import displacement_metrics, sample_cv
 from .samples import build_recording_samples, SampleSet, select
 from .train import augmentation_of, fit, initial_model, mode_loss_of
@@ -165,13 +168,14 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     parts = site_samples(recordings, config.th, config.tf, stride_s, held_out)
     train, validation, held = parts["train"], parts["validation"], parts["held_out"]
     torch.manual_seed(seed)
-    before = {"held_out_ade_m": most_likely_ade(model, held),
-              "validation_ade_m": most_likely_ade(model, validation)}
+    start = validation_scores(model.eval(), validation)
+    before = {"held_out_ade_m": most_likely_ade(model, held), "validation_ade_m": start["ade"]}
 
     def weights() -> dict:
         return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
     kept = {"state": weights(), "epoch": 0}  # the start, until an epoch beats it
+    kept["start"] = kept["state"]
 
     def improved(model, best, history) -> None:
         kept.update(state=weights(), epoch=history[-1]["epoch"])
@@ -183,8 +187,12 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
                  best=before["validation_ade_m"], mode_loss=mode_loss)
     model.load_state_dict(kept["state"])
     model.eval()
-    after = {"held_out_ade_m": most_likely_ade(model, held),
-             "validation_ade_m": most_likely_ade(model, validation)}
+    chosen = validation_scores(model, validation)
+    if kept["epoch"] and not accept_scores(chosen, start, margin=0.0):
+        # the best epoch's most likely mode, at the cost of the modes: the start stays
+        model.load_state_dict(kept["start"])
+        kept["epoch"], chosen = 0, start
+    after = {"held_out_ade_m": most_likely_ade(model, held), "validation_ade_m": chosen["ade"]}
     report = {"checkpoint": str(out), "init": str(init), "variant": config.variant,
               "site": sorted({r.scenario for r in recordings}),
               "recordings": [r.name for r in recordings],
@@ -195,6 +203,9 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
               "held_out_ade_after_m": after["held_out_ade_m"],
               "validation_ade_before_m": before["validation_ade_m"],
               "validation_ade_after_m": after["validation_ade_m"],
+              **({"validation_brier_min_fde_before_m": start["brier_min_fde"],
+                  "validation_brier_min_fde_after_m": chosen["brier_min_fde"]}
+                 if "brier_min_fde" in start else {}),
               "history": result["history"], "seconds": round(time.time() - started, 1)}
     summary = {k: report[k] for k in ("init", "site", "recordings", "samples", "epochs", "lr",
                                       "chosen_epoch")}

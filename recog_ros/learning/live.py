@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from .acceptance import accept_scores, MARGIN, validation_scores
 from .adaptation import LEARNING_RATE
 from .live_samples import SampleRecorder, SampleStore
 from .reference import load_reference
@@ -40,7 +41,6 @@ from ..common import adaptation_protocol as protocol
 from ..common.sites import SiteFolder
 
 STRIDE_S = 1.0             # between anchor frames of the live samples
-MARGIN = 0.02              # a candidate must be this much better (relative) on validation
 REFERENCE_SHARE = 1.0      # ... and at most this much worse than the base on the reference set
 SAMPLE_EVERY_S = 2.0       # how often the recorder is asked for finished samples
 # lone cars cruising on a straight road in every round's batches (``train.make_batch``): a site
@@ -125,41 +125,6 @@ class Gate:
             broken.append("sanity")
         figures["broken"] = broken
         return (broken[0] if broken else None), figures
-
-
-def accept(candidate_ade: float, live_ade: float, margin: float = MARGIN) -> bool:
-    """Whether a candidate goes live: finite, and better than the live model by the margin."""
-    return bool(np.isfinite(candidate_ade) and candidate_ade < live_ade * (1.0 - margin))
-
-
-def validation_scores(model, samples) -> dict[str, float]:
-    """
-    Score a model as candidates are judged on a slice: its most likely mode, and K > 1 modes.
-
-    A K > 1 model publishes all its modes and their probabilities, so it is scored on them too:
-    brier-minFDE, the final error of its best mode plus how unsure it was of that mode.
-    """
-    if model.config.modes == 1:
-        return {"ade": most_likely_ade(model, samples)}
-    from .evaluate import benchmark_metrics
-    from ..accel.predict import predict_modes
-    modes, probabilities = predict_modes(model, samples)
-    scored = benchmark_metrics(modes, probabilities, samples.future, samples.tf)
-    return {"ade": scored["top_ADE"], "brier_min_fde": scored["brier_minFDE"]}
-
-
-def accept_scores(candidate: dict[str, float], live: dict[str, float],
-                  margin: float = MARGIN) -> bool:
-    """
-    Whether a candidate goes live by :func:`validation_scores`' figures.
-
-    One path: :func:`accept` on the ADE. K modes: brier-minFDE better by the margin, and the
-    most likely mode's ADE (``~/predictions``) finite and not worse.
-    """
-    if "brier_min_fde" not in live:
-        return accept(candidate["ade"], live["ade"], margin)
-    return bool(accept(candidate["brier_min_fde"], live["brier_min_fde"], margin)
-                and np.isfinite(candidate["ade"]) and candidate["ade"] <= live["ade"])
 
 
 def lowest_priority() -> str:

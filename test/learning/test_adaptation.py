@@ -79,6 +79,8 @@ def test_adapt_writes_a_site_model_that_beats_its_start_on_validation(
     assert report["samples"]["train"] > report["samples"]["held_out"] > 0
     assert report["validation_ade_after_m"] < report["validation_ade_before_m"]
     assert report["chosen_epoch"] >= 1
+    # the paper's schedule from the given rate: halved after epochs 1 and 2
+    assert [entry["lr"] for entry in report["history"]] == pytest.approx([3e-3, 1.5e-3, 7.5e-4])
     model, payload = load_checkpoint(out)
     assert (model.config.th, model.config.tf, model.config.variant) == (TH, TF, "GH")
     summary = payload["data_summary"]
@@ -96,6 +98,34 @@ def test_a_fine_tuning_that_does_not_beat_its_start_keeps_the_start(
     kept, _ = load_checkpoint(tmp_path / "site.pt")
     for name, value in start.state_dict().items():
         assert torch.equal(kept.state_dict()[name], value), name
+
+
+@pytest.mark.parametrize("modes_better", [True, False])
+def test_a_k_mode_fine_tuning_keeps_its_best_epoch_only_if_its_modes_are_better_too(
+        site_root, tmp_path, monkeypatch, modes_better):
+    """The live worker's rule: a most likely mode bought with worse modes is not kept."""
+    from recog_ros.learning import adaptation
+    torch.manual_seed(0)
+    start_path = tmp_path / "k3.pt"
+    save_checkpoint(start_path, ReCoG(ModelConfig(variant="GH", th=TH, tf=TF, modes=3)), {})
+    scored = []
+
+    def scores(model, samples):  # the start's first, then the kept epoch's
+        scored.append(model.config.modes)
+        worse = 1.0 if not scored[1:] else 0.8 if modes_better else 1.2
+        return {"ade": adaptation.most_likely_ade(model, samples), "brier_min_fde": worse}
+
+    monkeypatch.setattr(adaptation, "validation_scores", scores)
+    report = adapt(root_recordings(site_root), tmp_path / "site.pt", start_path, epochs=3,
+                   lr=3e-3, stride_s=0.1, progress=False)
+    assert scored == [3, 3]
+    assert report["validation_brier_min_fde_after_m"] == (0.8 if modes_better else 1.0)
+    assert (report["chosen_epoch"] >= 1) == modes_better
+    start, _ = load_checkpoint(start_path)
+    kept, _ = load_checkpoint(tmp_path / "site.pt")
+    same = all(torch.equal(kept.state_dict()[name], value)
+               for name, value in start.state_dict().items())
+    assert same != modes_better
 
 
 def test_adapt_from_a_bag(site_root, small_checkpoint, tmp_path, capsys):

@@ -8,7 +8,8 @@ import queue
 import numpy as np
 import pytest
 from recog_ros.common import adaptation_protocol as protocol
-from recog_ros.learning.live import accept, accept_scores, worker_main
+from recog_ros.learning.acceptance import accept, accept_scores
+from recog_ros.learning.live import worker_main
 from recog_ros.learning.live_samples import (grid_states, recording_rows, SampleRecorder,
                                              SampleStore)
 from recog_ros.learning.samples import build_recording_samples

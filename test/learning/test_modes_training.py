@@ -102,7 +102,7 @@ def test_a_single_mode_checkpoint_starts_a_k_mode_one_and_not_the_other_way(cach
 
 def test_a_k_mode_model_is_scored_for_adaptation_on_its_modes_and_a_single_path_on_its_ade(
         cache):
-    from recog_ros.learning.live import validation_scores
+    from recog_ros.learning.acceptance import validation_scores
     from recog_ros.learning.samples import SampleSet
     samples = SampleSet.load(cache)
     torch.manual_seed(0)

@@ -21,7 +21,7 @@ from .ticks import bench_ticks, latency_summary, Variant
 from ...common import adaptation_protocol as protocol
 from ...common.errors import RecogError
 from ...data.raster import MapRaster
-from ...learning import live
+from ...learning.acceptance import MARGIN
 from ...learning.live_samples import recording_rows
 from ...model.checkpoint import PACKAGED
 
@@ -37,7 +37,7 @@ def training_worker(checkpoint, tracks, lanelet_map, timeout_s: float = 300.0):
     """
     folder = Path(tempfile.mkdtemp(prefix="recog_bench_adapt_"))
     setup = {"live": str(checkpoint or PACKAGED), "adaptation_dir": str(folder), "site": "bench",
-             "cap_bytes": 256 << 20, "margin": live.MARGIN,
+             "cap_bytes": 256 << 20, "margin": MARGIN,
              "rounds": {"min_samples": 200, "growth": 0.0}}
     process, inbox, outbox = protocol.start_worker(setup)
     try:
