@@ -174,8 +174,8 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     def weights() -> dict:
         return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
-    kept = {"state": weights(), "epoch": 0}  # the start, until an epoch beats it
-    kept["start"] = kept["state"]
+    initial = weights()
+    kept = {"state": initial, "epoch": 0}  # the start, until an epoch beats it
 
     def improved(model, best, history) -> None:
         kept.update(state=weights(), epoch=history[-1]["epoch"])
@@ -190,7 +190,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     chosen = validation_scores(model, validation)
     if kept["epoch"] and not accept_scores(chosen, start, margin=0.0):
         # the best epoch's most likely mode, at the cost of the modes: the start stays
-        model.load_state_dict(kept["start"])
+        model.load_state_dict(initial)
         kept["epoch"], chosen = 0, start
     after = {"held_out_ade_m": most_likely_ade(model, held), "validation_ade_m": chosen["ade"]}
     report = {"checkpoint": str(out), "init": str(init), "variant": config.variant,
