@@ -60,41 +60,39 @@ model: setup
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH.pt out/models/GR.pt out/models/R.pt \
 	    --out out/eval/ablation --json out/eval/ablation.json
 
-# The six-mode models (docs/model.md), in three stages from the packaged single-path models. The
-# first is the earlier recipe (4 epochs of winner-takes-all on ADE + the scores' cross-entropy +
-# the most likely mode's ADE); the second fine-tunes that for 3 epochs at half the learning rate
-# with `recog train`'s K > 1 defaults (the end point in the winner's error, lone cruising cars);
-# the third is one more epoch at an eighth with the most likely mode's ADE weighed twice. Each
-# fits the temperature on the validation recordings at its end.
+# The six-mode models (docs/model.md): `recog train --modes 6` from the packaged single-path
+# models, which runs the stages of learning.train.MODE_STAGES (4 epochs of winner-takes-all on
+# ADE + the scores' cross-entropy + the most likely mode's ADE; 3 at half the learning rate with
+# the end point in the winner's error and lone cruising cars; 1 at an eighth with the most
+# likely mode's ADE weighed twice), each stage's checkpoint beside the last, and fits the
+# temperature on the validation recordings after each.
 PACKAGED_DIR := recog_ros/model/packaged
-MODES_FIRST_FLAGS := --modes 6 --top-mode-weight 1 --endpoint-weight 0 --cruise-share 0 \
-	--epochs 4 --seed 0
-MODES_FLAGS := --epochs 3 --lr 5e-4 --seed 0
-MODES_LAST_FLAGS := --epochs 1 --lr 1.25e-4 --top-mode-weight 2 --seed 0
 model-modes: setup
 	for v in gh gr; do \
 	  $(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_$${v}_gru_gat_d4_th30_tf50.pt \
-	      $(MODES_FIRST_FLAGS) --out out/models/$${v}_k6_first.pt || exit 1; \
-	  $(BIN)/recog train --data data/train_th30_tf50 --init out/models/$${v}_k6_first.pt \
-	      $(MODES_FLAGS) --out out/models/$${v}_k6_second.pt || exit 1; \
-	  $(BIN)/recog train --data data/train_th30_tf50 --init out/models/$${v}_k6_second.pt \
-	      $(MODES_LAST_FLAGS) --out out/models/$${v}_k6.pt || exit 1; \
+	      --modes 6 --seed 0 --out out/models/$${v}_k6.pt || exit 1; \
 	  cp out/models/$${v}_k6.pt $(PACKAGED_DIR)/recog_$${v}_k6_gru_gat_d4_th30_tf50.pt; done
 	$(MAKE) eval-modes
 
 # `recog train --modes 6` with no other flag against one path, both from scratch on the same
-# subset and schedule, and the K > 1 defaults switched off (docs/model.md): how the defaults
-# were measured
-MODES_AB_FLAGS := --max-samples 30000 --epochs 3 --seed 0
+# subset and seed (docs/model.md): the staged default (its first stage, out/models/
+# ab_k6_defaults.one_path.pt, is the one path of --epochs 3), the one-stage schedule with the
+# K > 1 defaults and with them switched off, and one path trained as many epochs as the staged
+# default in all
+MODES_AB_FLAGS := --max-samples 30000 --seed 0
 modes-defaults-ab: setup
-	$(BIN)/recog train --data data/train_th30_tf50 $(MODES_AB_FLAGS) --out out/models/ab_single.pt
-	$(BIN)/recog train --data data/train_th30_tf50 --modes 6 $(MODES_AB_FLAGS) \
+	$(BIN)/recog train --data data/train_th30_tf50 --modes 6 --epochs 3 $(MODES_AB_FLAGS) \
 	    --out out/models/ab_k6_defaults.pt
-	$(BIN)/recog train --data data/train_th30_tf50 --modes 6 --top-mode-weight 0 \
-	    --endpoint-weight 0 --cruise-share 0 $(MODES_AB_FLAGS) --out out/models/ab_k6_plain.pt
-	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/ab_single.pt \
-	    out/models/ab_k6_defaults.pt out/models/ab_k6_plain.pt --out out/eval/modes_defaults_ab \
-	    --json out/eval/modes_defaults_ab.json
+	$(BIN)/recog train --data data/train_th30_tf50 --modes 6 --mode-schedule one --epochs 3 \
+	    $(MODES_AB_FLAGS) --out out/models/ab_k6_one_stage.pt
+	$(BIN)/recog train --data data/train_th30_tf50 --modes 6 --mode-schedule one --epochs 3 \
+	    --top-mode-weight 0 --endpoint-weight 0 --cruise-share 0 $(MODES_AB_FLAGS) \
+	    --out out/models/ab_k6_plain.pt
+	$(BIN)/recog train --data data/train_th30_tf50 --epochs 11 $(MODES_AB_FLAGS) \
+	    --out out/models/ab_single_11.pt
+	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/ab_k6_defaults.one_path.pt \
+	    out/models/ab_k6_defaults.pt out/models/ab_k6_one_stage.pt out/models/ab_k6_plain.pt \
+	    out/models/ab_single_11.pt --out out/eval/modes_defaults_ab --json out/eval/modes_defaults_ab.json
 
 eval-modes: setup
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
@@ -106,7 +104,8 @@ eval-modes: setup
 decoder-ab: setup
 	for decoder in heads embedding; do \
 	  $(BIN)/recog train --data data/train_th30_tf50 --init $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
-	      --modes 6 --top-mode-weight 1 --endpoint-weight 0 --cruise-share 0 --epochs 1 --seed 0 \
+	      --modes 6 --mode-schedule one --top-mode-weight 1 --endpoint-weight 0 --cruise-share 0 \
+	      --epochs 1 --seed 0 \
 	      --max-samples 20000 --mode-decoder $$decoder --out out/models/GH_k6_$$decoder.pt || exit 1; done
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint out/models/GH_k6_heads.pt \
 	    out/models/GH_k6_embedding.pt --out out/eval/decoder_ab --json out/eval/decoder_ab.json

@@ -166,7 +166,7 @@ def mode_count(text: str) -> int:
 
 def _cmd_train(args) -> int:
     from ..learning.samples import SampleSet
-    from ..learning.train import LEARNING_RATE, train
+    from ..learning.train import LEARNING_RATE, train, train_in_stages
     from ..model.network import ModelConfig
     given = [name for name in ARCHITECTURE if getattr(args, name) is not None]
     if args.init is not None and given:
@@ -180,16 +180,55 @@ def _cmd_train(args) -> int:
         chosen["th"] = chosen["th"] or samples.th
         config = ModelConfig(**chosen, tf=samples.tf, modes=args.modes or 1,
                              mode_decoder=args.mode_decoder or "heads")
-    result = train(args.data, args.out, config, args.epochs, args.batch_size, args.val, args.seed,
-                   args.device, max_samples=args.max_samples, map_dropout=args.map_dropout,
-                   neighbour_dropout=args.neighbour_dropout,
-                   standing_share=args.standing_share, init=args.init,
-                   lr=args.lr or LEARNING_RATE, modes=args.modes, mode_decoder=args.mode_decoder,
-                   top_mode_weight=args.top_mode_weight, endpoint_weight=args.endpoint_weight,
-                   cruise_share=args.cruise_share)
+    common = {"batch_size": args.batch_size, "val": args.val, "seed": args.seed,
+              "device": args.device, "max_samples": args.max_samples,
+              "map_dropout": args.map_dropout, "neighbour_dropout": args.neighbour_dropout,
+              "standing_share": args.standing_share}
+    if mode_schedule(args) == "staged":
+        result = train_in_stages(args.data, args.out, config, args.epochs or 10,
+                                 init=args.init, lr=args.lr or LEARNING_RATE, modes=args.modes,
+                                 mode_decoder=args.mode_decoder, **common)
+    else:
+        result = train(args.data, args.out, config, args.epochs or 10, init=args.init,
+                       lr=args.lr or LEARNING_RATE, modes=args.modes,
+                       mode_decoder=args.mode_decoder, top_mode_weight=args.top_mode_weight,
+                       endpoint_weight=args.endpoint_weight, cruise_share=args.cruise_share,
+                       **common)
     if os.environ.get("RANK", "0") == "0":  # under torchrun, rank 0 speaks for all
         print(json.dumps({"checkpoint": str(args.out), **result}))
     return 0
+
+
+MODE_LOSS_FLAGS = ("top_mode_weight", "endpoint_weight", "cruise_share")
+
+
+def mode_schedule(args) -> str:
+    """
+    Say how ``recog train`` trains: ``staged`` (``MODE_STAGES``) or ``one`` (a single stage).
+
+    Staged is the default where a K > 1 model is made, from scratch or from a single-path
+    ``--init``; a K-mode ``--init`` is fine-tuned in one stage. Flags the staged schedule sets
+    itself (the mode loss per stage, and with ``--init`` the epochs and learning rate that the
+    one-path stage would use) are refused rather than ignored.
+    """
+    from ..model.checkpoint import load_checkpoint
+    start_modes = load_checkpoint(args.init)[0].config.modes if args.init is not None else 1
+    makes_modes = (args.modes or start_modes) > 1 and start_modes == 1
+    schedule = args.mode_schedule or ("staged" if makes_modes else "one")
+    if schedule == "one":
+        return schedule
+    if not makes_modes:
+        raise RecogError("--mode-schedule staged makes a K-mode model from one path: give "
+                         "--modes K > 1" + (f" and a single-path --init, not {args.init}"
+                                            if start_modes > 1 else ""))
+    unused = [name for name in MODE_LOSS_FLAGS if getattr(args, name) is not None]
+    if args.init is not None:
+        unused += [name for name in ("epochs", "lr") if getattr(args, name) is not None]
+    if unused:
+        flags = ", ".join("--" + name.replace("_", "-") for name in unused)
+        raise RecogError(f"the staged K-mode schedule sets {flags} itself (MODE_STAGES, "
+                         f"docs/interface.md); drop them, or pass --mode-schedule one")
+    return schedule
 
 
 def _add_train(sub):
@@ -229,7 +268,12 @@ def _add_train(sub):
                    help="share of training targets whose neighbours are all removed")
     p.add_argument("--standing-share", type=float, default=0.02,
                    help="share of training targets made a lone car that stood and stays")
-    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--mode-schedule", choices=("staged", "one"),
+                   help="K > 1: staged (default from scratch or a single-path --init): one "
+                        "path for --epochs, then the mode stages of learning.train.MODE_STAGES, "
+                        "each stage's checkpoint kept beside --out; one: a single stage of "
+                        "--epochs with the mode flags (default when --init has K modes)")
+    p.add_argument("--epochs", type=int, help="epochs (default 10; staged: of the one path)")
     p.add_argument("--lr", type=float, help="Adam's first learning rate (default 1e-3)")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--max-samples", type=int, help="train on a random subset of this size")

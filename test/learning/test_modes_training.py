@@ -51,7 +51,8 @@ def test_k_modes_trained_stay_apart(cache, tmp_path, capsys):
     """Winner-takes-all on the toy road: the modes stay apart; the best is the most likely."""
     out = tmp_path / "k3.pt"
     assert recog(["train", "--data", str(cache), "--val", str(cache), "--modes", "3",
-                  "--variant", "GR", "--epochs", "3", "--out", str(out)]) == 0
+                  "--variant", "GR", "--epochs", "3", "--mode-schedule", "one",
+                  "--out", str(out)]) == 0
     capsys.readouterr()
     model, payload = load_checkpoint(out)
     assert model.config.modes == 3 and payload["data_summary"]["modes"] == 3
@@ -89,7 +90,8 @@ def test_a_single_mode_checkpoint_starts_a_k_mode_one_and_not_the_other_way(cach
     save_checkpoint(single, ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)), {})
     widened = tmp_path / "k4.pt"
     assert recog(["train", "--data", str(cache), "--val", str(cache), "--init", str(single),
-                  "--modes", "4", "--epochs", "1", "--out", str(widened)]) == 0
+                  "--modes", "4", "--epochs", "1", "--mode-schedule", "one",
+                  "--out", str(widened)]) == 0
     assert load_checkpoint(widened)[0].config.modes == 4
     capsys.readouterr()
     assert recog(["train", "--data", str(cache), "--init", str(widened), "--modes", "2",
@@ -98,6 +100,63 @@ def test_a_single_mode_checkpoint_starts_a_k_mode_one_and_not_the_other_way(cach
     # the old single-mode checkpoint still loads and predicts one path
     model, payload = load_checkpoint(single)
     assert model.config.modes == 1 and payload["version"] == 2
+
+
+def weights_of(path) -> dict:
+    """Return a checkpoint's state dict and temperature, to compare two trainings exactly."""
+    model, _ = load_checkpoint(path)
+    return {**model.state_dict(), "T": torch.tensor(model.config.mode_temperature)}
+
+
+def test_k_modes_train_in_stages_by_default_as_the_commands_by_hand(cache, tmp_path, capsys):
+    """``--modes K`` alone is one path, then MODE_STAGES: bit for bit the commands they name."""
+    from recog_ros.learning.train import MODE_STAGES, stage_path
+    base = ["train", "--data", str(cache), "--val", str(cache), "--batch-size", "16",
+            "--max-samples", "64"]
+    out = tmp_path / "staged.pt"
+    assert recog(base + ["--variant", "GR", "--modes", "3", "--epochs", "1",
+                         "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert len(printed["stages"]) == 1 + len(MODE_STAGES)
+    start = tmp_path / "one.pt"
+    assert recog(base + ["--variant", "GR", "--epochs", "1", "--out", str(start)]) == 0
+    for number, stage in enumerate(MODE_STAGES, start=1):
+        flags = [f"--{name.replace('_', '-')}={value}" for name, value in stage.items()]
+        target = tmp_path / f"hand{number}.pt"
+        assert recog(base + ["--init", str(start), "--mode-schedule", "one", *flags,
+                             *(["--modes", "3"] if number == 1 else []),
+                             "--out", str(target)]) == 0
+        start = target
+    capsys.readouterr()
+    one_path = weights_of(stage_path(out, "one_path"))
+    assert all(torch.equal(v, w) for v, w in zip(one_path.values(),
+                                                 weights_of(tmp_path / "one.pt").values()))
+    staged, by_hand = weights_of(out), weights_of(start)
+    assert staged.keys() == by_hand.keys()
+    assert all(torch.equal(staged[k], by_hand[k]) for k in staged)
+    model, payload = load_checkpoint(out)
+    assert model.config.modes == 3 and payload["data_summary"]["top_mode_weight"] == 2.0
+    assert stage_path(out, "stage1").is_file() and stage_path(out, "stage2").is_file()
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--top-mode-weight", "2"], "sets --top-mode-weight itself"),
+    (["--init", "SINGLE", "--epochs", "2"], "sets --epochs itself"),
+    (["--init", "K2", "--mode-schedule", "staged"], "a single-path --init"),
+    (["--mode-schedule", "staged"], "give --modes K > 1"),
+])
+def test_the_staged_schedule_refuses_the_flags_it_sets_itself(cache, tmp_path, capsys,
+                                                              flags, says):
+    torch.manual_seed(0)
+    paths = {"SINGLE": tmp_path / "k1.pt", "K2": tmp_path / "k2.pt"}
+    save_checkpoint(paths["SINGLE"], ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)), {})
+    save_checkpoint(paths["K2"], ReCoG(ModelConfig(variant="GR", th=TH, tf=TF, modes=2)), {})
+    flags = [str(paths.get(flag, flag)) for flag in flags]
+    modes = [] if flags == ["--mode-schedule", "staged"] else ["--modes", "2"]
+    assert recog(["train", "--data", str(cache), *modes, *flags,
+                  "--out", str(tmp_path / "x.pt")]) == 2
+    assert says in one_error_line(capsys)
+    assert not (tmp_path / "x.pt").exists()
 
 
 def test_a_k_mode_model_is_scored_for_adaptation_on_its_modes_and_a_single_path_on_its_ade(

@@ -151,3 +151,29 @@ def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_pa
     summary = json.loads(line)
     _, payload = load_checkpoint(tmp_path / "ddp.pt")
     assert payload["data_summary"]["world_size"] == 2 and summary["best_val_ade"] < 10
+
+
+def test_k_modes_train_in_stages_under_torchrun(toy_root, tmp_path):
+    """Every stage runs on both ranks, each reading the checkpoint rank 0 wrote before it."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from recog_ros.learning.train import MODE_STAGES, stage_path
+    samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.2, progress=False)
+    samples.save(tmp_path / "cache")
+    torchrun = Path(sys.executable).parent / "torchrun"
+    out = tmp_path / "ddp_k2.pt"
+    result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.tools.cli",
+                             "train", "--data", str(tmp_path / "cache"),
+                             "--val", str(tmp_path / "cache"), "--variant", "GR",
+                             "--modes", "2", "--epochs", "1", "--max-samples", "64",
+                             "--batch-size", "8", "--out", str(out)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    (line,) = [text for text in result.stdout.splitlines() if text.startswith('{"checkpoint"')]
+    assert len(json.loads(line)["stages"]) == 1 + len(MODE_STAGES)
+    model, payload = load_checkpoint(out)
+    assert model.config.modes == 2 and payload["data_summary"]["world_size"] == 2
+    assert load_checkpoint(stage_path(out, "one_path"))[0].config.modes == 1
