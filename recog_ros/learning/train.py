@@ -120,6 +120,36 @@ def _distributed() -> tuple[int, int]:
     return rank, world
 
 
+def join_process_group(device: str) -> bool:
+    """
+    Join torchrun's process group unless this process has joined it; say whether this call did.
+
+    A staged training joins once for all its stages: a group joined again after it was left
+    reads the first group's addresses from torchrun's store and fails to connect (seen under
+    load), so the caller that joined is the one that leaves.
+    """
+    _, world = _distributed()
+    if world == 1:
+        return False
+    import torch.distributed as dist
+    if dist.is_initialized():
+        return False
+    dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    if device == "cuda":
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    return True
+
+
+def leave_process_group(joined: bool) -> None:
+    """Wait until every rank is here (rank 0's checkpoint is written); leave if ``joined``."""
+    if _distributed()[1] == 1:
+        return
+    import torch.distributed as dist
+    dist.barrier()
+    if joined:
+        dist.destroy_process_group()
+
+
 def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
           batch_size: int = 64, val: Path | None = None, seed: int = 0, device: str = "cpu",
           progress: bool = True, max_samples: int | None = None, map_dropout: float = 0.0,
@@ -137,11 +167,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     fitted on the validation data at the end (``learning.calibration``).
     """
     rank, world = _distributed()
-    if world > 1:
-        import torch.distributed as dist
-        dist.init_process_group("nccl" if device == "cuda" else "gloo")
-        if device == "cuda":
-            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    joined = join_process_group(device)
     if device == "cuda" and not torch.cuda.is_available():
         raise RecogError("--device cuda given but no CUDA device is available")
     torch.manual_seed(seed)
@@ -184,10 +210,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
                  rank=rank, world=world, mode_loss=mode_loss_of({"data_summary": chosen}))
     if config.modes > 1 and rank == 0 and Path(out).is_file():
         result["calibration"] = calibrate_checkpoint(out, val_samples, device)
-    if world > 1:
-        import torch.distributed as dist
-        dist.barrier()  # rank 0's checkpoint is written before any rank reads it (the stages)
-        dist.destroy_process_group()
+    leave_process_group(joined)
     return result
 
 
@@ -229,7 +252,7 @@ def train_in_stages(data: Path, out: Path, config: ModelConfig | None, epochs: i
     run by hand would be (so it is reproduced by them), into ``stage_path(out, "stageN")``; the
     last writes ``out``. ``common``: ``train``'s other arguments, the same for every stage.
     """
-    stages = []
+    stages, joined = [], join_process_group(common.get("device", "cpu"))
     if init is None:
         init = stage_path(out, "one_path")
         stages.append(train(data, init, replace(config, modes=1), epochs, init=None, lr=lr,
@@ -248,6 +271,7 @@ def train_in_stages(data: Path, out: Path, config: ModelConfig | None, epochs: i
             raise RecogError(f"stage {number} of the K-mode training wrote no checkpoint "
                              f"({target}): its validation ADE was never finite")
         init = target
+    leave_process_group(joined)
     return {**stages[-1], "stages": stages}
 
 
