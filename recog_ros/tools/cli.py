@@ -184,12 +184,13 @@ def _cmd_train(args) -> int:
               "device": args.device, "max_samples": args.max_samples,
               "map_dropout": args.map_dropout, "neighbour_dropout": args.neighbour_dropout,
               "standing_share": args.standing_share}
+    epochs = args.epochs or 10
     if mode_schedule(args) == "staged":
-        result = train_in_stages(args.data, args.out, config, args.epochs or 10,
+        result = train_in_stages(args.data, args.out, config, epochs,
                                  init=args.init, lr=args.lr or LEARNING_RATE, modes=args.modes,
                                  mode_decoder=args.mode_decoder, **common)
     else:
-        result = train(args.data, args.out, config, args.epochs or 10, init=args.init,
+        result = train(args.data, args.out, config, epochs, init=args.init,
                        lr=args.lr or LEARNING_RATE, modes=args.modes,
                        mode_decoder=args.mode_decoder, top_mode_weight=args.top_mode_weight,
                        endpoint_weight=args.endpoint_weight, cruise_share=args.cruise_share,

@@ -132,7 +132,8 @@ def test_metrics_and_table_layout(toy_root, tmp_path):
     assert (tmp_path / "table.csv").read_text().startswith("method,scenario,n,ADE,FDE,DE@1s")
 
 
-def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_path):
+def train_under_torchrun(toy_root, tmp_path, *flags: str) -> dict:
+    """Run ``recog train`` on the toy road under ``torchrun`` (2 ranks); return rank 0's line."""
     import json
     import subprocess
     import sys
@@ -142,38 +143,28 @@ def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_pa
     torchrun = Path(sys.executable).parent / "torchrun"
     result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.tools.cli",
                              "train", "--data", str(tmp_path / "cache"),
-                             "--val", str(tmp_path / "cache"), "--epochs", "2",
-                             "--batch-size", "8", "--out", str(tmp_path / "ddp.pt")],
+                             "--val", str(tmp_path / "cache"), "--batch-size", "8", *flags],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     # rank 0 only
     (line,) = [text for text in result.stdout.splitlines() if text.startswith('{"checkpoint"')]
-    summary = json.loads(line)
+    return json.loads(line)
+
+
+def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_path):
+    summary = train_under_torchrun(toy_root, tmp_path, "--epochs", "2",
+                                   "--out", str(tmp_path / "ddp.pt"))
     _, payload = load_checkpoint(tmp_path / "ddp.pt")
     assert payload["data_summary"]["world_size"] == 2 and summary["best_val_ade"] < 10
 
 
 def test_k_modes_train_in_stages_under_torchrun(toy_root, tmp_path):
     """Every stage runs on both ranks, each reading the checkpoint rank 0 wrote before it."""
-    import json
-    import subprocess
-    import sys
-    from pathlib import Path
-
     from recog_ros.learning.train import MODE_STAGES, stage_path
-    samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.2, progress=False)
-    samples.save(tmp_path / "cache")
-    torchrun = Path(sys.executable).parent / "torchrun"
     out = tmp_path / "ddp_k2.pt"
-    result = subprocess.run([str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.tools.cli",
-                             "train", "--data", str(tmp_path / "cache"),
-                             "--val", str(tmp_path / "cache"), "--variant", "GR",
-                             "--modes", "2", "--epochs", "1", "--max-samples", "64",
-                             "--batch-size", "8", "--out", str(out)],
-                            capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-2000:]
-    (line,) = [text for text in result.stdout.splitlines() if text.startswith('{"checkpoint"')]
-    assert len(json.loads(line)["stages"]) == 1 + len(MODE_STAGES)
+    summary = train_under_torchrun(toy_root, tmp_path, "--variant", "GR", "--modes", "2",
+                                   "--epochs", "1", "--max-samples", "64", "--out", str(out))
+    assert len(summary["stages"]) == 1 + len(MODE_STAGES)
     model, payload = load_checkpoint(out)
     assert model.config.modes == 2 and payload["data_summary"]["world_size"] == 2
     assert load_checkpoint(stage_path(out, "one_path"))[0].config.modes == 1
