@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import AdapterError
 from msg_adapters.diagnostics import ERROR, status_array
 from msg_adapters.markers import predictions_to_markers
-from msg_adapters.modes import encode_bounded_modes_cdr, kept_counts
+from msg_adapters.modes import bound_modes, encode_modes_cdr
 from msg_adapters.odometry import odometry_cdr_to_state
 from msg_adapters.trajectory import encode_predictions_cdr
 from nav_msgs.msg import OccupancyGrid, Odometry
@@ -242,16 +242,16 @@ class PredictorNode(Node):
         modes, probabilities, counts = (result.modes, result.mode_probabilities,
                                         result.mode_counts)
         s = self.settings
-        cloud = encode_bounded_modes_cdr(result.stamp_ns, self.frame, modes, probabilities,
-                                         counts, s.modes_max, s.modes_probability_floor,
-                                         s.modes_point_stride)
+        kept, kept_p, kept_counts, steps = bound_modes(modes, probabilities, counts, s.modes_max,
+                                                       s.modes_probability_floor,
+                                                       s.modes_point_stride)
+        cloud = encode_modes_cdr(result.stamp_ns, self.frame, kept, kept_p, kept_counts, steps)
         self.health.modes_message_bytes = len(cloud)
         self.pub_modes.publish(cloud)
         if self.pub_markers.get_subscription_count():  # visual only: skip when unwatched
-            self.pub_markers.publish(predictions_to_markers(
+            self.pub_markers.publish(predictions_to_markers(  # every point of the kept modes
                 result.stamp_ns, self.frame, result.labels, result.paths, result.fallback,
-                modes, probabilities, kept_counts(probabilities, counts, s.modes_max,
-                                                  s.modes_probability_floor)))
+                modes, probabilities, kept_counts))
         self.pub_time.publish(Float64(data=(time.perf_counter() - started) * 1e3))
 
     def status(self) -> tuple[bytes, str, dict]:
