@@ -219,12 +219,15 @@ def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | No
     routed = [r for r in scored if r.get("routes") and r["routes"]["all"]["targets"]]
     if routed:
         lines += ["", "| method | route coverage, intersections and roundabouts (targets) | "
-                  "most likely mode's | a mode on the exit road by 5 s | all scenes (targets) |",
-                  "|---|---|---|---|---|"]
+                  "intersections | roundabouts | most likely mode's | a mode on the exit road "
+                  "by 5 s | all scenes (targets) |", "|---|---|---|---|---|---|---|"]
         for r in routed:
             j, a = r["routes"]["junctions"], r["routes"]["all"]
+            kinds = [r["routes"].get(word, {}) for word in ("Intersection", "Roundabout")]
             lines.append(f"| {r['method']} | {_share(j['route_coverage'])} ({j['targets']}) | "
-                         f"{_share(j['top_share'])} | {_share(j['reached_share'])} | "
+                         + " | ".join(f"{_share(k.get('route_coverage'))} ({k.get('targets', 0)})"
+                                      for k in kinds)
+                         + f" | {_share(j['top_share'])} | {_share(j['reached_share'])} | "
                          f"{_share(a['route_coverage'])} ({a['targets']}) |")
     markdown = "\n".join(lines) + "\n"
     if out_prefix is not None:

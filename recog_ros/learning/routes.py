@@ -146,7 +146,8 @@ def coverage(modes: np.ndarray, samples, roads: dict[int, RoadMap]) -> dict:
     Route coverage of (N, K, Tf, 2) modes (most likely first) on the samples' scenarios.
 
     ``roads`` maps a scenario index to its :class:`RoadMap`; scenarios without one are left out.
-    Per scenario, over all, and over the ``JUNCTION_SCENES`` (the headline).
+    Per scenario, over all, over the ``JUNCTION_SCENES`` (``junctions``: the headline) and over
+    each of them (the key is the word: ``Intersection``, ``Roundabout``), where the misses lie.
     """
     per_scenario = {}
     steps = np.arange(POINT_STRIDE - 1, samples.tf, POINT_STRIDE)
@@ -169,8 +170,11 @@ def coverage(modes: np.ndarray, samples, roads: dict[int, RoadMap]) -> dict:
             "top_share": float(top.mean()) if top.size else None,
             "reached_share": float(reaches.any(1).mean()) if top.size else None}
     out = {"per_scenario": per_scenario}
-    for name, chosen in (("all", per_scenario), ("junctions", [
-            n for n in per_scenario if any(word in n for word in JUNCTION_SCENES)])):
+    kinds = {word: [n for n in per_scenario if word in n] for word in JUNCTION_SCENES}
+    for name, chosen in (("all", per_scenario),
+                         ("junctions", [n for n in per_scenario
+                                        if any(n in names for names in kinds.values())]),
+                         *kinds.items()):
         counted = [per_scenario[n] for n in chosen if per_scenario[n]["targets"]]
         total = sum(c["targets"] for c in counted)
         out[name] = {"targets": total,

@@ -52,6 +52,9 @@ def test_a_mode_takes_the_exit_only_when_it_reaches_the_road_the_target_left_on(
     scored = coverage(modes, samples, roads)
     assert scored["junctions"] == {"targets": 3, "route_coverage": 1.0, "top_share": 1 / 3,
                                    "reached_share": 1.0}
+    assert scored["Intersection"] == scored["junctions"]
+    assert scored["Roundabout"] == {"targets": 0, "route_coverage": None, "top_share": None,
+                                    "reached_share": None}
     only_straight = coverage(modes[:, :1], samples, roads)["junctions"]
     assert only_straight["route_coverage"] == 1 / 3  # the top modes: only target 1
 
