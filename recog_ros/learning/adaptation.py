@@ -146,6 +146,23 @@ def cv_ade(samples: SampleSet) -> float:
     return displacement_metrics(sample_cv(samples), samples.future)["ADE"]
 
 
+def held_out_scores(model, samples: SampleSet) -> dict[str, float]:
+    """
+    Score a model on the held-out part: its most likely mode's ADE and, for K > 1, the ECE.
+
+    The temperature is the starting model's, fitted on other data; the expected calibration
+    error of the top mode on the site says whether its probabilities still hold there.
+    """
+    if model.config.modes == 1:
+        return {"ade": most_likely_ade(model, samples)}
+    from .calibration import best_mode, expected_calibration_error
+    from ..accel.predict import predict_modes
+    from ..common.metrics import displacement_errors
+    modes, probabilities = predict_modes(model, samples)
+    return {"ade": float(displacement_errors(modes[:, 0], samples.future).mean()),
+            "ece": expected_calibration_error(probabilities, best_mode(modes, samples.future))}
+
+
 def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
           epochs: int = EPOCHS, lr: float = LEARNING_RATE, batch_size: int = 64, seed: int = 0,
           stride_s: float = STRIDE_S, held_out: float = HELD_OUT_SHARE, progress: bool = True
@@ -169,7 +186,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     train, validation, held = parts["train"], parts["validation"], parts["held_out"]
     torch.manual_seed(seed)
     start = validation_scores(model.eval(), validation)
-    before = {"held_out_ade_m": most_likely_ade(model, held), "validation_ade_m": start["ade"]}
+    held_before = held_out_scores(model, held)
 
     def weights() -> dict:
         return {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -184,7 +201,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     mode_loss = mode_loss_of(payload)
     result = fit(model, train, np.arange(len(train)), validation, improved, epochs, batch_size,
                  lr, np.random.default_rng(seed), progress=progress, augmentation=augmentation,
-                 best=before["validation_ade_m"], mode_loss=mode_loss)
+                 best=start["ade"], mode_loss=mode_loss)
     model.load_state_dict(kept["state"])
     model.eval()
     chosen = validation_scores(model, validation)
@@ -192,19 +209,21 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
         # the best epoch's most likely mode, at the cost of the modes: the start stays
         model.load_state_dict(initial)
         kept["epoch"], chosen = 0, start
-    after = {"held_out_ade_m": most_likely_ade(model, held), "validation_ade_m": chosen["ade"]}
+    held_after = held_out_scores(model, held)
     report = {"checkpoint": str(out), "init": str(init), "variant": config.variant,
               "site": sorted({r.scenario for r in recordings}),
               "recordings": [r.name for r in recordings],
               "samples": {name: len(parts[name]) for name in SLICES},
               "epochs": epochs, "lr": lr, "chosen_epoch": kept["epoch"],
               "held_out_cv_ade_m": cv_ade(held),
-              "held_out_ade_before_m": before["held_out_ade_m"],
-              "held_out_ade_after_m": after["held_out_ade_m"],
-              "validation_ade_before_m": before["validation_ade_m"],
-              "validation_ade_after_m": after["validation_ade_m"],
+              "held_out_ade_before_m": held_before["ade"],
+              "held_out_ade_after_m": held_after["ade"],
+              "validation_ade_before_m": start["ade"],
+              "validation_ade_after_m": chosen["ade"],
               **({"validation_brier_min_fde_before_m": start["brier_min_fde"],
-                  "validation_brier_min_fde_after_m": chosen["brier_min_fde"]}
+                  "validation_brier_min_fde_after_m": chosen["brier_min_fde"],
+                  "held_out_ece_before": held_before["ece"],
+                  "held_out_ece_after": held_after["ece"]}
                  if "brier_min_fde" in start else {}),
               "history": result["history"], "seconds": round(time.time() - started, 1)}
     summary = {k: report[k] for k in ("init", "site", "recordings", "samples", "epochs", "lr",
@@ -214,6 +233,6 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
                                  "endpoint_weight": mode_loss["endpoint_weight"],
                                  "output": config.output,
                                  "stride_s": stride_s, "held_out_share": held_out},
-                    {k: v for k, v in report.items() if k.endswith("_m")}
+                    {k: v for k, v in report.items() if k.endswith("_m") or "_ece_" in k}
                     | {"history": result["history"]})
     return report

@@ -301,6 +301,9 @@ def _cmd_adapt(args) -> int:
     print(f"held-out ADE: constant velocity {report['held_out_cv_ade_m']:.3f} m, before "
           f"{report['held_out_ade_before_m']:.3f} m, after {report['held_out_ade_after_m']:.3f} m "
           f"({report['samples']['held_out']} samples; epoch {report['chosen_epoch']} kept)")
+    if "held_out_ece_before" in report:
+        print(f"held-out calibration error of the top mode: before "
+              f"{report['held_out_ece_before']:.3f}, after {report['held_out_ece_after']:.3f}")
     return 0
 
 

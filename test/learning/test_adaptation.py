@@ -121,6 +121,9 @@ def test_a_k_mode_fine_tuning_keeps_its_best_epoch_only_if_its_modes_are_better_
     assert scored == [3, 3]
     assert report["validation_brier_min_fde_after_m"] == (0.8 if modes_better else 1.0)
     assert (report["chosen_epoch"] >= 1) == modes_better
+    # the held-out calibration error, before and after: the same model when the start is kept
+    assert 0.0 <= report["held_out_ece_before"] <= 1.0
+    assert (report["held_out_ece_after"] == report["held_out_ece_before"]) != modes_better
     start, _ = load_checkpoint(start_path)
     kept, _ = load_checkpoint(tmp_path / "site.pt")
     same = all(torch.equal(kept.state_dict()[name], value)
