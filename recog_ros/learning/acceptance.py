@@ -26,15 +26,19 @@ def validation_scores(model, samples) -> dict[str, float]:
     Score a model as candidates are judged on a slice: its most likely mode, and K > 1 modes.
 
     A K > 1 model publishes all its modes and their probabilities, so it is scored on them too:
-    brier-minFDE, the final error of its best mode plus how unsure it was of that mode.
+    brier-minFDE, the final error of its best mode plus how unsure it was of that mode; and,
+    not judged but reported, ``ece``: whether its probabilities still hold on these samples
+    (the top mode's expected calibration error, ``learning.calibration``).
     """
     if model.config.modes == 1:
         return {"ade": most_likely_ade(model, samples)}
+    from .calibration import best_mode, expected_calibration_error
     from .evaluate import benchmark_metrics
     from ..accel.predict import predict_modes
     modes, probabilities = predict_modes(model, samples)
     scored = benchmark_metrics(modes, probabilities, samples.future, samples.tf)
-    return {"ade": scored["top_ADE"], "brier_min_fde": scored["brier_minFDE"]}
+    return {"ade": scored["top_ADE"], "brier_min_fde": scored["brier_minFDE"],
+            "ece": expected_calibration_error(probabilities, best_mode(modes, samples.future))}
 
 
 def accept_scores(candidate: dict[str, float], live: dict[str, float],

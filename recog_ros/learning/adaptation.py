@@ -28,7 +28,6 @@ from .acceptance import accept_scores, validation_scores
 from .evaluate import displacement_metrics, sample_cv
 from .samples import build_recording_samples, SampleSet, select
 from .train import augmentation_of, fit, initial_model, mode_loss_of
-from ..accel.predict import most_likely_ade
 from ..common.adaptation_protocol import writable_folder
 from ..common.errors import RecogError
 from ..common.frames import STEP_S
@@ -146,23 +145,6 @@ def cv_ade(samples: SampleSet) -> float:
     return displacement_metrics(sample_cv(samples), samples.future)["ADE"]
 
 
-def held_out_scores(model, samples: SampleSet) -> dict[str, float]:
-    """
-    Score a model on the held-out part: its most likely mode's ADE and, for K > 1, the ECE.
-
-    The temperature is the starting model's, fitted on other data; the expected calibration
-    error of the top mode on the site says whether its probabilities still hold there.
-    """
-    if model.config.modes == 1:
-        return {"ade": most_likely_ade(model, samples)}
-    from .calibration import best_mode, expected_calibration_error
-    from ..accel.predict import predict_modes
-    from ..common.metrics import displacement_errors
-    modes, probabilities = predict_modes(model, samples)
-    return {"ade": float(displacement_errors(modes[:, 0], samples.future).mean()),
-            "ece": expected_calibration_error(probabilities, best_mode(modes, samples.future))}
-
-
 def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
           epochs: int = EPOCHS, lr: float = LEARNING_RATE, batch_size: int = 64, seed: int = 0,
           stride_s: float = STRIDE_S, held_out: float = HELD_OUT_SHARE, progress: bool = True
@@ -186,7 +168,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     train, validation, held = parts["train"], parts["validation"], parts["held_out"]
     torch.manual_seed(seed)
     start = validation_scores(model.eval(), validation)
-    held_before = held_out_scores(model, held)
+    held_before = validation_scores(model, held)  # scored as the slices are
 
     def weights() -> dict:
         return {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -209,7 +191,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
         # the best epoch's most likely mode, at the cost of the modes: the start stays
         model.load_state_dict(initial)
         kept["epoch"], chosen = 0, start
-    held_after = held_out_scores(model, held)
+    held_after = validation_scores(model, held)
     report = {"checkpoint": str(out), "init": str(init), "variant": config.variant,
               "site": sorted({r.scenario for r in recordings}),
               "recordings": [r.name for r in recordings],

@@ -112,7 +112,9 @@ class Gate:
                    "validation_ade_after_m": candidate_scores["ade"]}
         if "brier_min_fde" in live_scores:
             figures.update(validation_brier_min_fde_before_m=live_scores["brier_min_fde"],
-                           validation_brier_min_fde_after_m=candidate_scores["brier_min_fde"])
+                           validation_brier_min_fde_after_m=candidate_scores["brier_min_fde"],
+                           validation_ece_before=live_scores["ece"],
+                           validation_ece_after=candidate_scores["ece"])
         broken = ([] if accept_scores(candidate_scores, live_scores, self.margin)
                   else ["validation"])
         if self.reference is not None:

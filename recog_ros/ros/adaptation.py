@@ -330,6 +330,9 @@ class LiveAdaptation:
                 "adaptation_last_reference_ade_m": _figure(last_round, "reference_ade_m"),
                 "adaptation_reference_base_ade_m": _figure(last_round, "reference_base_ade_m"),
                 "adaptation_last_refused": last_round.get("refused") or "",
+                # K > 1: the top mode's calibration error on the last round's newest slice
+                "adaptation_last_live_ece": _figure(last_round, "validation_ece_before"),
+                "adaptation_last_candidate_ece": _figure(last_round, "validation_ece_after"),
                 "adaptation_swaps": self.swaps,
                 "adaptation_live_model": self.setup.get("live", ""),
                 "adaptation_swap_validation_ade_m": (

@@ -108,17 +108,17 @@ def test_a_k_mode_fine_tuning_keeps_its_best_epoch_only_if_its_modes_are_better_
     torch.manual_seed(0)
     start_path = tmp_path / "k3.pt"
     save_checkpoint(start_path, ReCoG(ModelConfig(variant="GH", th=TH, tf=TF, modes=3)), {})
-    scored = []
+    scored, real = [], adaptation.validation_scores
 
-    def scores(model, samples):  # the start's first, then the kept epoch's
+    def scores(model, samples):  # validation and held out: the start's, then the kept epoch's
         scored.append(model.config.modes)
-        worse = 1.0 if not scored[1:] else 0.8 if modes_better else 1.2
-        return {"ade": adaptation.most_likely_ade(model, samples), "brier_min_fde": worse}
+        worse = 1.0 if not scored[2:] else 0.8 if modes_better else 1.2
+        return {**real(model, samples), "brier_min_fde": worse}
 
     monkeypatch.setattr(adaptation, "validation_scores", scores)
     report = adapt(root_recordings(site_root), tmp_path / "site.pt", start_path, epochs=3,
                    lr=3e-3, stride_s=0.1, progress=False)
-    assert scored == [3, 3]
+    assert scored == [3, 3, 3, 3]
     assert report["validation_brier_min_fde_after_m"] == (0.8 if modes_better else 1.0)
     assert (report["chosen_epoch"] >= 1) == modes_better
     # the held-out calibration error, before and after: the same model when the start is kept

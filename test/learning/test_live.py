@@ -239,6 +239,7 @@ def test_a_k_mode_candidate_is_judged_by_the_worker_on_its_modes_and_its_most_li
     assert (judged["validation_brier_min_fde_after_m"]
             < 0.98 * judged["validation_brier_min_fde_before_m"])
     assert judged["validation_ade_after_m"] <= judged["validation_ade_before_m"]
+    assert all(0.0 <= judged[f"validation_ece_{when}"] <= 1.0 for when in ("before", "after"))
     # better on both, so the modes' rule passed it; the untrained start passed the slow-queue
     # case by predicting nothing, which the candidate taught by free-flowing toy traffic fails
     assert "validation" not in judged["broken"]

@@ -167,7 +167,8 @@ def test_a_k_mode_model_is_scored_for_adaptation_on_its_modes_and_a_single_path_
     torch.manual_seed(0)
     k3 = validation_scores(ReCoG(ModelConfig(variant="GR", th=TH, tf=TF, modes=3)).eval(),
                            samples)
-    assert set(k3) == {"ade", "brier_min_fde"} and all(np.isfinite(v) for v in k3.values())
+    assert set(k3) == {"ade", "brier_min_fde", "ece"} and all(np.isfinite(v) for v in k3.values())
+    assert 0.0 <= k3["ece"] <= 1.0
     one = validation_scores(ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)).eval(), samples)
     assert set(one) == {"ade"} and np.isfinite(one["ade"])
 

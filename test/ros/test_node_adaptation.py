@@ -77,6 +77,7 @@ def test_a_restarted_node_starts_from_the_site_model_it_accepted(make_node, tmp_
     assert node.adaptation.setup["live"] == str(path)
     _, _, values = status(node)
     assert values["adaptation"] == "on" and values["adaptation_live_model"] == str(path)
+    assert values["adaptation_last_live_ece"] == ""  # no round yet
     expected, _ = load_checkpoint(path)
     runner = node.models.main
     assert torch.equal(runner.model.state_dict()["embed.weight"],
