@@ -218,12 +218,14 @@ def write_tables(rows: list[dict], out_prefix: Path | None, json_path: Path | No
                       f"{r['mode_spread']['from_top_m']:.3f} |" for r in several]
     routed = [r for r in scored if r.get("routes") and r["routes"]["all"]["targets"]]
     if routed:
+        from .routes import JUNCTION_SCENES
         lines += ["", "| method | route coverage, intersections and roundabouts (targets) | "
-                  "intersections | roundabouts | most likely mode's | a mode on the exit road "
-                  "by 5 s | all scenes (targets) |", "|---|---|---|---|---|---|---|"]
+                  + "".join(f"{word.lower()}s | " for word in JUNCTION_SCENES)
+                  + "most likely mode's | a mode on the exit road by 5 s | all scenes (targets) |",
+                  "|---" * (5 + len(JUNCTION_SCENES)) + "|"]
         for r in routed:
             j, a = r["routes"]["junctions"], r["routes"]["all"]
-            kinds = [r["routes"].get(word, {}) for word in ("Intersection", "Roundabout")]
+            kinds = [r["routes"].get(word, {}) for word in JUNCTION_SCENES]
             lines.append(f"| {r['method']} | {_share(j['route_coverage'])} ({j['targets']}) | "
                          + " | ".join(f"{_share(k.get('route_coverage'))} ({k.get('targets', 0)})"
                                       for k in kinds)

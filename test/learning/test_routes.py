@@ -86,3 +86,20 @@ def test_a_target_already_inside_the_junction_is_not_counted():
                               scenario_index=np.zeros(1, int), pose=np.array([[2.0, 4.5, 1.57]]),
                               future=_path((0, 0), (20, 0))[None])
     assert coverage(samples.future[:, None], samples, roads)["junctions"]["targets"] == 0
+
+
+def test_recog_eval_tables_route_coverage_by_junction_kind():
+    from recog_ros.learning.evaluate import write_tables
+    roads = {0: RoadMap(_junction_map())}
+    turn_left, straight_on = _path((0, 0), (12, 0), (12, 25)), _path((0, 0), (45, 0))
+    samples = SimpleNamespace(
+        tf=50, scenarios=["SUMO_Intersection_s0"], scenario_index=np.zeros(2, int),
+        pose=np.array([[-10.0, 0, 0]] * 2), future=np.stack([turn_left, straight_on]))
+    routes = coverage(np.stack([straight_on, straight_on])[:, None], samples, roads)
+    one_path = {"K": 1, "n": 2, "minADE": 1.0, "minFDE": 2.0, "miss_rate": 0.5,
+                "brier_minFDE": 2.0, "top_ADE": 1.0, "top_FDE": 2.0}
+    markdown = write_tables([{"method": "GH", "scenario": "ALL", "n": 2, "ADE": 1.0, "FDE": 2.0,
+                              "benchmark": {"5s": one_path}, "routes": routes}], None, None)
+    table = markdown[markdown.index("| method | route coverage"):].strip().splitlines()
+    assert len({line.count("|") for line in table}) == 1  # every row as wide as the header
+    assert table[2] == "| GH | 0.500 (2) | 0.500 (2) | - (0) | 0.500 | 0.500 | 0.500 (2) |"
