@@ -32,13 +32,13 @@ def validation_scores(model, samples) -> dict[str, float]:
     """
     if model.config.modes == 1:
         return {"ade": most_likely_ade(model, samples)}
-    from .calibration import best_mode, expected_calibration_error
+    from .calibration import top_mode_ece
     from .evaluate import benchmark_metrics
     from ..accel.predict import predict_modes
     modes, probabilities = predict_modes(model, samples)
     scored = benchmark_metrics(modes, probabilities, samples.future, samples.tf)
     return {"ade": scored["top_ADE"], "brier_min_fde": scored["brier_minFDE"],
-            "ece": expected_calibration_error(probabilities, best_mode(modes, samples.future))}
+            "ece": top_mode_ece(modes, probabilities, samples.future)}
 
 
 def accept_scores(candidate: dict[str, float], live: dict[str, float],

@@ -46,6 +46,11 @@ def expected_calibration_error(probabilities: np.ndarray, best: np.ndarray,
     return float(gap.sum() / count.sum())
 
 
+def top_mode_ece(modes: np.ndarray, probabilities: np.ndarray, future: np.ndarray) -> float:
+    """ECE of the top mode of (N, K, T, 2) ``modes`` against the (N, T, 2) ``future``."""
+    return expected_calibration_error(probabilities, best_mode(modes, future))
+
+
 def rescale(probabilities: np.ndarray, factor: float) -> np.ndarray:
     """Give the probabilities softmax(logits / T) would give at ``factor`` times their T."""
     logp = np.log(np.clip(probabilities.astype(np.float64), 1e-12, None)) / factor

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import best_mode, expected_calibration_error
+from .calibration import top_mode_ece
 from .samples import SampleSet
 from ..common.frames import constant_velocity, STEP_S
 from ..common.metrics import displacement_errors, misses
@@ -91,8 +91,7 @@ def benchmark_table(modes: np.ndarray, probabilities: np.ndarray,
         if steps <= future.shape[1]:
             table[f"{seconds}s"] = {
                 **benchmark_metrics(modes, probabilities, future, steps),
-                "ece": expected_calibration_error(
-                    probabilities, best_mode(modes[:, :, :steps], future[:, :steps])),
+                "ece": top_mode_ece(modes[:, :, :steps], probabilities, future[:, :steps]),
                 "calibration": calibration(modes[:, :, :steps], probabilities, future[:, :steps])}
     return table
 
