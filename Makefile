@@ -42,11 +42,15 @@ bags: setup
 
 # The packaged model and the ablation table (docs/model.md): scenes -> samples -> train -> eval.
 TRAIN_SEEDS := 1 2 3 4 5 6 7 8 9 10 11 12
+# an intersection carries about a third of a roundabout's cars: 24 more recordings give the
+# turns about as many training samples as the roundabouts (docs/model.md, "Data")
+INTERSECTION_TRAIN_SEEDS := $(TRAIN_SEEDS) $(shell seq 13 36)
 EVAL_SEEDS := 101 102
 TRAIN_FLAGS := --epochs 8 --seed 0
 scenes: setup
 	for family in roundabout intersection merge; do \
-	  $(BIN)/recog synth --family $$family --seed $(TRAIN_SEEDS) --minutes 3 --out data/sumo_train || exit 1; \
+	  seeds="$(TRAIN_SEEDS)"; test $$family != intersection || seeds="$(INTERSECTION_TRAIN_SEEDS)"; \
+	  $(BIN)/recog synth --family $$family --seed $$seeds --minutes 3 --out data/sumo_train || exit 1; \
 	  $(BIN)/recog synth --family $$family --seed $(EVAL_SEEDS) --minutes 3 --out data/sumo_eval || exit 1; done
 	$(BIN)/recog dataset --root data/sumo_train --th 30 --tf 50 --stride 0.5 --out data/train_th30_tf50
 	$(BIN)/recog dataset --root data/sumo_eval --th 30 --tf 50 --stride 1.0 --out data/eval_th30_tf50

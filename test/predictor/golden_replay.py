@@ -13,8 +13,8 @@ with no map yet (its packaged GR partner predicts). ``python test/predictor/gold
 ``test_golden.py`` runs it in a process of its own, with the arithmetic pinned to one
 instruction set (``PINNED_ENV``) and compares. It was written before the structure change of
 issue 31 and must stay unchanged by any change that leaves behaviour as it is; the six-mode
-run was written again when issue 33 replaced the packaged six-mode models (the other two runs
-compared equal, to 0 m, before it was).
+run was written again each time issue 33 replaced the packaged six-mode GH (the other two runs
+compared equal, to 2e-13 m at most, and were kept as they were).
 """
 from __future__ import annotations
 

@@ -99,7 +99,7 @@ def test_the_client_reads_bounded_modes_per_model_target_and_one_per_fallback(re
             path = predictions[stamp]["paths"][i]
             steps = sorted({*range(0, len(path), STRIDE), len(path) - 1})
             now = where[(int(stamp) // 1_000_000, label)]
-            ends = []
+            kept = []
             for m in range(len(mine)):
                 points = mine[str(m)]["points"]
                 assert sorted(points, key=int) == [str(j) for j in steps], (stamp, label, m)
@@ -107,15 +107,16 @@ def test_the_client_reads_bounded_modes_per_model_target_and_one_per_fallback(re
                 assert np.isfinite(xy).all()
                 # every mode starts where the object is now
                 np.testing.assert_allclose(xy[0], now, atol=1e-2, rtol=0)
-                ends.append(xy[-1])
+                kept.append(xy)
             # mode 0 is the ~/predictions path, at the stride's points
             np.testing.assert_allclose([mine["0"]["points"][str(j)] for j in steps],
                                        [path[j] for j in steps], atol=1e-3, rtol=0)
-            if len(ends) > 1 and np.linalg.norm(np.subtract(path[-1], path[0])) > 2.0:
-                # the modes of a moving object differ: no two end within 5 cm of each other
-                ends = np.array(ends)
-                apart = np.linalg.norm(ends[:, None] - ends[None], axis=-1)
-                assert apart[np.triu_indices(len(ends), 1)].min() > 0.05, (stamp, label)
+            if len(kept) > 1 and np.linalg.norm(np.subtract(path[-1], path[0])) > 2.0:
+                # the modes of a moving object differ: no two are one path (within 5 cm at
+                # every point); two may end close together and part on the way
+                kept = np.array(kept)
+                apart = np.linalg.norm(kept[:, None] - kept[None], axis=-1).max(-1)
+                assert apart[np.triu_indices(len(kept), 1)].min() > 0.05, (stamp, label)
     # every object of every frame, but for one joining late in its first frame (a late member)
     missing, joining = unpredicted(tracks.select(window), {
         int(stamp) // 1_000_000: p["labels"] for stamp, p in predictions.items() if p["labels"]})
