@@ -17,7 +17,7 @@ from recog_ros.accel.predict import predict
 from recog_ros.common.frames import local_to_map
 from recog_ros.data.bag import iter_bag_messages, read_bag
 from recog_ros.learning.samples import build_recording_samples, SampleSet
-from recog_ros.model.checkpoint import load_checkpoint, PACKAGED
+from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, packaged_no_map
 from recog_ros.tools.demo import run_node_on_bag, summarise
 
 BAG = Path(__file__).parents[2] / "bags" / "sumo_roundabout_s100"
@@ -78,7 +78,7 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     offline = build_recording_samples(tracks, th, tf, stride_frames=1)
     pairs = zip(offline["track_id"], offline["frame_id"])
     key = {(int(t), int(f)): i for i, (t, f) in enumerate(pairs)}
-    online, matched = [], []
+    online, matched, frames = [], [], []
     for stamp, names, paths in replayed["predictions"]:
         frame = stamp // 100_000_000
         for i, label in enumerate(names):
@@ -86,16 +86,27 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
             if k is not None:
                 online.append(paths[i, 1:])
                 matched.append(k)
+                frames.append(frame)
     assert len(matched) > 50
-    matched = np.array(matched)
+    matched, frames = np.array(matched), np.array(frames)
     samples = SampleSet.from_arrays(offline, ["bag"], [read_bag(BAG)[1]]).subset(matched)
-    local = predict(model, samples)
     pose = samples.pose
-    offline_map = local_to_map(local.astype(np.float64), pose[:, :2], pose[:, 2])
     truth_map = local_to_map(samples.future.astype(np.float64), pose[:, :2], pose[:, 2])
+    # until the bag's map is converted (in the background: later on a loaded host) the node
+    # predicts with the no-map partner; each frame is compared with the model that predicted it
+    offline_map = [local_to_map(predict(m, samples).astype(np.float64), pose[:, :2], pose[:, 2])
+                   for m in (model, load_checkpoint(packaged_no_map(model.config.modes))[0])]
     online = np.array(online)
+    gap = np.stack([np.linalg.norm(online - o, axis=-1).mean(-1) for o in offline_map])
+    by_frame = {f: int(gap[:, frames == f].mean(1).argmin()) for f in np.unique(frames)}
+    used = np.array([by_frame[f] for f in frames])
+    partner_frames = [f for f, m in by_frame.items() if m == 1]
+    assert not partner_frames or max(partner_frames) < min(f for f, m in by_frame.items()
+                                                          if m == 0), by_frame
+    assert (used == 0).mean() > 0.5, partner_frames  # the main model predicted most of it
     online_ade = np.linalg.norm(online - truth_map, axis=-1).mean()
-    offline_ade = np.linalg.norm(offline_map - truth_map, axis=-1).mean()
+    chosen = np.where(used[:, None, None] == 0, offline_map[0], offline_map[1])
+    offline_ade = np.linalg.norm(chosen - truth_map, axis=-1).mean()
     assert online_ade == pytest.approx(offline_ade, rel=0.01)
     velocity = offline["target_hist"][matched][:, -1, 2:4]
     cv_local = velocity[:, None, :] * (np.arange(1, tf + 1) * 0.1)[None, :, None]
