@@ -101,9 +101,9 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     by_frame = {f: int(gap[:, frames == f].mean(1).argmin()) for f in np.unique(frames)}
     used = np.array([by_frame[f] for f in frames])
     partner_frames = [f for f, m in by_frame.items() if m == 1]
-    assert not partner_frames or max(partner_frames) < min(f for f, m in by_frame.items()
-                                                          if m == 0), by_frame
+    main_frames = [f for f, m in by_frame.items() if m == 0]
     assert (used == 0).mean() > 0.5, partner_frames  # the main model predicted most of it
+    assert not partner_frames or max(partner_frames) < min(main_frames), by_frame
     online_ade = np.linalg.norm(online - truth_map, axis=-1).mean()
     chosen = np.where(used[:, None, None] == 0, offline_map[0], offline_map[1])
     offline_ade = np.linalg.norm(chosen - truth_map, axis=-1).mean()
