@@ -214,15 +214,15 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     return result
 
 
-#: ``recog train --modes K`` (K > 1) by default: one path first, then these stages, each from
-#: the last one's best epoch, each with its own Adam and schedule. The packaged six-mode GH is
-#: this default run from the packaged GH (``make model-modes``). Modes trained
-#: from scratch as each other's alternatives give a most likely mode worse than one path's,
-#: because the mode scored likeliest is one branch, not the average one path learns; started
-#: from one path it keeps that path's quality (docs/model.md measures both). The first stage
-#: learns the modes apart with the most likely mode's ADE in the loss; the second ends them
-#: apart (the end point in the winner's error) and keeps lone cruising cars at their speed; the
-#: third, short and slow, weighs the most likely mode twice.
+#: ``recog train --modes K`` (K > 1) by default: one path first, then these stages, each from the
+#: last one's best epoch, each with its own Adam and schedule. The packaged six-mode GH is this
+#: default run from the packaged GH (``make model-modes``). Modes trained from scratch as each
+#: other's alternatives give a most likely mode worse than one path's, because the mode scored
+#: likeliest is one branch, not the average one path learns; started from one path it keeps that
+#: path's quality (docs/model.md measures both). The first stage learns the modes apart with the
+#: most likely mode's ADE in the loss; the second ends them apart (the end point in the winner's
+#: error) and keeps lone cruising cars at their speed; the third, short and slow, weighs the most
+#: likely mode twice.
 MODE_STAGES = (
     {"epochs": 4, "lr": 1e-3, "top_mode_weight": 1.0, "endpoint_weight": 0.0,
      "cruise_share": 0.0},
