@@ -154,8 +154,8 @@ adapt-left: site-left
 
 # the node learning the left-hand roundabout live: 15 minutes at 1x, adaptation on and off
 adapt-left-live: site-left
-	$(BIN)/recog demo --adapt --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_adapt
-	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_zero
+	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_adapt
+	$(BIN)/recog demo --frozen --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_zero
 	$(BIN)/recog plot --summaries out/live_left_adapt/summary.json out/live_left_zero/summary.json \
 	    --out docs/figures/live_left.png
 

@@ -16,6 +16,33 @@ os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 from scenes import write_toy_root  # noqa: E402
 
+HOME_ROS = Path("~/.ros").expanduser()
+
+
+def _files_under(folder: Path) -> set[str]:
+    return {str(Path(d) / n) for d, _, names in os.walk(folder) for n in names}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def ros_home_of_the_suite(tmp_path_factory):
+    """
+    Keep the suite out of the user's ``~/.ros``.
+
+    ROS_HOME (rcl's logs, the node's default adaptation_dir) is a temporary folder for this
+    process and every node it starts; after the suite, nothing new may be under ``~/.ros``.
+    """
+    before = _files_under(HOME_ROS)
+    previous = os.environ.get("ROS_HOME")
+    os.environ["ROS_HOME"] = str(tmp_path_factory.mktemp("ros_home"))
+    yield Path(os.environ["ROS_HOME"])
+    if previous is None:
+        os.environ.pop("ROS_HOME")
+    else:
+        os.environ["ROS_HOME"] = previous
+    new = sorted(_files_under(HOME_ROS) - before)
+    assert not new, f"the suite wrote into {HOME_ROS}: {new[:5]}"
+
+
 # the property tests draw the same examples on every run, so that the suite that gates a change
 # is reproducible; `HYPOTHESIS_PROFILE=explore pytest test/msg_adapters` draws new ones to look
 # for failures, and whatever it finds is added to the test as an @example

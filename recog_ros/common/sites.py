@@ -11,6 +11,14 @@ no-map model in the folder :data:`NO_MAP_SITE`. Layout (docs/interface.md):
                                                 validation and reference figures)
     <adaptation_dir>/<site>/pinned             a model's number: the site resumes that one
     <adaptation_dir>/<site>/store/NNNNNNNN.npz  the sample store, part by part
+    <adaptation_dir>/<site>/raster.npz         the site's map raster: its samples' map crops
+                                                are cut from it again when a prior is built
+    <adaptation_dir>/priors/NNNN.pt            priors: the configured model fine-tuned on the
+    <adaptation_dir>/priors/NNNN.json          samples of other sites, and which sites
+
+A site with no accepted model of its own starts from the prior of the other sites
+(:func:`prior_sources`, :class:`Priors`; ``learning.prior`` builds them), never from one that
+holds its own samples. The whole folder is kept within a disk bound (:func:`enforce_disk_bound`).
 
 Every file is written beside its place and renamed into it: a reader sees the old file or the
 new one, never half of one. Both the node and the worker use this module (it imports no torch).
@@ -22,12 +30,32 @@ import hashlib
 import json
 import os
 from pathlib import Path
+import shutil
 from typing import Callable
 
 import numpy as np
 
 NO_MAP_SITE = "no_map"
+PRIORS = "priors"  # the folder of the priors under adaptation_dir
 KEEP = 5  # accepted models kept per site (and a pinned one besides)
+KEEP_PRIORS = 3  # priors kept (the newest)
+#: a site lends its samples to other sites' priors once it stored this many bytes of them
+#: (about 200 samples of Th 30, Tf 50)
+PRIOR_MIN_STORE_BYTES = 1 << 20
+STORE_PARTS = "[0-9]" * 8 + ".npz"
+
+
+def adaptation_root(value: str) -> Path:
+    """
+    Return the folder an ``adaptation_dir`` names: ``$ROS_HOME`` as ROS 2 reads it, then ``~``.
+
+    ROS 2 keeps a user's state under ``ROS_HOME`` (default ``~/.ros``, its log folder too); a
+    test run or a container that moves it moves what the node learns with it.
+    """
+    ros_home = os.environ.get("ROS_HOME") or "~/.ros"
+    if value == "$ROS_HOME" or value.startswith("$ROS_HOME/"):
+        value = ros_home + value[len("$ROS_HOME"):]
+    return Path(value).expanduser()
 
 
 def map_digest(raster) -> str:
@@ -58,7 +86,7 @@ class SiteFolder:
     """The folder of one site (see the module)."""
 
     def __init__(self, root: str | Path, site: str):
-        self.root = Path(root).expanduser()
+        self.root = adaptation_root(str(root))
         self.site = site
         self.path = self.root / site
         self.models_dir = self.path / "models"
@@ -71,6 +99,41 @@ class SiteFolder:
         if not (self.path / "site.json").is_file():
             write_json(self.path / "site.json", {"site": self.site, "map": source})
         return self
+
+    @property
+    def raster_path(self) -> Path:
+        return self.path / "raster.npz"
+
+    def save_raster(self, raster) -> None:
+        """Keep the site's map raster (once: a site is its map), written whole or not at all."""
+        if raster is None or self.raster_path.is_file():
+            return
+        partial = self.path / ".raster.npz.partial"
+        with partial.open("wb") as handle:
+            np.savez_compressed(handle, image=np.asarray(raster.image, np.float32),
+                                placement=np.array([raster.x_min, raster.y_max,
+                                                    raster.resolution]))
+        os.replace(partial, self.raster_path)
+
+    def load_raster(self) -> tuple[np.ndarray, float, float, float] | None:
+        """
+        Return the kept raster as (image, x_min, y_max, resolution), None where none was.
+
+        Plain arrays: this layer knows no map types (``learning.prior`` makes the raster).
+        """
+        try:
+            with np.load(self.raster_path) as kept:
+                x_min, y_max, resolution = (float(v) for v in kept["placement"])
+                return kept["image"], x_min, y_max, resolution
+        except (OSError, ValueError, KeyError):
+            return None
+
+    def store_parts(self) -> list[Path]:
+        """Return the sample store's files, oldest first."""
+        return sorted(self.store_dir.glob(STORE_PARTS))
+
+    def store_bytes(self) -> int:
+        return sum(_size(path) for path in self.store_parts())
 
     def info(self) -> dict:
         try:
@@ -147,8 +210,137 @@ class SiteFolder:
 
 def sites(root: str | Path) -> list[SiteFolder]:
     """Every site folder under ``root`` (an ``adaptation_dir``)."""
-    root = Path(root).expanduser()
+    root = adaptation_root(str(root))
     if not root.is_dir():
         return []
     return [SiteFolder(root, path.name) for path in sorted(root.iterdir())
             if (path / "site.json").is_file()]
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def prior_sources(root: str | Path, site: str, needs_map: bool) -> list[str]:
+    """
+    Return the sites whose samples make ``site``'s prior: every other one with enough.
+
+    ``site`` itself never (also when it has samples but no accepted model yet); with
+    ``needs_map`` (a map model) only sites whose map raster is kept, and never the no-map site.
+    """
+    out = []
+    for other in sites(root):
+        if other.site == site or other.store_bytes() < PRIOR_MIN_STORE_BYTES:
+            continue
+        if needs_map and (other.site == NO_MAP_SITE or not other.raster_path.is_file()):
+            continue
+        out.append(other.site)
+    return out
+
+
+class Priors:
+    """The priors under ``<adaptation_dir>/priors``: each one's sources in its summary."""
+
+    def __init__(self, root: str | Path):
+        self.path = adaptation_root(str(root)) / PRIORS
+
+    def kept(self) -> list[SiteModel]:
+        """Return every prior kept, oldest first."""
+        out = []
+        for path in sorted(self.path.glob("[0-9][0-9][0-9][0-9].pt")):
+            try:
+                summary = json.loads(path.with_suffix(".json").read_text())
+            except (OSError, ValueError):
+                continue  # a prior without its summary names no sources: not used
+            out.append(SiteModel(int(path.stem), path, summary))
+        return out
+
+    def find(self, sources: list[str], base: str) -> SiteModel | None:
+        """Return the newest prior made from the configured ``base`` on exactly ``sources``."""
+        for prior in reversed(self.kept()):
+            if sorted(prior.summary.get("sources", [])) == sorted(sources) \
+                    and prior.summary.get("base") == str(base):
+                return prior
+        return None
+
+    def add(self, write: Callable[[Path], None], summary: dict) -> SiteModel:
+        """Keep a prior that passed its gates: ``write(path)`` writes it; the oldest go."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        kept = self.kept()
+        number = (kept[-1].number + 1) if kept else 1
+        path = self.path / f"{number:04d}.pt"
+        partial = self.path / f".{path.name}.partial"
+        write(partial)
+        os.replace(partial, path)
+        write_json(path.with_suffix(".json"), {**summary, "prior": number})
+        for old in self.kept()[:-KEEP_PRIORS]:
+            old.path.unlink(missing_ok=True)
+            old.path.with_suffix(".json").unlink(missing_ok=True)
+        return SiteModel(number, path, summary)
+
+
+def folder_bytes(root: Path) -> int:
+    """Count the bytes of every file under ``root``."""
+    return sum(_size(Path(folder) / name) for folder, _, names in os.walk(root)
+               for name in names)
+
+
+def _last_used(site: SiteFolder) -> float:
+    """Return when a site last stored a sample or a model (its folders' modification times)."""
+    return max((_mtime(p) for p in (site.path, site.store_dir, site.models_dir)), default=0.0)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return 0.0
+
+
+def enforce_disk_bound(root: str | Path, cap_bytes: int, current: str | None) -> list[str]:
+    """
+    Remove what matters least until ``root`` holds at most ``cap_bytes``; what was removed.
+
+    In order: rolled-back models (oldest first); other sites' samples, least recently used
+    site first, oldest part first; other sites' models but the one each resumes; priors but
+    the newest; other sites whole. The current site's own samples and models are bounded by
+    its store's cap and :data:`KEEP`, never here: what it accepted stays.
+    """
+    root = adaptation_root(str(root))
+    used = folder_bytes(root)
+    removed: list[str] = []
+
+    def remove(path: Path) -> None:
+        nonlocal used
+        size = _size(path)
+        path.unlink(missing_ok=True)
+        used -= size
+        removed.append(str(path.relative_to(root)))
+
+    if used <= cap_bytes:
+        return removed
+    others = sorted((s for s in sites(root) if s.site != current), key=_last_used)
+    rolled = sorted((p for s in sites(root) for p in s.models_dir.glob("*.rolled_back.*")),
+                    key=_mtime)
+    steps = [iter(rolled),
+             (part for s in others for part in s.store_parts()),
+             (p for s in others for m in s.models()
+              if s.resume() is None or m.number != s.resume().number
+              for p in (m.path, m.path.with_suffix(".json"))),
+             (p for prior in Priors(root).kept()[:-1]
+              for p in (prior.path, prior.path.with_suffix(".json")))]
+    for step in steps:
+        for path in step:
+            if used <= cap_bytes:
+                return removed
+            remove(path)
+    for other in others:
+        if used <= cap_bytes:
+            break
+        used -= folder_bytes(other.path)
+        shutil.rmtree(other.path, ignore_errors=True)
+        removed.append(other.site)
+    return removed

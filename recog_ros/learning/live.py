@@ -19,7 +19,6 @@ tick and swaps it in between two ticks.
 from __future__ import annotations
 
 from collections import Counter
-import copy
 from dataclasses import dataclass
 import math
 import os
@@ -33,16 +32,18 @@ import numpy as np
 from .acceptance import accept_scores, MARGIN, validation_scores
 from .adaptation import LEARNING_RATE
 from .live_samples import SampleRecorder, SampleStore
+from .prior import fine_tune, pooled_samples, site_sources, steps_for
 from .reference import load_reference
 from .samples import SampleSet
 from .sanity import failed_cases, passed_cases
 from ..accel.predict import most_likely_ade
 from ..common import adaptation_protocol as protocol
-from ..common.sites import SiteFolder
+from ..common.sites import enforce_disk_bound, Priors, SiteFolder
 
 STRIDE_S = 1.0             # between anchor frames of the live samples
 REFERENCE_SHARE = 1.0      # ... and at most this much worse than the base on the reference set
 SAMPLE_EVERY_S = 2.0       # how often the recorder is asked for finished samples
+DISK_EVERY_S = 30.0        # how often the adaptation folder is held to its disk bound
 # lone cars cruising on a straight road in every round's batches (``train.make_batch``): a site
 # whose cars slow before every entry must not teach that a lone car on an open road slows
 CRUISE_SHARE = 0.05
@@ -154,10 +155,12 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     Run the adaptation process: samples, rounds, accepted checkpoints (see the module).
 
     ``setup``: ``live`` (the checkpoint to start from), ``base`` (the one the node was
-    configured with: the reference set's yardstick; default ``live``), ``folder`` (where
-    accepted ones go), ``cap_bytes``, ``margin``, ``reference_share``, ``rounds``
-    (:class:`Rounds`' fields), ``site``, and for tests ``reference`` (a sample folder; default
-    the shipped set), ``stride_s``, ``lr``, ``seed``. Messages in and out are
+    configured with: the reference set's yardstick; default ``live``), ``adaptation_dir`` and
+    ``site`` (where accepted ones go), ``cap_bytes`` (the store's memory cap), ``disk_bytes``
+    (the folder's disk bound, all sites), ``margin``, ``reference_share``, ``rounds``
+    (:class:`Rounds`' fields), ``prior_sources`` (other sites to build this site's prior from
+    first: ``learning.prior``), and for tests ``reference`` (a sample folder; default the
+    shipped set), ``stride_s``, ``lr``, ``seed``. Messages in and out are
     ``common.adaptation_protocol``'s: it sends a Status after each sampling and round, an
     Accepted for each model that goes live.
     """
@@ -189,7 +192,13 @@ class LiveWorker:
         self.recorder = self._new_recorder()
         self.site = SiteFolder(setup["adaptation_dir"], setup["site"]).make(setup.get("map", ""))
         self.site.remove_partials()  # what a kill cut short
-        self.store = SampleStore(setup["cap_bytes"], self.site.store_dir)
+        self.disk_bytes = setup.get("disk_bytes")
+        # the current site's samples take at most half the disk bound: the rest is for the
+        # other sites' samples (the priors) and the models
+        cap = setup["cap_bytes"]
+        if self.disk_bytes:
+            cap = min(cap, self.disk_bytes // 2)
+        self.store = SampleStore(cap, self.site.store_dir)
         self.raster = None
         self.stopping = False
         self.lock = threading.Lock()
@@ -218,9 +227,16 @@ class LiveWorker:
     def run(self) -> None:
         """Receive in a thread of its own (the node never waits); sample and train here."""
         threading.Thread(target=self.receive, daemon=True).start()
-        sampled_at = 0.0
+        if self.setup.get("prior_sources"):
+            self.build_prior()  # the rows that arrive meanwhile wait in the recorder
+        sampled_at = bounded_at = 0.0
         while not self.stopping:
             time.sleep(0.2)
+            if self.disk_bytes and time.monotonic() - bounded_at >= DISK_EVERY_S:
+                bounded_at = time.monotonic()
+                removed = enforce_disk_bound(self.setup["adaptation_dir"], self.disk_bytes,
+                                             self.site.site)
+                self.status["disk_removed"] = self.status.get("disk_removed", 0) + len(removed)
             if time.monotonic() - sampled_at < SAMPLE_EVERY_S:
                 continue
             sampled_at = time.monotonic()
@@ -240,6 +256,7 @@ class LiveWorker:
                     self.recorder.add(message.rows)
                 elif isinstance(message, protocol.Raster):
                     self.raster = message.raster
+                    self.site.save_raster(message.raster)  # to cut its samples again
                 elif isinstance(message, protocol.Reset):  # the node's time base changed
                     self.recorder = self._new_recorder()
                 elif isinstance(message, protocol.RolledBack):  # the node undid the last swap
@@ -268,7 +285,6 @@ class LiveWorker:
 
     def train_round(self) -> bool:
         """Fine-tune a copy of the live model on the older samples; accept it if it is better."""
-        from .train import fit
         parts = self.store.split(self.config.th, self.config.tf, self.raster)
         if parts is None:
             return False
@@ -277,13 +293,8 @@ class LiveWorker:
         self.live.eval()
         live_scores = validation_scores(self.live, validation)
         live_ade = live_scores["ade"]
-        candidate = copy.deepcopy(self.live).train()
-        steps = self.rounds.steps(len(train))
-        index = self.rng.permutation(np.resize(np.arange(len(train)), steps * BATCH))
-        fit(candidate, train, index, None, lambda *_: None, 1, BATCH,
-            self.setup.get("lr", LEARNING_RATE), self.rng, progress=False,
-            augmentation=self.augmentation, mode_loss=self.mode_loss)
-        candidate.eval()
+        candidate = fine_tune(self.live, self.payload, train, self.rounds.steps(len(train)),
+                              self.setup.get("lr", LEARNING_RATE), self.rng, self.augmentation)
         candidate_scores = validation_scores(candidate, validation)
         candidate_ade = candidate_scores["ade"]
         self.status.update(rounds=self.status["rounds"] + 1, last_live_ade_m=round(live_ade, 4),
@@ -292,11 +303,56 @@ class LiveWorker:
         reason, figures = self.gate.refusal(candidate, candidate_scores, live_scores)
         self.status["last_round"] = {"refused": reason, **figures}
         figures = {k: v for k, v in figures.items() if k != "broken"}
+        self.status["refused_in_a_row"] = (self.status.get("refused_in_a_row", 0) + 1
+                                           if reason is not None else 0)
         if reason is not None:
             self.refusals[reason] += 1
             self.status["refusals"] = dict(self.refusals)
         else:
             self.go_live(candidate, figures, len(train), len(validation))
+        return True
+
+    def build_prior(self) -> bool:
+        """
+        Fine-tune the start on the other sites' samples; make it the live model if it passes.
+
+        The gate is the rounds' (``Gate``): better than the start on the sources' newest
+        samples by the margin, the reference set, the sanity cases. Whether it went live.
+        """
+        from ..model.checkpoint import save_checkpoint
+        names = list(self.setup["prior_sources"])
+        self.status.update(state=f"building a prior from {len(names)} sites")
+        self.outbox.put(protocol.Status(dict(self.status)))
+        pooled = pooled_samples(site_sources(self.setup["adaptation_dir"], names,
+                                             self.config.variant == "GH"),
+                                self.config.th, self.config.tf)
+        if pooled is None:
+            self.status["prior"] = {"sources": names, "refused": "no samples"}
+            return False
+        train, validation = pooled
+        self.live.eval()
+        start_scores = validation_scores(self.live, validation)
+        candidate = fine_tune(self.live, self.payload, train, steps_for(len(train)),
+                              self.setup.get("lr", LEARNING_RATE), self.rng, self.augmentation)
+        reason, figures = self.gate.refusal(candidate, validation_scores(candidate, validation),
+                                            start_scores)
+        summary = {"kind": "prior", "sources": names, "used": list(train.scenarios),
+                   "base": self.setup.get("base", self.setup["live"]),
+                   "train_samples": len(train), "validation_samples": len(validation),
+                   **{k: v for k, v in figures.items() if k != "broken"},
+                   "written_unix_s": round(time.time(), 1)}
+        self.status["prior"] = {"sources": names, "refused": reason,
+                                "validation_ade_before_m": figures["validation_ade_before_m"],
+                                "validation_ade_after_m": figures["validation_ade_after_m"]}
+        if reason is not None:
+            return False
+        kept = Priors(self.setup["adaptation_dir"]).add(
+            lambda path: save_checkpoint(path, candidate, {
+                **self.payload.get("data_summary", {}), "adaptation": summary}), summary)
+        self.live = candidate
+        self.setup["live"] = str(kept.path)
+        self.status["prior"]["path"] = str(kept.path)
+        self.outbox.put(protocol.Accepted(str(kept.path), {**summary, "prior": kept.number}))
         return True
 
     def go_live(self, candidate, figures: dict, trained: int, validated: int) -> None:

@@ -3,15 +3,18 @@ The node publishes whichever of its models does best on the traffic it watches.
 
 A map model (GH) reads the site's roads; where they read unlike the ones it was trained on (traffic
 keeping left, other geometry) the vehicle-graph model it runs without a map (GR) can do better, on
-real recordings at every site measured. With ``model_choice`` on (and live adaptation off), while
-there is a map the model not published predicts in the shadow (``shadow``) on a share of each
-tick's targets, both scored on the same predictions; when its realized ADE over a full window of
+real recordings at every site measured. With ``model_choice`` on, while there is a map the
+model not published predicts in the shadow (``shadow``) on a share of each tick's targets, both
+scored on the same predictions; when its realized ADE over a full window of
 ``model_choice_window`` pairs is below the published one's by ``guard_margin``, it is published
 instead, and the other goes into the shadow with a fresh window (the margin and the fresh full
 window are the hysteresis: over a window of a few seconds of traffic two close models trade
-places on noise, each switch a little late). Constant velocity is the
-guard's, against whichever model is published. Each switch is logged and counted. It needs no
-training, and for a given stream it decides the same every time.
+places on noise, each switch a little late). Constant velocity is the guard's, against
+whichever model is published. Each switch is logged and counted. For a given stream it decides
+the same every time. With live adaptation on (the default) the map model learns the site and
+the choice goes on judging it: while the no-map model is published, each swap puts the new map
+model in the shadow with a fresh window, so one that learnt to beat the no-map model goes out
+again.
 """
 from __future__ import annotations
 
@@ -30,9 +33,8 @@ class ModelChoice:
 
     @property
     def active(self) -> bool:
-        """Whether the choice runs: on, adaptation off, and a no-map model to choose."""
-        s = self.settings
-        return s.model_choice and not s.adaptation and self.models.no_map is not None
+        """Whether the choice runs: on, and a no-map model to choose."""
+        return self.settings.model_choice and self.models.no_map is not None
 
     def published(self) -> str:
         """Name the slot published while there is a map: ``main`` or ``no_map``."""

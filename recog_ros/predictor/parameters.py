@@ -71,9 +71,10 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("model_guard", True, "publish constant velocity while the model's realized ADE "
               "is worse than constant velocity's by guard_margin (the model runs on in the "
               "shadow)"),
-    Parameter("model_choice", True, "with a map and adaptation off, publish whichever of the "
-              "map model and the no-map model did better live, both scored on the same "
-              "predictions (the other runs in the shadow on a fifth of the targets)"),
+    Parameter("model_choice", True, "with a map, publish whichever of the map model and the "
+              "no-map model did better live, both scored on the same predictions (the other "
+              "runs in the shadow on a fifth of the targets); with adaptation on the map model "
+              "learns and is judged against the no-map model as it improves"),
     Parameter("model_choice_window", 2000, "paired predictions of the published and the "
               "shadow model in the choice's rolling window; a switch needs a full one",
               (10, 1_000_000)),
@@ -81,13 +82,19 @@ PARAMETERS: tuple[Parameter, ...] = (
               "engages the guard; it releases once the model is better again", (0.0, 10.0)),
     Parameter("score_window", 500, "scored predictions in the rolling realized ADE of "
               "diagnostics and of the model guard", (10, 100000)),
-    Parameter("adaptation", False, "learn the site's traffic: a worker process fine-tunes the "
-              "model on the node's own realized futures and swaps in a candidate only when it "
-              "beats the live model on the newest samples (docs/interface.md); off stops the "
-              "worker and keeps the live model"),
-    Parameter("adaptation_dir", "~/.ros/recog_ros/adaptation", "where accepted site models "
-              "are written (site.pt, site.json); with adaptation on, the node starts from the "
-              "one there", read_only=True),
+    Parameter("adaptation", True, "learn the site's traffic (on by default): a worker process "
+              "at the lowest priority fine-tunes the model on the node's own realized futures "
+              "and swaps in a candidate only when it beats the live model on the newest "
+              "samples (docs/interface.md); false at start-up: the configured checkpoint, "
+              "nothing read or written in adaptation_dir; false at run time: the worker stops "
+              "and what was learnt stays live"),
+    Parameter("adaptation_dir", "$ROS_HOME/recog_ros/adaptation", "where the sites' samples, "
+              "maps and accepted models and the priors are kept ($ROS_HOME: the environment's, "
+              "else ~/.ros); one that cannot be written leaves the node serving frozen",
+              read_only=True),
+    Parameter("adaptation_disk_mb", 2048, "disk bound of adaptation_dir across all sites: "
+              "rolled-back models, then other sites' samples, least recently used first, then "
+              "their older models and old priors go first", (64, 1_048_576), read_only=True),
     Parameter("adaptation_memory_mb", 256, "memory cap of the adaptation sample store; the "
               "oldest samples are evicted first", (16, 65536), read_only=True),
     Parameter("adaptation_margin", 0.02, "how much better (a fraction of the live model's "

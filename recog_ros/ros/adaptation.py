@@ -10,7 +10,9 @@ every second this module's thread drains it and sends the rows to the worker.
 A site is the map the node predicts with (``common.sites``): with a map, the main model adapts in
 that map's folder; without one, the no-map model in ``no_map``. Entering a site (at start, or
 when a map arrives or changes) resumes that site's model if it fits the configured checkpoint
-(``model.fit.SITE_MODEL``), else the configured checkpoint itself, and starts a worker there; a
+(``model.fit.SITE_MODEL``); a site with none of its own starts from the prior of the other sites
+the folder holds (``common.sites.prior_sources``: the one kept for exactly those sources, or the
+worker builds it first, ``learning.prior``), else from the configured checkpoint itself; a
 site's models never follow the node to another map. An accepted checkpoint is loaded and
 prepared on this module's thread (``TickModels.prepare``) and swapped in with one assignment.
 A worker that dies is reported in diagnostics and restarted after ``RESTART_S``; the node
@@ -29,19 +31,22 @@ from ..common import adaptation_protocol as protocol
 from ..common.adaptation_protocol import (GATE_REFUSALS, observation_rows, SAMPLE_REFUSALS,
                                           writable_folder)
 from ..common.errors import RecogError
-from ..common.sites import map_digest, NO_MAP_SITE, SiteFolder
+from ..common.sites import (adaptation_root, map_digest, NO_MAP_SITE, prior_sources, Priors,
+                            SiteFolder)
 from ..model.checkpoint import load_checkpoint, packaged_no_map, resolve
 from ..model.fit import fit_problem, SITE_MODEL
 
 SEND_EVERY_S = 1.0
 RESTART_S = 10.0
+# candidates refused in a row before diagnostics say the site does not learn
+NOT_LEARNING_AFTER = 3
 
 __all__ = ["check_folder", "LiveAdaptation", "resume_problem"]
 
 
 def check_folder(folder: str) -> Path:
     """Return the adaptation folder, made if need be; RecogError (one line) if it is unwritable."""
-    return writable_folder(Path(folder).expanduser(), f"adaptation_dir {folder}")
+    return writable_folder(adaptation_root(folder), f"adaptation_dir {folder}")
 
 
 def resume_problem(site_model: Path, base: str, device: str = "cpu"):
@@ -87,12 +92,14 @@ class LiveAdaptation:
         self.device = settings.device
         self.logger = logger
         self.on_failure = on_failure  # the node's supervision: logged once, counted
-        self.root = Path(settings.adaptation_dir).expanduser()
+        self.root = adaptation_root(settings.adaptation_dir)
+        self.min_samples = int(settings.adaptation_min_samples)
         no_map = settings.no_map_checkpoint
         self.base = {"main": str(resolve(settings.checkpoint or None)),
                      "no_map": str(resolve(no_map or packaged_no_map(models.config.modes)))
                      if no_map != "none" else None}
         self.common = {"cap_bytes": int(settings.adaptation_memory_mb) << 20,
+                       "disk_bytes": int(settings.adaptation_disk_mb) << 20,
                        "margin": float(settings.adaptation_margin),
                        "reference_share": float(settings.adaptation_reference_share),
                        "rounds": {"min_samples": int(settings.adaptation_min_samples),
@@ -116,6 +123,8 @@ class LiveAdaptation:
         self.last_swap: dict | None = None
         self._replaced_live: str | None = None  # what the last swap replaced (a rollback's)
         self._rollbacks = 0  # the core's rollbacks seen
+        self.prior: dict | None = None  # the summary of the prior the site started from
+        self.frozen_because: str | None = None  # why a node asked to learn does not
 
     # ------------------------------------------------------------ life cycle
     @property
@@ -162,15 +171,27 @@ class LiveAdaptation:
                           else (None, None))
         if why_not:
             self.logger.warning(why_not)
+        live = str(resumed.path) if model is not None else base
+        self.prior, build = None, []
+        if model is None:  # none of its own: the prior of the other sites, kept or to build
+            needs_map = role == "main" and self.models.config.variant == "GH"
+            sources = prior_sources(self.root, site, needs_map)
+            kept = Priors(self.root).find(sources, base) if sources else None
+            if kept is not None:
+                model, why_not = resume_problem(kept.path, base, self.device)
+                if model is not None:
+                    live, self.prior = str(kept.path), kept.summary
+            build = sources if model is None else []
         if model is None and self.site is not None and role == self.role:
             model, _ = load_checkpoint(base, self.device)  # another site: its models stay there
-        if model is not None:  # accepted here before: not watched again
+        if model is not None:  # accepted before (here, or as the prior): not watched again
             self.models.swap(self.models.prepare(model, role), role, watch=False)
-        live = str(resumed.path) if resumed is not None and why_not is None else base
         self.site, self.role, self._raster = site, role, raster
         self.setup = {**self.common, "live": live, "base": base, "adaptation_dir": str(self.root),
-                      "site": site, "map": source}
-        self.logger.info(f"adaptation: site {site} ({source}), {role} model from {live}")
+                      "site": site, "map": source, "prior_sources": build}
+        prior = (f", the prior of {len(self.prior['sources'])} other sites" if self.prior
+                 else f", a prior of {len(build)} other sites to build first" if build else "")
+        self.logger.info(f"adaptation: site {site} ({source}), {role} model from {live}{prior}")
 
     def _spawn(self) -> None:
         self.process, self._inbox, self._outbox = protocol.start_worker(self.setup)
@@ -270,8 +291,12 @@ class LiveAdaptation:
         self.swaps += 1
         self.last_swap = summary
         self._replaced_live, self.setup["live"] = self.setup.get("live"), path
+        what = path
+        if summary.get("kind") == "prior":
+            self.prior, self.setup["prior_sources"] = summary, []
+            what = f"the prior of {len(summary['sources'])} other sites {path}"
         self.logger.info(
-            f"adaptation: swapped in {path} (validation ADE "
+            f"adaptation: swapped in {what} (validation ADE "
             f"{summary['validation_ade_before_m']:.3f} -> {summary['validation_ade_after_m']:.3f}"
             f" m on {summary['validation_samples']} samples)")
 
@@ -311,11 +336,37 @@ class LiveAdaptation:
             return f"adaptation worker died ({self.last_death}), restarting"
         return None
 
+    def learning(self) -> str:
+        """Whether the node learns the site now, and why not (one line for diagnostics)."""
+        status = self.worker_status
+        if self.frozen_because:
+            return f"no: {self.frozen_because}"
+        if not self.running:
+            return "no: adaptation is off"
+        if self.process is None:
+            return "no: the worker is down, restarting"
+        state = status.get("state", "")
+        if state == "waiting for a map":
+            return "no: waiting for a map (a map model learns only with one)"
+        refused = status.get("refused_in_a_row", 0)
+        if refused >= NOT_LEARNING_AFTER:
+            reason = status.get("last_round", {}).get("refused") or "validation"
+            return (f"no: the last {refused} candidates were refused ({reason}); the live model "
+                    "stays")
+        samples = status.get("samples", 0)
+        if not status.get("rounds") and samples < self.min_samples:
+            return f"yes: collecting, {samples} of {self.min_samples} samples for the first round"
+        return f"yes: {state}" if state else "yes"
+
     def values(self) -> dict:
         status = self.worker_status
         last_round = status.get("last_round", {})
         swap = self.last_swap or {}
-        return {"adaptation": "on" if self.running else "off",
+        prior = self.prior or {}
+        return {"adaptation": ("frozen" if self.frozen_because else "off") if not self.running
+                else "on",
+                "adaptation_learning": self.learning(),
+                "adaptation_prior_sources": " ".join(prior.get("sources", [])),
                 "adaptation_worker": ("running" if self.process is not None else "down")
                 if self.running else "stopped",
                 "adaptation_site": self.site or "", "adaptation_role": self.role,

@@ -1,18 +1,23 @@
 """
 Run the ``predictor`` node on a bag the way a stack would, and record what a planner receives.
 
-The node runs as its own process (use_sim_time, a private ROS_DOMAIN_ID); the bag is replayed
-with /clock by :class:`replay.BagPlayer`; a listener node subscribes to the predictions, the
-diagnostics and the processing times.
+The node runs as its own process (use_sim_time, a private ROS_DOMAIN_ID) with every other
+setting at its default, so it learns the bag's site live; unless the caller names an
+``adaptation_dir`` (or freezes it with ``adaptation:=false``) it learns in a temporary folder
+removed afterwards, so that no session resumes what an earlier one learnt and none writes into
+the user's home. The bag is replayed with /clock by :class:`replay.BagPlayer`; a listener node
+subscribes to the predictions, the diagnostics and the processing times.
 """
 from __future__ import annotations
 
 import os
 from pathlib import Path
 import random
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -130,6 +135,20 @@ def run_node_on_bag(bag: Path, rate: float = 2.0, checkpoint: str | None = None,
     still reading must not lose what the node had sent when it stops.
     """
     domain = domain_id if domain_id is not None else random.randint(1, 200)
+    scratch = None
+    if not any(p.startswith(("adaptation:=", "adaptation_dir:=")) for p in extra_params):
+        scratch = tempfile.mkdtemp(prefix="recog_adaptation_")
+        extra_params = [*extra_params, "-p", f"adaptation_dir:={scratch}"]
+    try:
+        return _session(bag, rate, checkpoint, extra_params, domain, timeout_s, duration_s,
+                        lockstep, before_stop)
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _session(bag, rate, checkpoint, extra_params, domain, timeout_s, duration_s, lockstep,
+             before_stop) -> dict:
     predictor = _start_node(checkpoint, extra_params, domain)
     records = {"predictions": [], "diagnostics": [], "processing_ms": []}
     rclpy.init()

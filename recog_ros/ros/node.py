@@ -100,7 +100,21 @@ class PredictorNode(Node):
         if start_worker:
             self.loop.start()
         if self.settings.adaptation:
+            self._start_learning()
+
+    def _start_learning(self) -> None:
+        """
+        Start live adaptation (on by default); where it cannot write, say so once, serve frozen.
+
+        A node that merely cannot learn (a read-only home, a full disk) still predicts: with the
+        configured model, and ``/diagnostics`` says why it does not learn.
+        """
+        try:
             self.adaptation.start()
+        except RecogError as error:
+            self.adaptation.frozen_because = str(error)
+            self.get_logger().warning(f"{error}: not learning; the node serves the configured "
+                                      "model frozen")
 
     def _declare_parameters(self) -> parameters.Settings:
         """Declare every parameter of the table and return their values as given at start-up."""
@@ -190,6 +204,7 @@ class PredictorNode(Node):
             if spec is not None and not spec.read_only:
                 core.set_parameter(param.name, param.value)
             if param.name == "adaptation" and hasattr(self, "adaptation"):
+                self.adaptation.frozen_because = None  # asked for anew: checked on set
                 (self.adaptation.start if param.value else self.adaptation.stop)()
 
     # ---------------------------------------------------------------- inputs (executor thread)

@@ -19,6 +19,7 @@ import json
 import math
 from pathlib import Path
 import struct
+import tempfile
 import threading
 import time
 
@@ -179,7 +180,9 @@ def run_soak(minutes: float, seed: int = 0, bag: Path = BUNDLED_BAG,
     import rclpy
     from .node import PredictorNode
     cycles = _cycles(bag)
-    args = ["--ros-args", "-p", "use_sim_time:=false"]
+    # every setting at its default, learning too: in a folder of its own, removed after
+    scratch = tempfile.TemporaryDirectory(prefix="recog_soak_adaptation_")
+    args = ["--ros-args", "-p", "use_sim_time:=false", "-p", f"adaptation_dir:={scratch.name}"]
     if checkpoint:
         args += ["-p", f"checkpoint:={checkpoint}"]
     rclpy.init(args=args, domain_id=domain_id)
@@ -204,6 +207,7 @@ def run_soak(minutes: float, seed: int = 0, bag: Path = BUNDLED_BAG,
         node.destroy_node()
         peers.destroy()
         rclpy.try_shutdown()
+        scratch.cleanup()
     summary["checks"] = _checks(summary)
     summary["ok"] = all(summary["checks"].values())
     return summary

@@ -111,7 +111,8 @@ def _add_plot(sub):
 
 def _cmd_demo(args) -> int:
     from .demo import run_demo
-    return run_demo(args.bag, args.out, args.rate, args.checkpoint, args.adapt)
+    return run_demo(args.bag, args.out, args.rate, args.checkpoint, not args.frozen,
+                    args.adaptation_dir)
 
 
 def _add_demo(sub):
@@ -120,8 +121,11 @@ def _add_demo(sub):
     p.add_argument("--out", type=Path, default=Path("out/demo"))
     p.add_argument("--rate", type=float, default=2.0, help="replay speed")
     p.add_argument("--checkpoint", help="default: the packaged model")
-    p.add_argument("--adapt", action="store_true",
-                   help="live adaptation on (from a fresh site); reports realized ADE by thirds")
+    p.add_argument("--frozen", action="store_true",
+                   help="adaptation:=false (by default the node learns, from a fresh site)")
+    p.add_argument("--adaptation-dir", type=Path,
+                   help="learn in this adaptation_dir as it is (sites learnt before give a "
+                        "new one its prior); default OUT/adaptation, emptied first")
     p.set_defaults(func=_cmd_demo)
 
 

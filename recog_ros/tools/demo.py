@@ -53,7 +53,7 @@ def realized_by_part(records: dict, bag: Path, parts: int = 3) -> list[dict]:
 
     Each prediction is scored against what the bag's vehicles then did, over the steps the bag
     holds; the parts split the predictions by stamp into equal spans of time. It is the
-    measure of ``--adapt``: the last part against the first shows what learning the site gave.
+    measure of learning live: the last part against the first shows what the site taught.
     """
     from ..data.bag import read_bag
     from ..learning.samples import dense_states
@@ -95,15 +95,24 @@ def _span_s(records: dict) -> float:
 
 
 def run_demo(bag: Path, out: Path, rate: float = 2.0, checkpoint: str | None = None,
-             adapt: bool = False) -> int:
+             adapt: bool = True, adaptation_dir: Path | None = None) -> int:
+    """
+    Replay ``bag`` into the node as a stack would and write what a planner received.
+
+    The node runs with its defaults, learning on; ``adapt`` False freezes it. It learns in
+    ``out/adaptation``, emptied first (a fresh site: what an earlier demo learnt is not
+    resumed), or in ``adaptation_dir`` as it is (a node that has learnt other sites before).
+    """
     out.mkdir(parents=True, exist_ok=True)
-    print(f"replaying {bag} into the predictor at {rate}x (use_sim_time"
-          f"{', adaptation on' if adapt else ''}) ...", flush=True)
-    extra = []
-    if adapt:  # a fresh site: what an earlier demo accepted or stored is not resumed
-        folder = out / "adaptation"
-        shutil.rmtree(folder, ignore_errors=True)
-        extra = ["-p", "adaptation:=true", "-p", f"adaptation_dir:={folder.resolve()}"]
+    print(f"replaying {bag} into the predictor at {rate}x (use_sim_time, "
+          f"{'learning' if adapt else 'frozen'}) ...", flush=True)
+    extra = ["-p", "adaptation:=false"]
+    if adapt:
+        folder = adaptation_dir
+        if folder is None:
+            folder = out / "adaptation"
+            shutil.rmtree(folder, ignore_errors=True)
+        extra = ["-p", f"adaptation_dir:={Path(folder).resolve()}"]
     records = run_node_on_bag(bag, rate, checkpoint, extra_params=extra)
     summary = {"bag": str(bag), **summarise(records)}
     thirds = realized_by_part(records, bag)
@@ -120,6 +129,8 @@ def run_demo(bag: Path, out: Path, rate: float = 2.0, checkpoint: str | None = N
             "adaptation_refus", "swap_rollbacks", "adaptation_last_ref", "adaptation_reference"))})
         summary["adaptation"]["last_swap_validation_ade_m"] = last.get(
             "adaptation_swap_validation_ade_m", "")
+        for key in ("learning", "prior_sources"):
+            summary["adaptation"][key] = last.get(f"adaptation_{key}", "")
     summary["picture"] = str(plot_replay_predictions(bag, records, out / "predictions.png"))
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "predictor.log").write_text(records["log"])

@@ -61,13 +61,20 @@ def test_within_the_margin_nothing_switches_and_back_needs_the_margin_too():
     assert status.choice == "GH" and status.choice_switches == 2
 
 
-def test_no_choice_without_a_map_with_adaptation_on_or_turned_off():
+def test_no_choice_turned_off_and_the_choice_runs_while_the_map_model_learns():
     core = choosing(1.0, 0.0, model_choice=False)
     drive(core, 0, 40)
     assert core.status().choice == "" and not core.shadows.entries
+    # learning on (the default): the map model learns, the choice goes on judging it
     core = choosing(1.0, 0.0, adaptation=True)
     drive(core, 0, 40)
-    assert core.status().choice == "" and core.models.current(True) is core.models.main
+    assert core.status().choice == "GR" and core.models.current(True) is core.models.no_map
+    # a swap of the learning map model: the new one goes into the shadow on a fresh window
+    learnt = core.models.prepare(offset_model("GH", 0.0))
+    core.models.swap(learnt, watch=True)
+    drive(core, 40, 3)
+    assert core.shadows.entries["choice"].runner is learnt
+    assert core.shadows.entries["choice"].score.samples < WINDOW
 
 
 def test_a_shadow_that_raises_is_removed_and_said_and_the_output_goes_on(monkeypatch):

@@ -22,9 +22,12 @@ def make_node(checkpoint, monkeypatch):
     from recog_ros.ros.node import PredictorNode
     nodes = []
 
-    def make(*params, start_worker=False, sim_time=True):
+    def make(*params, start_worker=False, sim_time=True, frozen=True):
+        # frozen unless a test turns learning on (a later -p wins), or asks for the defaults
         args = ["--ros-args", "-p", f"checkpoint:={checkpoint}", "-p", "min_history_steps:=5",
                 "-p", f"use_sim_time:={'true' if sim_time else 'false'}"]
+        if frozen:
+            args += ["-p", "adaptation:=false"]
         for param in params:
             args += ["-p", param]
         rclpy.init(args=args)

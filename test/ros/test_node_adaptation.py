@@ -12,7 +12,6 @@ from msg_adapters import ObjectState, state_to_odometry
 from node_harness import BASE, frame, send, set_clock, status
 import numpy as np
 import rclpy
-from recog_ros.common.errors import RecogError
 from recog_ros.common.sites import NO_MAP_SITE, SiteFolder
 from recog_ros.learning.live_samples import SampleRecorder
 from recog_ros.learning.samples import build_recording_samples
@@ -177,21 +176,31 @@ def test_turning_adaptation_off_stops_the_worker_and_keeps_the_live_model(make_n
     assert status(node)[2]["adaptation"] == "off"
 
 
-def test_an_unwritable_adaptation_dir_is_refused_in_one_line(make_node, tmp_path):
+def test_an_unwritable_adaptation_dir_leaves_a_frozen_node_that_serves(make_node, tmp_path):
     from rclpy.parameter import Parameter
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    try:
-        make_node("adaptation:=true", f"adaptation_dir:={blocker / 'site'}")
-    except RecogError as error:
-        assert "cannot write there" in str(error) and "\n" not in str(error)
-    else:
-        raise AssertionError("a node started with an unwritable adaptation_dir")
-    rclpy.try_shutdown()
-    node = make_node(f"adaptation_dir:={blocker / 'site'}")
+    node = make_node("adaptation:=true", f"adaptation_dir:={blocker / 'site'}")
+    assert not node.adaptation.running and node.adaptation.process is None
+    _, _, values = status(node)
+    assert values["adaptation"] == "frozen"
+    assert values["adaptation_learning"].startswith("no: adaptation_dir")
+    assert "cannot write there" in values["adaptation_learning"]
+    for k in range(30):
+        frame(node, k, CARS)
+        node.step()
+    assert node.published["predictions"][-1].joint_names == CARS
+    # asked for at run time, the same folder is refused in one line
     result, = node.set_parameters([Parameter("adaptation", value=True)])
     assert not result.successful and "cannot write there" in result.reason
-    assert not node.adaptation.running
+    assert "\n" not in result.reason and not node.adaptation.running
+
+
+def test_learning_is_on_when_no_parameter_is_given(make_node, ros_home_of_the_suite):
+    node = make_node(frozen=False)
+    assert node.settings.adaptation and node.adaptation.running
+    assert node.adaptation.root == ros_home_of_the_suite / "recog_ros" / "adaptation"
+    assert status(node)[2]["adaptation"] == "on"
 
 
 def test_a_failure_in_the_adaptation_thread_is_caught_counted_and_survived(

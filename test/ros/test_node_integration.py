@@ -31,7 +31,9 @@ WINDOW_S = 40.0  # of the bag, each frame waiting for the node's prediction (at 
 @pytest.fixture(scope="module")
 def replayed():
     domain = 100 + os.getpid() % 100  # parallel runs do not collide
-    return run_node_on_bag(BAG, rate=4.0, domain_id=domain, duration_s=WINDOW_S, lockstep=True)
+    # frozen: each frame is compared with the model that predicted it
+    return run_node_on_bag(BAG, rate=4.0, extra_params=["-p", "adaptation:=false"],
+                           domain_id=domain, duration_s=WINDOW_S, lockstep=True)
 
 
 def replayed_frames(tracks, window_s: float) -> list[int]:

@@ -41,7 +41,8 @@ def read(tmp_path_factory):
                               env=dict(os.environ, ROS_DOMAIN_ID=str(domain)),
                               cwd="/")  # nothing of the project on its path
     try:
-        replay = run_node_on_bag(BAG, rate=4.0, extra_params=["-p", f"modes_max:={MODES_MAX}"],
+        params = ["-p", f"modes_max:={MODES_MAX}", "-p", "adaptation:=false"]
+        replay = run_node_on_bag(BAG, rate=4.0, extra_params=params,
                                  domain_id=domain, duration_s=WINDOW_S, lockstep=True,
                                  # the client parses every point in Python and may lag: the
                                  # node stays up until it has read all and left
