@@ -290,6 +290,8 @@ def _add_train(sub):
 
 def _cmd_adapt(args) -> int:
     from ..learning import adaptation
+    if args.prior_from is not None:
+        return _adapt_prior(args)
     if (args.bag is None) == (args.root is None):
         raise RecogError("give the recordings with --bag BAG or with --root ROOT [--scenario ...]")
     if args.bag is not None and args.scenario:
@@ -311,11 +313,42 @@ def _cmd_adapt(args) -> int:
     return 0
 
 
+def _adapt_prior(args) -> int:
+    """``recog adapt --prior-from``: the node's prior, built offline from many sites."""
+    from ..learning import adaptation
+    if args.bag is not None:
+        raise RecogError("--prior-from pools adaptation_dirs and --root recordings; not a bag")
+    recordings = (adaptation.root_recordings(args.root, args.scenario) if args.root is not None
+                  else [])
+    report = adaptation.adapt_prior(args.prior_from, recordings, args.out, args.init, args.lr,
+                                    args.seed, args.stride)
+    text = json.dumps(report, indent=2)
+    if args.json:
+        args.json.write_text(text + "\n")
+    print(text)
+    print(f"prior of {len(report['sources'])} sources: validation ADE constant velocity "
+          f"{report['validation_cv_ade_m']:.3f} m, before {report['validation_ade_before_m']:.3f}"
+          f" m, after {report['validation_ade_after_m']:.3f} m "
+          f"({report['samples']['validation']} samples)")
+    if "validation_ece_before" in report:
+        print(f"calibration error of the top mode: before {report['validation_ece_before']:.3f}, "
+              f"after {report['validation_ece_after']:.3f}")
+    if report["refused"] is not None:
+        print(f"refused by the gate ({report['refused']}): {args.out} not written",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 def _add_adapt(sub):
     from ..learning import adaptation
     p = sub.add_parser("adapt", help="fine-tune a site model on a site's own recordings")
     p.add_argument("--bag", type=Path, help="a bag of the node's topics (tracks, map)")
     p.add_argument("--root", type=Path, help="an INTERACTION root")
+    p.add_argument("--prior-from", nargs="*", type=Path, metavar="ADAPTATION_DIR",
+                   help="build the node's prior instead: the sites of these adaptation_dirs "
+                        "(of several nodes or vehicles) pooled with the --root recordings, if "
+                        "any; --out is written only if it passes the live gate")
     p.add_argument("--scenario", nargs="+", help="with --root: the site(s); default: all")
     p.add_argument("--init", type=Path,
                    help="checkpoint to start from (default: the packaged model; the no-map one "
@@ -423,7 +456,7 @@ def _add_params(sub):
 
 
 def _cmd_sites(args) -> int:
-    from ..common.sites import SiteFolder, sites
+    from ..common.sites import adaptation_root, folder_bytes, Priors, SiteFolder, sites
     if args.pin or args.unpin:
         site = SiteFolder(args.dir, (args.pin or [args.unpin])[0])
         if not (site.path / "site.json").is_file():
@@ -433,19 +466,26 @@ def _cmd_sites(args) -> int:
             site.pin(int(args.pin[1]) if args.pin else None)
         except (KeyError, ValueError) as error:
             raise RecogError(f"{args.dir}: {error}") from None
-    print(json.dumps([site_report(site) for site in sites(args.dir)], indent=2))
+    print(json.dumps({"sites": [site_report(site) for site in sites(args.dir)],
+                      "priors": [prior_report(prior) for prior in Priors(args.dir).kept()],
+                      "folder_bytes": folder_bytes(adaptation_root(str(args.dir)))}, indent=2))
     return 0
 
 
 def site_report(site) -> dict:
     """Report one site for ``recog sites``: its map, models, pin and stored samples."""
     import numpy as np
-    stored = 0
-    for part in site.store_dir.glob("[0-9]*.npz"):
-        with np.load(part) as arrays:
-            stored += int(arrays["target_hist"].shape[0])
+    stored, unreadable = 0, []
+    for part in site.store_parts():
+        try:
+            with np.load(part) as arrays:
+                stored += int(arrays["target_hist"].shape[0])
+        except (OSError, ValueError, KeyError):
+            unreadable.append(part.name)  # named, not fatal: the worker skips it too
     return {"site": site.site, "map": site.info().get("map", ""), "pinned": site.pinned(),
             "resumes": getattr(site.resume(), "number", None), "stored_samples": stored,
+            "stored_bytes": site.store_bytes(), "unreadable_store_parts": unreadable,
+            "raster_kept": site.raster_path.is_file(),
             "models": [{"model": m.number, "path": str(m.path),
                         **{k: m.summary.get(k) for k in (
                             "written_unix_s", "samples", "validation_ade_before_m",
@@ -453,8 +493,18 @@ def site_report(site) -> dict:
                             "reference_base_ade_m")}} for m in site.models()]}
 
 
+def prior_report(prior) -> dict:
+    """Report one prior for ``recog sites``: the sites it was built from and its figures."""
+    return {"prior": prior.number, "path": str(prior.path),
+            **{k: prior.summary.get(k) for k in (
+                "sources", "used", "base", "train_samples", "validation_samples",
+                "validation_ade_before_m", "validation_ade_after_m", "reference_ade_m",
+                "reference_base_ade_m", "written_unix_s")}}
+
+
 def _add_sites(sub):
-    p = sub.add_parser("sites", help="the sites live adaptation learnt, their models and pins")
+    p = sub.add_parser("sites", help="the sites live adaptation learnt, their models and pins, "
+                                     "and the priors built from them")
     p.add_argument("dir", type=Path, help="the node's adaptation_dir")
     p.add_argument("--pin", nargs=2, metavar=("SITE", "MODEL"),
                    help="resume model MODEL (its number) at SITE from now on")

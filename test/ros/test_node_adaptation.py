@@ -12,9 +12,10 @@ from msg_adapters import ObjectState, state_to_odometry
 from node_harness import BASE, frame, send, set_clock, status
 import numpy as np
 import rclpy
-from recog_ros.common.sites import NO_MAP_SITE, SiteFolder
+from recog_ros.common.sites import NO_MAP_SITE, PRIOR_MIN_STORE_BYTES, Priors, SiteFolder
 from recog_ros.learning.live_samples import SampleRecorder
 from recog_ros.learning.samples import build_recording_samples
+from recog_ros.learning.sanity import straight_road_raster
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
 from scenes import toy_tracks
@@ -81,6 +82,66 @@ def test_a_restarted_node_starts_from_the_site_model_it_accepted(make_node, tmp_
     runner = node.models.main
     assert torch.equal(runner.model.state_dict()["embed.weight"],
                        expected.state_dict()["embed.weight"])
+
+
+def lending(root, site):
+    """Give ``site`` samples enough to lend to a prior (bytes only) and its raster."""
+    folder = SiteFolder(root, site).make("test")
+    folder.store_dir.mkdir(parents=True, exist_ok=True)
+    (folder.store_dir / "00000001.npz").write_bytes(b"\0" * PRIOR_MIN_STORE_BYTES)
+    folder.save_raster(straight_road_raster())
+
+
+def kept_prior(root, sources, base, seed=2):
+    """Keep a prior as the worker keeps one that passed its gates."""
+    torch.manual_seed(seed)
+    model = ReCoG(ModelConfig(th=10, tf=10))
+    return Priors(root).add(lambda path: save_checkpoint(path, model, {}),
+                            {"kind": "prior", "sources": sources, "base": str(base)}).path
+
+
+def test_a_new_site_with_no_other_sites_starts_from_the_configured_model(
+        make_node, tmp_path, checkpoint):
+    node = make_node("adaptation:=true", f"adaptation_dir:={tmp_path / 'adapt'}")
+    assert node.adaptation.setup["live"] == str(checkpoint) == node.adaptation.setup["base"]
+    assert node.adaptation.setup["prior_sources"] == [] and node.adaptation.prior is None
+    assert status(node)[2]["adaptation_prior_sources"] == ""
+
+
+def test_a_new_site_builds_its_prior_from_the_other_sites_not_from_its_own_samples(
+        make_node, tmp_path, checkpoint):
+    root = tmp_path / "adapt"
+    lending(root, "other")
+    lending(root, NO_MAP_SITE)  # the node's own site: samples, no accepted model yet
+    node = make_node("adaptation:=true", f"adaptation_dir:={root}")
+    assert node.adaptation.site == NO_MAP_SITE
+    assert node.adaptation.setup["prior_sources"] == ["other"]
+    assert node.adaptation.setup["live"] == str(checkpoint)  # until the prior passes its gates
+
+
+def test_a_new_site_starts_from_the_kept_prior_of_exactly_the_other_sites(
+        make_node, tmp_path, checkpoint):
+    root = tmp_path / "adapt"
+    lending(root, "other")
+    prior = kept_prior(root, ["other"], checkpoint)
+    node = make_node("adaptation:=true", f"adaptation_dir:={root}")
+    assert node.adaptation.setup["live"] == str(prior)
+    assert node.adaptation.setup["prior_sources"] == []  # nothing to build
+    assert status(node)[2]["adaptation_prior_sources"] == "other"
+    expected, _ = load_checkpoint(prior)
+    assert torch.equal(node.models.main.model.state_dict()["embed.weight"],
+                       expected.state_dict()["embed.weight"])
+
+
+def test_a_restart_at_a_learnt_site_resumes_its_own_model_not_the_prior(
+        make_node, tmp_path, checkpoint):
+    root = tmp_path / "adapt"
+    lending(root, "other")
+    kept_prior(root, ["other"], checkpoint)
+    own = site_model(root)
+    node = make_node("adaptation:=true", f"adaptation_dir:={root}")
+    assert node.adaptation.setup["live"] == str(own) and node.adaptation.prior is None
+    assert status(node)[2]["adaptation_prior_sources"] == ""
 
 
 def test_a_site_model_of_another_horizon_is_named_and_left(make_node, tmp_path):
@@ -298,21 +359,29 @@ def test_each_map_is_a_site_of_its_own_and_only_its_model_is_resumed(
     assert site == site_a and torch.equal(weights["embed.weight"], expected["embed.weight"])
 
 
-def test_recog_sites_lists_sites_and_pins_a_model(tmp_path, capsys):
+def test_recog_sites_lists_sites_priors_and_pins_a_model(tmp_path, capsys):
     from recog_ros.tools.cli import main
     root = tmp_path / "adapt"
     first, second = site_model(root, "abc", seed=1), site_model(root, "abc", seed=2)
+    lending(root, "other")
+    prior = kept_prior(root, ["abc", "other"], "packaged.pt")
     assert main(["sites", str(root)]) == 0
-    listed, = json.loads(capsys.readouterr().out)
+    report = json.loads(capsys.readouterr().out)
+    listed, other = report["sites"]
     assert listed["site"] == "abc" and listed["resumes"] == 2 and listed["pinned"] is None
     assert [m["path"] for m in listed["models"]] == [str(first), str(second)]
+    assert other["raster_kept"] and not listed["raster_kept"]
+    assert other["unreadable_store_parts"] == ["00000001.npz"]  # bytes only: named, not fatal
+    kept, = report["priors"]
+    assert kept["path"] == str(prior) and kept["sources"] == ["abc", "other"]
+    assert report["folder_bytes"] > other["stored_bytes"] >= PRIOR_MIN_STORE_BYTES
     assert main(["sites", str(root), "--pin", "abc", "1"]) == 0
-    assert json.loads(capsys.readouterr().out)[0]["resumes"] == 1
+    assert json.loads(capsys.readouterr().out)["sites"][0]["resumes"] == 1
     assert SiteFolder(root, "abc").resume().path == first
     assert main(["sites", str(root), "--pin", "abc", "9"]) == 2
     assert "no model 0009" in capsys.readouterr().err
     assert main(["sites", str(root), "--unpin", "abc"]) == 0
-    assert json.loads(capsys.readouterr().out)[0]["resumes"] == 2
+    assert json.loads(capsys.readouterr().out)["sites"][0]["resumes"] == 2
 
 
 def offset_checkpoint(path, lateral_m: float):

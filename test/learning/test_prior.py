@@ -1,0 +1,177 @@
+"""The prior of a new site: which sites lend it samples, how it is built, gated and kept."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from recog_ros.common.sites import (enforce_disk_bound, folder_bytes, NO_MAP_SITE,
+                                    PRIOR_MIN_STORE_BYTES, prior_sources, Priors, SiteFolder)
+from recog_ros.learning.live_samples import recording_rows, SampleRecorder, SampleStore
+from recog_ros.learning.prior import pooled_samples, read_store, time_split
+from recog_ros.learning.sanity import straight_road_raster
+from recog_ros.model.checkpoint import save_checkpoint
+from recog_ros.model.network import ModelConfig, ReCoG
+from scenes import toy_tracks
+from test_live import TF, TH, Worker, worker_setup
+import torch
+
+
+def stored_site(root: Path, site: str, frames: int = 300, raster=True) -> int:
+    """Give ``site`` a sample store of toy traffic (and its raster); how many samples."""
+    folder = SiteFolder(root, site).make("test")
+    recorder = SampleRecorder(TH, TF, 0.2)
+    recorder.add(recording_rows(toy_tracks(frames=frames)))
+    samples = recorder.take()
+    SampleStore(64 << 20, folder.store_dir).add(samples)
+    if raster:
+        folder.save_raster(straight_road_raster())
+    return int(samples["target_hist"].shape[0])
+
+
+def padded(root: Path, site: str, raster=True) -> None:
+    """Give ``site`` a store big enough to lend (bytes only: for the choice of sources)."""
+    folder = SiteFolder(root, site).make("test")
+    folder.store_dir.mkdir(parents=True, exist_ok=True)
+    (folder.store_dir / "00000001.npz").write_bytes(b"\0" * PRIOR_MIN_STORE_BYTES)
+    if raster:
+        folder.save_raster(straight_road_raster())
+
+
+def test_a_prior_is_made_of_the_other_sites_never_the_current_one(tmp_path):
+    for site in ("a", "b", "here", NO_MAP_SITE):
+        padded(tmp_path, site, raster=site != NO_MAP_SITE)
+    padded(tmp_path, "no_raster", raster=False)
+    SiteFolder(tmp_path, "few").make("test")  # a site with no samples lends none
+    # "here" has samples but no accepted model: it is still never in its own prior
+    assert prior_sources(tmp_path, "here", needs_map=True) == ["a", "b"]
+    lenders = prior_sources(tmp_path, "here", needs_map=False)
+    assert lenders == ["a", "b", NO_MAP_SITE, "no_raster"]
+    assert prior_sources(tmp_path, "a", needs_map=True) == ["b", "here"]
+    assert prior_sources(tmp_path / "empty", "here", needs_map=True) == []
+
+
+def test_a_kept_raster_round_trips_and_is_kept_once(tmp_path):
+    folder = SiteFolder(tmp_path, "a").make("test")
+    raster = straight_road_raster()
+    folder.save_raster(raster)
+    image, x_min, y_max, resolution = folder.load_raster()
+    np.testing.assert_array_equal(image, raster.image)
+    assert (x_min, y_max, resolution) == (raster.x_min, raster.y_max, raster.resolution)
+    folder.raster_path.write_bytes(b"not a raster")
+    folder.save_raster(raster)  # a site is its map: the first one stays
+    assert folder.load_raster() is None  # and one that does not read is none, not an error
+
+
+def test_a_prior_is_found_only_for_exactly_its_sources_and_base(tmp_path):
+    priors = Priors(tmp_path)
+    for sources in (["a"], ["a", "b"], ["a", "b"], ["b"], ["c"]):
+        priors.add(lambda path: path.write_bytes(b"weights"),
+                   {"sources": sources, "base": "packaged.pt"})
+    assert [p.number for p in priors.kept()] == [3, 4, 5]  # the newest three kept
+    assert priors.find(["b", "a"], "packaged.pt").number == 3
+    assert priors.find(["a"], "packaged.pt") is None  # removed
+    assert priors.find(["b"], "other.pt") is None  # made from another configured model
+    assert not list(priors.path.glob(".*.partial"))
+
+
+def test_pooled_samples_validate_on_each_sites_newest_slice_apart_from_training(tmp_path):
+    counts = {site: stored_site(tmp_path, site, frames)
+              for site, frames in (("a", 300), ("b", 250))}
+    sources = [(site, read_store(SiteFolder(tmp_path, site), 10_000), None) for site in counts]
+    train, validation = pooled_samples(sources, TH, TF)
+    assert train.scenarios == ["a", "b"] and validation.scenarios == ["a", "b"]
+    for k in range(2):
+        trained = train.frame_id[train.scenario_index == k]
+        held = validation.frame_id[validation.scenario_index == k]
+        assert trained.size and held.size and trained.max() + TF < held.min() - TH + 1
+    assert len(train) + len(validation) <= sum(counts.values())
+    newest = read_store(SiteFolder(tmp_path, "a"), 50)["frame_id"]
+    assert newest.size == 50 and newest.min() >= np.sort(sources[0][1]["frame_id"])[-50]
+    train_mask, held_mask = time_split(np.arange(100), TH, TF)
+    assert not (train_mask & held_mask).any() and held_mask.sum() == 20
+
+
+def untrained_start(tmp_path: Path) -> Path:
+    torch.manual_seed(0)
+    start = tmp_path / "start.pt"
+    save_checkpoint(start, ReCoG(ModelConfig(variant="GR", th=TH, tf=TF)), {})
+    return start
+
+
+@pytest.mark.parametrize("lr", [3e-3, 0.0])
+def test_the_worker_builds_a_prior_from_other_sites_and_uses_it_only_if_it_passes(tmp_path, lr):
+    """An untrained start learns the other sites (accepted); at learning rate 0 it is refused."""
+    start = untrained_start(tmp_path)
+    root = tmp_path / "adapt"
+    lent = stored_site(root, "other")
+    stored_site(root, "test", frames=200)  # the current site's own: never in its prior
+    worker = Worker(worker_setup(tmp_path, start, lr=lr, prior_sources=["other"]))
+    try:
+        worker.until(lambda w: w.statuses and "prior" in w.statuses[-1])
+    finally:
+        worker.stop()
+    prior = worker.statuses[-1]["prior"]
+    if lr == 0.0:
+        assert prior["refused"] == "validation" and not worker.accepted
+        assert not Priors(root).kept()
+        return
+    assert prior["refused"] is None, prior
+    accepted, = worker.accepted
+    summary = accepted.summary
+    assert summary["kind"] == "prior" and summary["sources"] == summary["used"] == ["other"]
+    assert summary["train_samples"] + summary["validation_samples"] <= lent
+    assert summary["validation_ade_after_m"] < 0.98 * summary["validation_ade_before_m"]
+    kept, = Priors(root).kept()
+    assert Path(accepted.path) == kept.path and kept.summary["sources"] == ["other"]
+    assert not SiteFolder(root, "test").models()  # a prior is not the site's own model
+
+
+def test_the_disk_bound_removes_what_matters_least_and_never_the_current_site(tmp_path):
+    for site in ("old", "recent", "here"):
+        folder = SiteFolder(tmp_path, site).make("test")
+        folder.store_dir.mkdir(parents=True, exist_ok=True)
+        for part in range(1, 4):
+            (folder.store_dir / f"{part:08d}.npz").write_bytes(b"\0" * 1000)
+        model = folder.add_model(lambda path: path.write_bytes(b"\0" * 1000), {})
+        folder.add_model(lambda path: path.write_bytes(b"\0" * 1000), {})
+        folder.roll_back(model.path.with_name("0002.pt"))
+    for when, site in enumerate(("old", "recent", "here")):
+        for path in (SiteFolder(tmp_path, site).path, SiteFolder(tmp_path, site).store_dir,
+                     SiteFolder(tmp_path, site).models_dir):
+            os.utime(path, (1000 + when, 1000 + when))
+    total = folder_bytes(tmp_path)
+    assert enforce_disk_bound(tmp_path, total, "here") == []
+    removed = enforce_disk_bound(tmp_path, total - 4500, "here")
+    # the rolled-back models first, then the least recently used site's oldest samples
+    assert sorted(removed[:6]) == [f"{site}/models/0002.rolled_back.{suffix}"
+                                   for site in ("here", "old", "recent")
+                                   for suffix in ("json", "pt")]
+    assert removed[6] == "old/store/00000001.npz" and folder_bytes(tmp_path) <= total - 4500
+    removed = enforce_disk_bound(tmp_path, 3000, "here")
+    here = SiteFolder(tmp_path, "here")
+    assert len(here.store_parts()) == 3 and [m.number for m in here.models()] == [1]
+    assert "old" in removed and not SiteFolder(tmp_path, "old").path.exists()
+
+
+def test_recog_adapt_builds_the_prior_from_two_adaptation_dirs_and_a_root(
+        tmp_path, toy_root, capsys):
+    import json
+    from recog_ros.tools.cli import main
+    start = untrained_start(tmp_path)
+    for node in ("car_a", "car_b"):
+        stored_site(tmp_path / node, "site_of_" + node, frames=250)
+    args = ["adapt", "--prior-from", str(tmp_path / "car_a"), str(tmp_path / "car_b"),
+            "--root", str(toy_root), "--init", str(start), "--lr", "3e-3"]
+    assert main(args + ["--out", str(tmp_path / "prior.pt")]) == 0
+    report = json.loads(capsys.readouterr().out.split("\nprior of")[0])
+    assert report["sources"][:2] == [f"{tmp_path / 'car_a'}:site_of_car_a",
+                                     f"{tmp_path / 'car_b'}:site_of_car_b"]
+    assert report["sources"][2].startswith("toy_road:") and report["refused"] is None
+    assert report["validation_ade_after_m"] < report["validation_ade_before_m"]
+    assert (tmp_path / "prior.pt").is_file()
+    # learning rate 0: no better than the start, refused, nothing written, a non-zero exit
+    assert main(args[:-1] + ["0", "--out", str(tmp_path / "refused.pt")]) == 1
+    assert "refused by the gate (validation)" in capsys.readouterr().err
+    assert not (tmp_path / "refused.pt").exists()
