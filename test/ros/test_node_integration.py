@@ -115,3 +115,27 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     cv_ade = np.linalg.norm(local_to_map(cv_local, pose[:, :2], pose[:, 2]) - truth_map,
                             axis=-1).mean()
     assert online_ade < cv_ade
+
+
+def test_a_frozen_node_gives_bit_identical_output_on_a_second_lockstep_replay(replayed):
+    """
+    The same bag again, frozen: every frame predicted by the same model has the same bytes.
+
+    Only the start may differ: the bag's map is converted in the background, so the frame the
+    map model takes over from its no-map partner depends on the host. From then on nothing of
+    the output may depend on timing (threads, the clock, the shadows of the model choice).
+    """
+    again = run_node_on_bag(BAG, rate=4.0, extra_params=["-p", "adaptation:=false"],
+                            domain_id=100 + (os.getpid() + 50) % 100, duration_s=WINDOW_S / 2,
+                            lockstep=True)
+    first = {stamp: (names, paths) for stamp, names, paths in replayed["predictions"] if names}
+    equal = []
+    for stamp, names, paths in again["predictions"]:
+        if names and stamp in first:
+            equal.append(first[stamp][0] == names
+                         and first[stamp][1].tobytes() == np.asarray(paths).tobytes())
+    assert len(equal) > 100
+    differing = [k for k, same in enumerate(equal) if not same]
+    # the frames that differ are a prefix (until both had the map), at most half the window
+    assert differing == list(range(len(differing))) and len(differing) < len(equal) / 2, \
+        (len(differing), len(equal))

@@ -50,7 +50,8 @@ def test_a_signal_while_input_flows_stops_cleanly(checkpoint, signal_number, ada
     """The process ends by itself with status 0 and nothing noisy; 30 s is a hang guard only."""
     domain = random.randint(1, 200)
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-    params = ["adaptation:=true", f"adaptation_dir:={tmp_path / 'site'}"] if adaptation else []
+    params = (["adaptation:=true", f"adaptation_dir:={tmp_path / 'site'}"] if adaptation
+              else ["adaptation:=false"])  # learning is on by default: off, no worker
     node = start_node(checkpoint, domain, *params)
     rclpy.init()
     peer = rclpy.create_node("recog_shutdown_peer")
