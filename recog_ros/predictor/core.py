@@ -157,7 +157,7 @@ class Predictor:
                           if label in self.buffers.slot_of], np.int64)
         if slots.size == 0:
             return TickResult.empty(update.newest_ns, self.config.tf, len(self.buffers))
-        self.watch.check()
+        self.watch.check(self.models.role(self.raster is not None))
         self.choice.prepare(self.raster is not None)
         runner = self.models.current(self.raster is not None)  # taken once per tick
         with timer.stage("buffers"):

@@ -37,11 +37,15 @@ class TickModels:
                                                            engine_threads)
         self.no_map = None
         self._replaced = None  # (role, replaced runner, new runner) of the last watched swap
+        # the runner each slot started from at the current site (the configured model or the
+        # prior): a learnt model stays live only while it beats it (``shadow.SwapWatch``)
+        self.started: dict[str, object] = {}
         self.prefer_no_map = False  # the model choice publishes the no-map model with a map
         if no_map_model is not None and model.config.variant == "GH":
             check_fit(NO_MAP_PARTNER, no_map_model.config, model.config)
             self.no_map, _ = runner_with_fallback(no_map_model.to(device).eval(), engine,
                                                   engine_threads)
+        self.started = {"main": self.main, "no_map": self.no_map}
 
     def current(self, has_map: bool):
         """Return the runner a tick takes: the no-map partner's while a map model has no map."""
@@ -72,12 +76,13 @@ class TickModels:
                                          self.engine_threads)
         return runner
 
-    def swap(self, runner, role: str = "main", watch: bool = True) -> None:
+    def swap(self, runner, role: str = "main", watch: bool = True, start: bool = False) -> None:
         """
         Put a prepared runner in a model's place: one assignment, between two ticks.
 
         ``watch``: the tick keeps the replaced model in the shadow until the swap is judged
-        (``shadow.SwapWatch``); a resumed or rolled-back model is not watched.
+        (``shadow.SwapWatch``); a resumed or rolled-back model is not watched. ``start``: the
+        runner is also what the slot starts from at this site (the configured model, a prior).
         """
         previous = self.runner(role)
         if role == "main":
@@ -85,6 +90,12 @@ class TickModels:
         else:
             self.no_map = runner
         self._replaced = (role, previous, runner) if watch and previous is not None else None
+        if start:
+            self.started[role] = runner
+
+    def set_start(self, runner, role: str = "main") -> None:
+        """Name what the slot started from at this site, where a resumed model is live."""
+        self.started[role] = runner
 
     def runner(self, role: str):
         """Return the runner in a model slot: ``main`` or ``no_map``."""

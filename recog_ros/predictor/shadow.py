@@ -4,6 +4,9 @@ Models that predict in the shadow of the published one, on a share of the same t
 After live adaptation swaps a model in, the model it replaced runs in the shadow (the watch,
 :class:`SwapWatch`): once both have been scored on ``watch_samples`` of the same predictions, a
 new model whose realized ADE is worse than the old one's by the margin is swapped back out.
+Between swaps the model the site started from (the configured one, or the prior) runs in the
+shadow in the same way, over a rolling window of as many predictions, so that a learnt model
+that drifts slowly below it is seen too: the same rule, against the start.
 
 Each tick a shadow predicts a block of the targets (``share`` of them, the next block each tick,
 so every target takes its turn), from the tick's own histories and map; its paths and the
@@ -124,30 +127,66 @@ class Shadows:
 
 
 class SwapWatch:
-    """A swap watched: the replaced model in the shadow, the swap undone if it proves worse."""
+    """
+    A learnt model judged live against a reference model: the one it replaced, or the start.
+
+    One rule for both: once both are scored on ``samples`` of the same predictions, a live model
+    whose realized ADE is above the reference's by ``margin`` is swapped out for it.
+    """
 
     NAME = "replaced"
+    START = "start"  # the shadow of the model the site started from, between swaps
 
     def __init__(self, models, shadows: Shadows, samples: int = 300, margin: float = 0.02):
         self.models, self.shadows = models, shadows
         self.samples, self.margin = samples, margin
         self.watching: tuple | None = None  # (role, the replaced runner, the new runner)
-        self.rollbacks = 0
+        self.rollbacks = 0  # swaps undone, to the replaced model or to the start
+        self.start_rollbacks = 0  # of which to the start, between swaps
         self.kept = 0
         self.last: str | None = None
 
-    def check(self) -> None:
-        """Start watching a swap that happened since the last tick."""
+    def check(self, role: str) -> None:
+        """Before a tick that publishes ``role``: watch a new swap, else shadow the start."""
         replaced = self.models.take_replaced()
         if replaced is not None:
-            role, previous, new = replaced
             self.watching = replaced
-            self.shadows.add(self.NAME, previous, role)
+            self.shadows.remove(self.START)  # one judge at a time: the swap's
+            self.shadows.add(self.NAME, replaced[1], replaced[0])
+        if self.watching is not None:
+            return
+        start, live = self.models.started.get(role), self.models.runner(role)
+        shadow = self.shadows.entries.get(self.START)
+        if start is None or start is live or self.shadows.is_broken(start):
+            if shadow is not None:
+                self.shadows.remove(self.START)
+        elif shadow is None or shadow.runner is not start or shadow.role != role:
+            self.shadows.add(self.START, start, role, self.samples)
 
     def decide(self) -> str | None:
-        """Once both models are scored enough: keep the new one, or swap back (a log line)."""
+        """Once both models are scored enough: keep the live one, or swap back (a log line)."""
+        if self.watching is not None:
+            return self._decide_swap()
+        shadow = self.shadows.entries.get(self.START)
+        if shadow is None or shadow.score.samples < self.samples:
+            return None
+        start_ade, _, n = shadow.score.a.summary()  # the rolling window: a drift shows
+        live_ade, _, _ = shadow.score.b.summary()
+        role = shadow.role
+        if not live_ade > start_ade * (1.0 + self.margin) or self.models.runner(role) is None:
+            return None
+        self.shadows.remove(self.START)
+        self.models.swap(shadow.runner, role, watch=False)
+        self.rollbacks += 1
+        self.start_rollbacks += 1
+        self.last = (f"rolled back the {role} model to the one the site started from: realized "
+                     f"ADE {live_ade:.3f} m against {start_ade:.3f} m on the same last {n} "
+                     "predictions")
+        return self.last
+
+    def _decide_swap(self) -> str | None:
         shadow = self.shadows.entries.get(self.NAME)
-        if self.watching is None or shadow is None or shadow.score.samples < self.samples:
+        if shadow is None or shadow.score.samples < self.samples:
             return None
         role, previous, new = self.watching
         self.watching = None
@@ -158,6 +197,8 @@ class SwapWatch:
             self.kept += 1
             return None
         self.models.swap(previous, role, watch=False)
+        if self.models.started.get(role) is new:  # a prior that proved worse: not the start
+            self.models.set_start(previous, role)
         self.rollbacks += 1
         self.last = (f"rolled back the swap of the {role} model: realized ADE {new_ade:.3f} m "
                      f"against the model it replaced {old_ade:.3f} m on the same {n} "

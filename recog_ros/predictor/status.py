@@ -30,8 +30,10 @@ class PredictorStatus:
     rejected_detail: str
     unknown_agent_types: tuple[str, ...]
     scores: dict
-    swap_watch: str          # "watching" while a swap is judged, else ""
+    swap_watch: str          # "watching" while a swap is judged, "start" while a learnt model
+    #                          is judged against the one the site started from, else ""
     rollbacks: int           # swaps undone because the new model proved worse
+    start_rollbacks: int     # of which back to the model the site started from, between swaps
     last_rollback: str
     choice: str              # "" while the model choice does not run, else the published variant
     choice_switches: int
@@ -53,8 +55,10 @@ def snapshot(core) -> PredictorStatus:
         rejected_by_reason=dict(rejections.by_reason), rejected_detail=rejections.summary(),
         unknown_agent_types=tuple(sorted(core.inputs.unknown_types)),
         scores=score_values(core.online_score),
-        swap_watch="watching" if core.watch.watching is not None else "",
-        rollbacks=core.watch.rollbacks, last_rollback=core.watch.last or "",
+        swap_watch="watching" if core.watch.watching is not None
+        else "start" if core.watch.START in core.shadows.entries else "",
+        rollbacks=core.watch.rollbacks, start_rollbacks=core.watch.start_rollbacks,
+        last_rollback=core.watch.last or "",
         choice=(core.models.runner(core.choice.published()).config.variant
                 if core.choice.active else ""), choice_switches=core.choice.switches,
         shadow_failures=core.shadows.failures)

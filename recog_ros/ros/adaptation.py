@@ -124,6 +124,8 @@ class LiveAdaptation:
         self._replaced_live: str | None = None  # what the last swap replaced (a rollback's)
         self._rollbacks = 0  # the core's rollbacks seen
         self.prior: dict | None = None  # the summary of the prior the site started from
+        self.start_path: str | None = None  # the checkpoint the site started from
+        self._start_rollbacks = 0  # the core's rollbacks to the start seen
         self.frozen_because: str | None = None  # why a node asked to learn does not
 
     # ------------------------------------------------------------ life cycle
@@ -167,25 +169,33 @@ class LiveAdaptation:
                   f"({raster.x_min:.1f}, {raster.y_max:.1f})" if raster is not None else "none")
         folder = SiteFolder(self.root, site).make(source)
         resumed = folder.resume()
-        model, why_not = (resume_problem(resumed.path, base, self.device) if resumed is not None
-                          else (None, None))
+        own, why_not = (resume_problem(resumed.path, base, self.device) if resumed is not None
+                        else (None, None))
         if why_not:
             self.logger.warning(why_not)
-        live = str(resumed.path) if model is not None else base
-        self.prior, build = None, []
-        if model is None:  # none of its own: the prior of the other sites, kept or to build
-            needs_map = role == "main" and self.models.config.variant == "GH"
-            sources = prior_sources(self.root, site, needs_map)
-            kept = Priors(self.root).find(sources, base) if sources else None
-            if kept is not None:
-                model, why_not = resume_problem(kept.path, base, self.device)
-                if model is not None:
-                    live, self.prior = str(kept.path), kept.summary
-            build = sources if model is None else []
-        if model is None and self.site is not None and role == self.role:
-            model, _ = load_checkpoint(base, self.device)  # another site: its models stay there
-        if model is not None:  # accepted before (here, or as the prior): not watched again
-            self.models.swap(self.models.prepare(model, role), role, watch=False)
+        # the start: what a site with none of its own starts from, the prior of the other
+        # sites kept for exactly them, else the configured model; a learnt model stays live
+        # only while it beats it (``predictor.shadow.SwapWatch``)
+        needs_map = role == "main" and self.models.config.variant == "GH"
+        sources = prior_sources(self.root, site, needs_map)
+        kept = Priors(self.root).find(sources, base) if sources else None
+        start, self.start_path, self.prior = None, base, None
+        if kept is not None:
+            start, _ = resume_problem(kept.path, base, self.device)
+            if start is not None:  # the prior is the site's own start only without a model
+                self.start_path, self.prior = str(kept.path), None if own else kept.summary
+        build = sources if own is None and start is None else []
+        if start is None and (own is not None or (self.site is not None and role == self.role)):
+            start = load_checkpoint(base, self.device)[0]  # another site's models stay there
+        live_model = own if own is not None else start
+        if live_model is None:  # the first site, the configured model live: it is the start
+            self.models.set_start(self.models.runner(role), role)
+        else:  # accepted before (here, or as the prior): not watched again
+            self.models.swap(self.models.prepare(live_model, role), role, watch=False,
+                             start=own is None)
+            if own is not None:
+                self.models.set_start(self.models.prepare(start, role), role)
+        live = str(resumed.path) if own is not None else self.start_path
         self.site, self.role, self._raster = site, role, raster
         self.setup = {**self.common, "live": live, "base": base, "adaptation_dir": str(self.root),
                       "site": site, "map": source, "prior_sources": build}
@@ -287,7 +297,10 @@ class LiveAdaptation:
         except Exception as error:  # a bad file never goes live
             self.logger.error(f"adaptation: accepted model {path} not taken: {error}")
             return
-        self.models.swap(runner, self.role)  # watched: a swap that proves worse is undone
+        prior = summary.get("kind") == "prior"  # the site's start from now on, once kept
+        self.models.swap(runner, self.role, start=prior)  # watched: one worse is undone
+        if prior:
+            self.start_path = path
         self.swaps += 1
         self.last_swap = summary
         self._replaced_live, self.setup["live"] = self.setup.get("live"), path
@@ -307,10 +320,19 @@ class LiveAdaptation:
             return
         self._rollbacks = status.rollbacks
         self.logger.warning(f"adaptation: {status.last_rollback}")
-        if self._replaced_live is None:
+        to_start = status.start_rollbacks != self._start_rollbacks
+        self._start_rollbacks = status.start_rollbacks
+        back = self.start_path if to_start else self._replaced_live
+        if back is None:
             return
-        SiteFolder(self.root, self.site).roll_back(Path(self.setup["live"]))
-        self.setup["live"], self._replaced_live = self._replaced_live, None
+        rolled = Path(self.setup["live"])
+        if self.root in rolled.parents:  # set aside where it was kept (never a checkpoint given)
+            SiteFolder(self.root, self.site).roll_back(rolled)
+        if rolled.parent == Priors(self.root).path:
+            self.prior = None  # the prior proved worse here: the site goes on without it
+            if str(rolled) == self.start_path:
+                self.start_path = back
+        self.setup["live"], self._replaced_live = back, None
         if self.process is not None and self.process.is_alive():
             self._inbox.put(protocol.RolledBack(self.setup["live"]))
 

@@ -125,7 +125,8 @@ class NodeHealth:
                   "map": maps.status, "model_variant": core.active_variant,
                   "engine": core.engine, "model_guard": core.guard,
                   "guard_switches": core.guard_switches, "swap_watch": core.swap_watch,
-                  "swap_rollbacks": core.rollbacks, "model_choice": core.choice,
+                  "swap_rollbacks": core.rollbacks,
+                  "swap_start_rollbacks": core.start_rollbacks, "model_choice": core.choice,
                   "model_choice_switches": core.choice_switches,
                   "shadow_failures": core.shadow_failures, **core.scores}
         if adaptation is not None:

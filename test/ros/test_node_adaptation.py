@@ -264,6 +264,30 @@ def test_learning_is_on_when_no_parameter_is_given(make_node, ros_home_of_the_su
     assert status(node)[2]["adaptation"] == "on"
 
 
+def test_diagnostics_say_whether_the_site_learns_and_why_not(make_node, tmp_path, monkeypatch):
+    from recog_ros.ros.adaptation import LiveAdaptation, NOT_LEARNING_AFTER
+    node = make_node("adaptation:=true", f"adaptation_dir:={tmp_path / 'adapt'}",
+                     "adaptation_min_samples:=300")
+    adaptation = node.adaptation
+    adaptation.stop()
+    assert adaptation.learning() == "no: adaptation is off"
+    # the worker's statuses, as they come (stopped: no real one overwrites them)
+    monkeypatch.setattr(LiveAdaptation, "running", property(lambda self: True))
+    adaptation.process = object()
+    adaptation.worker_status = {"state": "collecting", "samples": 120, "rounds": 0}
+    assert adaptation.learning() == "yes: collecting, 120 of 300 samples for the first round"
+    adaptation.worker_status = {"state": "collecting", "samples": 900, "rounds": 4,
+                                "refused_in_a_row": NOT_LEARNING_AFTER,
+                                "last_round": {"refused": "reference"}}
+    line = status(node)[2]["adaptation_learning"]
+    assert line.startswith(f"no: the last {NOT_LEARNING_AFTER} candidates were refused "
+                           "(reference)") and "the live model stays" in line
+    adaptation.worker_status["refused_in_a_row"] = 0  # a round accepted: learning again
+    assert adaptation.learning() == "yes: collecting"
+    adaptation.process = None
+    assert adaptation.learning() == "no: the worker is down, restarting"
+
+
 def test_a_failure_in_the_adaptation_thread_is_caught_counted_and_survived(
         make_node, tmp_path, monkeypatch):
     node = make_node("adaptation:=true", f"adaptation_dir:={tmp_path / 'adapt'}")
@@ -432,6 +456,36 @@ def test_a_swap_that_proves_worse_on_the_traffic_after_it_is_rolled_back(tmp_pat
         last = deserialize_message(published[-1], MultiDOFJointTrajectory)
         lanes = [[p.transforms[i].translation.y for p in last.points] for i in range(3)]
         assert np.allclose(lanes, np.array(lanes)[:, :1], atol=1e-6)  # straight again
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def test_a_resumed_site_model_worse_than_the_start_goes_back_to_the_start(tmp_path, capfd):
+    """No swap to watch: the model resumed at start-up is judged against the configured one."""
+    from recog_ros.ros.node import PredictorNode
+    base = offset_checkpoint(tmp_path / "base.pt", 0.0)
+    root = tmp_path / "adapt"
+    drifted = SiteFolder(root, NO_MAP_SITE).add_model(
+        lambda path: offset_checkpoint(path, 2.0), {"site": NO_MAP_SITE}).path
+    rclpy.init(args=["--ros-args", "-p", f"checkpoint:={base}", "-p", "min_history_steps:=5",
+                     "-p", "adaptation:=true", "-p", f"adaptation_dir:={root}",
+                     "-p", "adaptation_watch_predictions:=30", "-p", "use_sim_time:=true"])
+    node = PredictorNode(start_worker=False)
+    node.pub_predictions.publish = lambda raw: None
+    try:
+        assert node.adaptation.setup["live"] == str(drifted)
+        started = node.models.started["main"]
+        assert node.models.main is not started and node.adaptation.start_path == str(base)
+        for k in range(60):  # straight traffic: the resumed model is 2 m off, the start exact
+            frame(node, k, CARS)
+            node.step()
+        _, _, values = status(node)
+        assert node.models.main is started and values["swap_start_rollbacks"] == 1
+        node.adaptation._follow_rollbacks()
+        assert drifted.with_name("0001.rolled_back.pt").is_file() and base.is_file()
+        assert node.adaptation.setup["live"] == str(base)
+        assert "to the one the site started from" in capfd.readouterr().err
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
