@@ -228,7 +228,7 @@ class LiveWorker:
         """Receive in a thread of its own (the node never waits); sample and train here."""
         threading.Thread(target=self.receive, daemon=True).start()
         if self.setup.get("prior_sources"):
-            self.build_prior()  # the rows that arrive meanwhile wait in the recorder
+            self.build_prior_while_sampling()
         sampled_at = bounded_at = 0.0
         while not self.stopping:
             time.sleep(0.2)
@@ -242,6 +242,32 @@ class LiveWorker:
             sampled_at = time.monotonic()
             if self.sample() and self.train_round():
                 self.outbox.put(protocol.Status(dict(self.status)))
+        self.sample()  # what the recorder finished before the stop is stored, not dropped
+
+    def build_prior_while_sampling(self) -> None:
+        """
+        Build the prior while the site's own samples keep going to its store.
+
+        A prior takes minutes of an idle core, longer on a busy host; the site's samples
+        finished meanwhile are stored as they come, so a node stopped before the prior is done
+        keeps them (on a 5-minute replay of a busy merge the build outlasted the replay).
+        """
+        building = threading.Event()
+        building.set()
+
+        def keep_sampling() -> None:
+            while building.is_set() and not self.stopping:
+                time.sleep(SAMPLE_EVERY_S)
+                if building.is_set():
+                    self.sample(state=self.status["state"])
+
+        sampler = threading.Thread(target=keep_sampling, daemon=True)
+        sampler.start()
+        try:
+            self.build_prior()
+        finally:
+            building.clear()
+            sampler.join()
 
     def receive(self) -> None:
         """Drain the inbox, also while a round trains."""
@@ -266,8 +292,12 @@ class LiveWorker:
                 elif isinstance(message, protocol.Stop):
                     self.stopping = True
 
-    def sample(self) -> bool:
-        """Store the samples finished since the last call, report; whether a round is due."""
+    def sample(self, state: str | None = None) -> bool:
+        """
+        Store the samples finished since the last call, report; whether a round is due.
+
+        ``state``: what the status says the worker does, where it is not sampling for rounds.
+        """
         with self.lock:
             part = self.recorder.take()
             raster = self.raster
@@ -278,8 +308,8 @@ class LiveWorker:
                            refused=dict(self.refused), refusals=dict(self.refusals))
         needs_map = self.config.variant == "GH" and raster is None
         ready = self.rounds.due(len(store), store.added - self.trained_at, self.stored_at_last)
-        self.status["state"] = "waiting for a map" if needs_map and ready else (
-            "training" if ready else "collecting")
+        self.status["state"] = state or ("waiting for a map" if needs_map and ready else (
+            "training" if ready else "collecting"))
         self.outbox.put(protocol.Status(dict(self.status)))
         return ready and not needs_map
 

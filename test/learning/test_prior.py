@@ -175,3 +175,47 @@ def test_recog_adapt_builds_the_prior_from_two_adaptation_dirs_and_a_root(
     assert main(args[:-1] + ["0", "--out", str(tmp_path / "refused.pt")]) == 1
     assert "refused by the gate (validation)" in capsys.readouterr().err
     assert not (tmp_path / "refused.pt").exists()
+
+
+def test_the_sites_own_samples_are_stored_while_its_prior_builds_and_at_a_stop(
+        tmp_path, monkeypatch):
+    """A prior that outlasts the replay loses none of the site's samples (a busy host)."""
+    import queue
+    import threading
+    import time
+    from recog_ros.common import adaptation_protocol as protocol
+    from recog_ros.learning import live
+    monkeypatch.setattr(live, "SAMPLE_EVERY_S", 0.1)
+    start = untrained_start(tmp_path)
+    worker = live.LiveWorker(queue.Queue(), queue.Queue(), worker_setup(
+        tmp_path, start, rounds={"min_samples": 10**6}, prior_sources=["other"]))
+    seen_while_building = []
+
+    def slow_prior() -> bool:  # stands for minutes of an idle core
+        worker.status["state"] = "building a prior from 1 sites"
+        deadline = time.monotonic() + 30
+        while not len(worker.store) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        seen_while_building.append((len(worker.store), worker.status["state"]))
+        return False
+
+    monkeypatch.setattr(worker, "build_prior", slow_prior)
+    rows = recording_rows(toy_tracks(frames=300))
+    early = rows[:, 0] < np.median(rows[:, 0])
+    first, last = rows[early], rows[~early]
+    worker.inbox.put(protocol.Rows(first))
+    running = threading.Thread(target=worker.run, daemon=True)
+    running.start()
+    deadline = time.monotonic() + 30
+    while not seen_while_building and time.monotonic() < deadline:
+        time.sleep(0.05)
+    stored, state = seen_while_building[0]
+    assert stored > 0 and state.startswith("building a prior")
+    worker.inbox.put(protocol.Rows(last))  # then the node stops at once
+    worker.inbox.put(protocol.Stop())
+    running.join(timeout=30)
+    assert not running.is_alive()
+    recorder = SampleRecorder(TH, TF, 0.2)
+    recorder.add(rows)
+    expected = recorder.take()["frame_id"]
+    assert np.array_equal(np.sort(worker.store.arrays()["frame_id"]), np.sort(expected))
