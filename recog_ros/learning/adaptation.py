@@ -191,6 +191,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
         # the best epoch's most likely mode, at the cost of the modes: the start stays
         model.load_state_dict(initial)
         kept["epoch"], chosen = 0, start
+    calibration = recalibrate(model, validation) if kept["epoch"] else None
     held_after = validation_scores(model, held)
     report = {"checkpoint": str(out), "init": str(init), "variant": config.variant,
               "site": sorted({r.scenario for r in recordings}),
@@ -207,6 +208,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
                   "held_out_ece_before": held_before["ece"],
                   "held_out_ece_after": held_after["ece"]}
                  if "brier_min_fde" in start else {}),
+              **({"calibration": calibration} if calibration else {}),
               "history": result["history"], "seconds": round(time.time() - started, 1)}
     summary = {k: report[k] for k in ("init", "site", "recordings", "samples", "epochs", "lr",
                                       "chosen_epoch")}
@@ -218,6 +220,27 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
                     {k: v for k, v in report.items() if k.endswith("_m") or "_ece_" in k}
                     | {"history": result["history"]})
     return report
+
+
+def recalibrate(model, validation: SampleSet) -> dict | None:
+    """
+    Fit a fine-tuned K-mode model's temperature on the validation slice; keep it if it helps.
+
+    A few epochs keep the start's temperature honest, more do not (docs/adaptation.md: eight
+    epochs on one site doubled the top mode's calibration error on the held-out slice), so the
+    temperature is fitted again on the slice that picked the epoch, never on the held-out one.
+    None for a single-path model; otherwise the fit, and whether it was kept.
+    """
+    from dataclasses import replace
+
+    from .calibration import calibrate
+    if model.config.modes == 1:
+        return None
+    record = calibrate(model, validation)
+    record["kept"] = bool(record["ece_after"] < record["ece_before"])
+    if record["kept"]:
+        model.config = replace(model.config, mode_temperature=record["temperature"])
+    return record
 
 
 def adaptation_dir_sources(dirs: list[Path], needs_map: bool) -> list[tuple[str, dict, object]]:

@@ -59,7 +59,8 @@ def _cmd_synth(args) -> int:
     from ..data.synth import generate_scene
     for seed in tqdm(args.seed, desc=f"synth {args.family}", unit="scene",
                      disable=len(args.seed) < 2):
-        print(json.dumps(generate_scene(args.family, seed, args.minutes, args.out)))
+        print(json.dumps(generate_scene(args.family, seed, args.minutes, args.out,
+                                        args.demand_factor)))
     return 0
 
 
@@ -69,6 +70,8 @@ def _add_synth(sub):
     p.add_argument("--seed", type=int, nargs="+", default=[0], help="one scene per seed")
     p.add_argument("--minutes", type=float, default=2.0,
                    help="recorded minutes (after 60 s warm-up)")
+    p.add_argument("--demand-factor", type=float, default=1.0,
+                   help="times the calibrated demand: above 1 the entries queue (stop and go)")
     p.add_argument("--out", required=True, type=Path, help="INTERACTION root to write into")
     p.set_defaults(func=_cmd_synth)
 
@@ -310,6 +313,11 @@ def _cmd_adapt(args) -> int:
     if "held_out_ece_before" in report:
         print(f"held-out calibration error of the top mode: before "
               f"{report['held_out_ece_before']:.3f}, after {report['held_out_ece_after']:.3f}")
+    if report.get("calibration"):
+        fit = report["calibration"]
+        print(f"temperature fitted on the validation slice: {fit['temperature_before']:.3f} -> "
+              f"{fit['temperature']:.3f} (validation calibration error {fit['ece_before']:.3f}"
+              f" -> {fit['ece_after']:.3f}), " + ("kept" if fit["kept"] else "not kept"))
     return 0
 
 

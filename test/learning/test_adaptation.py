@@ -129,6 +129,14 @@ def test_a_k_mode_fine_tuning_keeps_its_best_epoch_only_if_its_modes_are_better_
     same = all(torch.equal(kept.state_dict()[name], value)
                for name, value in start.state_dict().items())
     assert same != modes_better
+    # a kept epoch has its temperature fitted again on the validation slice, kept if it helps
+    fit = report.get("calibration")
+    assert (fit is not None) == modes_better
+    if fit is not None:
+        assert fit["temperature_before"] == start.config.mode_temperature
+        assert fit["ece_after"] <= fit["ece_before"]
+        assert kept.config.mode_temperature == (fit["temperature"] if fit["kept"]
+                                                else start.config.mode_temperature)
 
 
 def test_adapt_from_a_bag(site_root, small_checkpoint, tmp_path, capsys):
