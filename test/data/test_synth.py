@@ -9,7 +9,7 @@ import pytest
 from recog_ros.data.bag import read_bag, write_scene_bag
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
 from recog_ros.data.raster import MapRaster
-from recog_ros.data.synth import FAMILIES, generate_scene, scenario_name
+from recog_ros.data.synth import FAMILIES, generate_scene, scenario_name, stopped_share
 from recog_ros.data.synth import realism
 from recog_ros.data.synth.checks import (interaction_report, marking_shares, physics_report,
                                          share_outside_lanes)
@@ -38,6 +38,20 @@ def test_same_seed_gives_the_same_bytes(synth_root, tmp_path):
     generate_scene("roundabout", 8, 1.0, tmp_path)
     assert (tmp_path / "maps/SUMO_Roundabout_s8.osm").read_bytes() != (
         tmp_path / "maps/SUMO_Roundabout_s7.osm").read_bytes()  # seeds vary the geometry
+
+
+@pytest.mark.timeout(300)
+def test_a_demand_factor_above_one_makes_the_entries_queue(synth_root, tmp_path):
+    """The queues world: more demand than the entries serve, the same map, more cars standing."""
+    info = generate_scene("roundabout", 7, 1.0, tmp_path, demand_factor=2.0)
+    assert info["demand_factor"] == 2.0
+    assert (tmp_path / "maps/SUMO_Roundabout_s7.osm").read_bytes() == (
+        synth_root / "maps/SUMO_Roundabout_s7.osm").read_bytes()
+    (_, queued), = InteractionRoot(tmp_path).load("SUMO_Roundabout_s7")
+    _, _, calibrated = _scene(synth_root, "roundabout")
+    assert stopped_share(queued) > stopped_share(calibrated) + 0.05
+    with pytest.raises(ValueError, match="demand factor"):
+        generate_scene("roundabout", 7, 1.0, tmp_path, demand_factor=0.0)
 
 
 @pytest.mark.parametrize("family", FAMILIES)

@@ -45,8 +45,16 @@ def scenario_name(family: str, seed: int) -> str:
     return f"SUMO_{FAMILY_NAMES[family]}_s{seed}"
 
 
-def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> dict:
-    """Simulate one scene; deterministic for a given (family, seed, minutes, SUMO version)."""
+def generate_scene(family: str, seed: int, minutes: float, root: str | Path,
+                   demand_factor: float = 1.0) -> dict:
+    """
+    Simulate one scene; deterministic for a given (family, seed, minutes, SUMO version).
+
+    ``demand_factor`` multiplies the calibrated demand: above 1 the entries take more than
+    they can serve, and queues stop and go there (a site where learning may not help).
+    """
+    if not demand_factor > 0:
+        raise ValueError(f"demand factor {demand_factor} must be positive")
     if family not in BUILDERS:
         raise ValueError(f"unknown family {family!r}, expected one of {FAMILIES}")
     root = Path(root)
@@ -87,6 +95,10 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
         if real is not None:
             scale, drivers, vehicles, tracks, deviation = _calibrate_to_real(
                 simulate, real, scale, net.drivers, vehicles, tracks)
+    if demand_factor != 1.0:
+        scale *= demand_factor
+        vehicles, tracks = simulate(scale, drivers)
+    elif net.calibration is not None:
         demand(scale, drivers)  # the kept SUMO inputs are those of the scene written
     lanelet_map = net_to_lanelet_map(net_file, "road_border" if family == "merge" else "curbstone",
                                      net.crossings, net.double_centre_line, spots)
@@ -94,6 +106,7 @@ def generate_scene(family: str, seed: int, minutes: float, root: str | Path) -> 
     write_track_csv(tracks, tracks.source)
     info = {"scenario": scenario, "family": family, "seed": seed, "minutes": minutes,
             "geometry": net.description, "demand_scale": round(scale, 3),
+            "demand_factor": demand_factor,
             "drivers": drivers.description, "real_deviation": deviation,
             "vehicles_inserted": vehicles,
             "tracks": int(np.unique(tracks.track_id).size), "rows": len(tracks)}
