@@ -135,8 +135,12 @@ def test_adapt_and_choice_time_the_ticks_with_the_worker_and_the_shadow(tmp_path
     row = result["ticks"][0]
     assert row["adaptation"]["alone"]["p95_ms"] > 0 and row["adaptation"]["training"]["p95_ms"] > 0
     assert row["adaptation"]["p95_training_vs_alone"] > 0
+    # learning runs the start's shadow after the output (a learnt model judged against it)
+    learning = row["adaptation"]
+    assert learning["training"]["after_output_ms"] > learning["alone"]["after_output_ms"]
     assert row["choice"]["off"]["p95_ms"] > 0 and row["choice"]["on"]["p95_ms"] > 0
     # the shadow runs after the output: it is in what the core does then, not in the latency
     assert row["choice"]["on"]["after_output_ms"] > row["choice"]["off"]["after_output_ms"]
     verdicts = " ".join(row["verdicts"])
-    assert "while the adaptation worker trains" in verdicts and "model choice on" in verdicts
+    assert "while learning (the worker training, the start's shadow)" in verdicts
+    assert "model choice on" in verdicts

@@ -1,13 +1,16 @@
 """
-``--adapt``: the node's ticks while its adaptation worker trains, against ticks while it does not.
+``--adapt``: the node's ticks while it learns, against ticks while it does not.
 
-The worker is the one the node starts (``learning.live``, lowest priority, one thread), given the
-bench's scene at once and no pause between rounds; the two halves take turns tick by tick, the
-worker stopped (SIGSTOP) for one and running for the other, so both see the same host minute.
+Learning is the worker the node starts (``learning.live``, lowest priority, one thread), given
+the bench's scene at once and no pause between rounds, and the shadow a learnt model is judged
+by (the model the site started from, on a share of the targets: ``predictor.shadow.SwapWatch``).
+The two halves take turns tick by tick, the worker stopped (SIGSTOP) and no shadow for one, the
+worker running and the shadow predicting for the other, so both see the same host minute.
 """
 from __future__ import annotations
 
 from contextlib import contextmanager
+import dataclasses
 import os
 from pathlib import Path
 import queue
@@ -67,22 +70,27 @@ def training_worker(checkpoint, tracks, lanelet_map, timeout_s: float = 300.0):
 def adaptation_pass(row: dict, model, checkpoint, tracks, lanelet_map, ticks: int, device: str,
                     node: Variant) -> None:
     """
-    Time the node's ticks with the worker stopped and training, taking turns tick by tick.
+    Time the node's ticks without and with learning, taking turns tick by tick.
 
     The worker is stopped (SIGSTOP) before each tick of the first turn and continued before
-    each of the second, so both halves see the same host minute.
+    each of the second, so both halves see the same host minute; the second also runs the
+    start's shadow, as a node whose site model is live does.
     """
+    learning = dataclasses.replace(node, start_shadow=True)
     with training_worker(checkpoint, tracks, lanelet_map) as worker:
         def turn(index: int) -> None:
             os.kill(worker.pid, signal.SIGSTOP if index == 0 else signal.SIGCONT)
 
         alone, training = bench_ticks(model, tracks, lanelet_map, row["vehicles"], ticks,
-                                      device, 0, [node, node], before_turn=turn)
-    row["adaptation"] = {"alone": latency_summary(alone),
-                         "training": latency_summary(training)}
+                                      device, 0, [node, learning], before_turn=turn)
+    # the shadow predicts once the output is out: what it costs the core then, not the latency
+    row["adaptation"] = {name: {**latency_summary(part),
+                                "after_output_ms": part["breakdown_ms"]["score_ms"]}
+                         for name, part in (("alone", alone), ("training", training))}
     ratio = round(training["p95_ms"] / alone["p95_ms"], 3)
     limit = TARGETS["p95_training_vs_alone"]
     row["adaptation"]["p95_training_vs_alone"] = ratio
     row.setdefault("verdicts", []).append(
-        f"p95 while the adaptation worker trains {ratio}x the p95 without it: "
+        f"p95 while learning (the worker training, the start's shadow) {ratio}x the p95 "
+        "without: "
         + ("met" if ratio <= limit else "missed") + f" (target {limit}x)")

@@ -176,8 +176,10 @@ def _turns_table(rows: list[dict], key: str, turns: tuple[str, str], labels: lis
 
 def _adaptation_table(rows: list[dict]) -> list[str]:
     return _turns_table(rows, "adaptation", ("alone", "training"), [
-        "alone p50 ms", "alone p95 ms", "training p50 ms", "training p95 ms",
-        "p95 training / alone"], "p95_training_vs_alone")
+        "not learning p50 ms", "p95 ms", "learning (worker, start's shadow) p50 ms", "p95 ms",
+        "p95 learning / not", "after the output, not / learning (median ms)"],
+        "p95_training_vs_alone",
+        lambda c: f"{c['alone']['after_output_ms']} / {c['training']['after_output_ms']}")
 
 
 def _choice_table(rows: list[dict]) -> list[str]:

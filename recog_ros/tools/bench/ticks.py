@@ -10,6 +10,7 @@ run through a per-target (unbatched) implementation, to show what batching buys.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 import resource
 import time
@@ -45,6 +46,9 @@ class Variant:
     engine: str = "auto"
     model: object = None  # another checkpoint's model than the bench's (``--compare-modes``)
     settings: tuple = ()  # node parameters other than the bench's, as (name, value) pairs
+    # a learnt model live: the model the site started from predicts in the shadow
+    # (``predictor.shadow.SwapWatch``), a second runner of the same network
+    start_shadow: bool = False
 
 
 def naive_tick(predictor: Predictor, now_ns: int) -> None:
@@ -81,8 +85,12 @@ def _predictors(model, raster, device: str, variants: list[Variant]) -> list[Pre
                   "inference_threads": variant.inference_threads, "no_map_checkpoint": "none",
                   "model_choice": False, **dict(variant.settings)}  # the variant's win
         settings = Settings(**values)
-        out.append(start_predictor(settings, raster, variant.model or model, variant.engine,
-                                   configure_threads=False).predictor)
+        predictor = start_predictor(settings, raster, variant.model or model, variant.engine,
+                                    configure_threads=False).predictor
+        if variant.start_shadow:
+            models = predictor.models
+            models.set_start(models.prepare(copy.deepcopy(variant.model or model)))
+        out.append(predictor)
     return out
 
 
