@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab site-left \
-	adapt-left adapt-left-live choice-left model-modes modes-defaults-ab eval-modes decoder-ab bench-modes \
+	adapt-left adapt-left-live ceiling-left queues-live prior-left choice-left model-modes modes-defaults-ab eval-modes decoder-ab bench-modes \
 	reference-set
 
 setup: $(STAMP)
@@ -158,6 +158,46 @@ adapt-left-live: site-left
 	$(BIN)/recog demo --frozen --rate 1 --bag data/bags/left_roundabout_s301_15min --out out/live_left_zero
 	$(BIN)/recog plot --summaries out/live_left_adapt/summary.json out/live_left_zero/summary.json \
 	    --out docs/figures/live_left.png
+
+# the offline ceiling of the same replay (docs/adaptation.md): the packaged model fine-tuned on its
+# first ten minutes, run frozen through the node on its last five
+ceiling-left: site-left
+	$(BIN)/recog adapt --bag data/bags/left_roundabout_s301_15min --held-out 0.333 --epochs 8 \
+	    --out out/ceiling/left.pt --json out/ceiling/left.json
+	$(BIN)/recog bag --root data/live_left --scenario SUMO_Roundabout_s301 --file 0 --start 600 \
+	    --duration 300 --out data/bags/left_roundabout_s301_last5
+	$(BIN)/recog demo --frozen --rate 1 --checkpoint out/ceiling/left.pt \
+	    --bag data/bags/left_roundabout_s301_last5 --out out/ceiling_live
+
+# a world where learning may not help (docs/adaptation.md): a roundabout at twice its calibrated
+# demand, queues at the entries; 9 minutes at 1x learning and frozen
+queues-live: setup
+	$(BIN)/recog synth --family roundabout --seed 305 --minutes 10 --demand-factor 2 --out data/queues
+	$(BIN)/recog bag --root data/queues --scenario SUMO_Roundabout_s305 --file 0 --duration 540 \
+	    --out data/bags/queues_roundabout_s305_9min
+	$(BIN)/recog demo --rate 1 --bag data/bags/queues_roundabout_s305_9min --out out/queues_learn
+	$(BIN)/recog demo --frozen --rate 1 --bag data/bags/queues_roundabout_s305_9min \
+	    --out out/queues_frozen
+
+# the prior (docs/adaptation.md): an adaptation_dir that has learnt three other left-hand worlds
+# (seed 302 of each family, 5 minutes each at 1.5x) gives the 15-minute roundabout its start;
+# compare with out/live_left_adapt (a fresh adaptation_dir, adapt-left-live)
+prior-left: site-left
+	for family in roundabout intersection merge; do \
+	  $(BIN)/recog synth --family $$family --seed 302 --minutes 6 --out data/prior_base || exit 1; done
+	$(BIN)/recog mirror --root data/prior_base --out data/prior_left
+	rm -rf out/prior_left
+	for scene in Roundabout Intersection Merging; do \
+	  $(BIN)/recog bag --root data/prior_left --scenario SUMO_$${scene}_s302 --file 0 \
+	      --duration 300 --out data/bags/left_$${scene}_s302_5min || exit 1; \
+	  $(BIN)/recog demo --rate 1.5 --bag data/bags/left_$${scene}_s302_5min \
+	      --adaptation-dir out/prior_left/adaptation --out out/prior_left/$${scene} || exit 1; done
+	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min \
+	    --adaptation-dir out/prior_left/adaptation --out out/prior_left/live_left
+	$(BIN)/recog dataset --root data/live_left --th 30 --tf 50 --stride 1.0 --out data/live_left_th30_tf50
+	$(BIN)/recog eval --data data/live_left_th30_tf50 --checkpoint \
+	    recog_ros/model/packaged/recog_gh_k6_gru_gat_d4_th30_tf50.pt \
+	    out/prior_left/adaptation/priors/0003.pt --out out/eval/prior_left
 
 # the live model choice where the map misleads (docs/adaptation.md): the mirrored intersection of
 # seed 300, 5 minutes at 1x with the default node (adaptation off)
