@@ -192,8 +192,15 @@ prior-left: site-left
 	      --duration 300 --out data/bags/left_$${scene}_s302_5min || exit 1; \
 	  $(BIN)/recog demo --rate 1.5 --bag data/bags/left_$${scene}_s302_5min \
 	      --adaptation-dir out/prior_left/adaptation --out out/prior_left/$${scene} || exit 1; done
+	ls out/prior_left/adaptation > out/prior_left/sites_before
 	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min \
 	    --adaptation-dir out/prior_left/adaptation --out out/prior_left/live_left
+	# the prior ready at the start: the same folder less the new site's own (what it learnt above)
+	rm -rf out/prior_ready && mkdir -p out/prior_ready && cp -r out/prior_left/adaptation out/prior_ready/
+	for d in $$(ls out/prior_ready/adaptation); do \
+	  grep -qx $$d out/prior_left/sites_before || rm -rf out/prior_ready/adaptation/$$d; done
+	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min \
+	    --adaptation-dir out/prior_ready/adaptation --out out/prior_ready/live_left
 	$(BIN)/recog dataset --root data/live_left --th 30 --tf 50 --stride 1.0 --out data/live_left_th30_tf50
 	$(BIN)/recog eval --data data/live_left_th30_tf50 --checkpoint \
 	    recog_ros/model/packaged/recog_gh_k6_gru_gat_d4_th30_tf50.pt \
