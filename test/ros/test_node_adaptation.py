@@ -418,8 +418,13 @@ def offset_checkpoint(path, lateral_m: float):
     return path
 
 
-def test_a_swap_that_proves_worse_on_the_traffic_after_it_is_rolled_back(tmp_path, capfd):
-    """A site model learnt where traffic drifted sideways, then straight traffic: undone."""
+def drifted_site_node(tmp_path):
+    """
+    Start a node whose site has a model learnt where traffic drifted 2 m sideways.
+
+    The configured checkpoint (the start) is exact on straight traffic. Returns the node (no
+    worker), the configured checkpoint and the drifted site model's path.
+    """
     from recog_ros.ros.node import PredictorNode
     base = offset_checkpoint(tmp_path / "base.pt", 0.0)
     root = tmp_path / "adapt"
@@ -428,7 +433,12 @@ def test_a_swap_that_proves_worse_on_the_traffic_after_it_is_rolled_back(tmp_pat
     rclpy.init(args=["--ros-args", "-p", f"checkpoint:={base}", "-p", "min_history_steps:=5",
                      "-p", "adaptation:=true", "-p", f"adaptation_dir:={root}",
                      "-p", "adaptation_watch_predictions:=30", "-p", "use_sim_time:=true"])
-    node = PredictorNode(start_worker=False)
+    return PredictorNode(start_worker=False), base, drifted
+
+
+def test_a_swap_that_proves_worse_on_the_traffic_after_it_is_rolled_back(tmp_path, capfd):
+    """A site model learnt where traffic drifted sideways, then straight traffic: undone."""
+    node, base, drifted = drifted_site_node(tmp_path)
     published = []
     node.pub_predictions.publish = published.append
     try:
@@ -463,15 +473,7 @@ def test_a_swap_that_proves_worse_on_the_traffic_after_it_is_rolled_back(tmp_pat
 
 def test_a_resumed_site_model_worse_than_the_start_goes_back_to_the_start(tmp_path, capfd):
     """No swap to watch: the model resumed at start-up is judged against the configured one."""
-    from recog_ros.ros.node import PredictorNode
-    base = offset_checkpoint(tmp_path / "base.pt", 0.0)
-    root = tmp_path / "adapt"
-    drifted = SiteFolder(root, NO_MAP_SITE).add_model(
-        lambda path: offset_checkpoint(path, 2.0), {"site": NO_MAP_SITE}).path
-    rclpy.init(args=["--ros-args", "-p", f"checkpoint:={base}", "-p", "min_history_steps:=5",
-                     "-p", "adaptation:=true", "-p", f"adaptation_dir:={root}",
-                     "-p", "adaptation_watch_predictions:=30", "-p", "use_sim_time:=true"])
-    node = PredictorNode(start_worker=False)
+    node, base, drifted = drifted_site_node(tmp_path)
     node.pub_predictions.publish = lambda raw: None
     try:
         assert node.adaptation.setup["live"] == str(drifted)
