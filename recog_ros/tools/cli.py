@@ -303,22 +303,32 @@ def _cmd_adapt(args) -> int:
                   else adaptation.root_recordings(args.root, args.scenario))
     report = adaptation.adapt(recordings, args.out, args.init, args.epochs, args.lr,
                               args.batch_size, args.seed, args.stride, args.held_out)
-    text = json.dumps(report, indent=2)
-    if args.json:
-        args.json.write_text(text + "\n")
-    print(text)
+    _print_report(report, args.json)
     print(f"held-out ADE: constant velocity {report['held_out_cv_ade_m']:.3f} m, before "
           f"{report['held_out_ade_before_m']:.3f} m, after {report['held_out_ade_after_m']:.3f} m "
           f"({report['samples']['held_out']} samples; epoch {report['chosen_epoch']} kept)")
-    if "held_out_ece_before" in report:
-        print(f"held-out calibration error of the top mode: before "
-              f"{report['held_out_ece_before']:.3f}, after {report['held_out_ece_after']:.3f}")
+    _print_calibration_error(report, "held_out", "held-out ")
     if report.get("calibration"):
         fit = report["calibration"]
         print(f"temperature fitted on the validation slice: {fit['temperature_before']:.3f} -> "
               f"{fit['temperature']:.3f} (validation calibration error {fit['ece_before']:.3f}"
               f" -> {fit['ece_after']:.3f}), " + ("kept" if fit["kept"] else "not kept"))
     return 0
+
+
+def _print_report(report: dict, json_path: Path | None) -> None:
+    """Print a ``recog adapt`` report as JSON, and write it to ``--json`` if given."""
+    text = json.dumps(report, indent=2)
+    if json_path:
+        json_path.write_text(text + "\n")
+    print(text)
+
+
+def _print_calibration_error(report: dict, part: str, label: str) -> None:
+    """Print the top mode's calibration error on ``part`` before and after (K-mode models)."""
+    if f"{part}_ece_before" in report:
+        print(f"{label}calibration error of the top mode: before "
+              f"{report[f'{part}_ece_before']:.3f}, after {report[f'{part}_ece_after']:.3f}")
 
 
 def _adapt_prior(args) -> int:
@@ -330,17 +340,12 @@ def _adapt_prior(args) -> int:
                   else [])
     report = adaptation.adapt_prior(args.prior_from, recordings, args.out, args.init, args.lr,
                                     args.seed, args.stride)
-    text = json.dumps(report, indent=2)
-    if args.json:
-        args.json.write_text(text + "\n")
-    print(text)
+    _print_report(report, args.json)
     print(f"prior of {len(report['sources'])} sources: validation ADE constant velocity "
           f"{report['validation_cv_ade_m']:.3f} m, before {report['validation_ade_before_m']:.3f}"
           f" m, after {report['validation_ade_after_m']:.3f} m "
           f"({report['samples']['validation']} samples)")
-    if "validation_ece_before" in report:
-        print(f"calibration error of the top mode: before {report['validation_ece_before']:.3f}, "
-              f"after {report['validation_ece_after']:.3f}")
+    _print_calibration_error(report, "validation", "")
     if report["refused"] is not None:
         print(f"refused by the gate ({report['refused']}): {args.out} not written",
               file=sys.stderr)
