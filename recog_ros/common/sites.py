@@ -142,15 +142,8 @@ class SiteFolder:
             return {"site": self.site}
 
     def models(self) -> list[SiteModel]:
-        """Every accepted model kept, oldest first."""
-        out = []
-        for path in sorted(self.models_dir.glob("[0-9][0-9][0-9][0-9].pt")):
-            try:
-                summary = json.loads(path.with_suffix(".json").read_text())
-            except (OSError, ValueError):
-                summary = {}
-            out.append(SiteModel(int(path.stem), path, summary))
-        return out
+        """Every accepted model kept, oldest first (one without a readable summary too)."""
+        return numbered_models(self.models_dir, without_summary=True)
 
     def pinned(self) -> int | None:
         try:
@@ -208,6 +201,24 @@ class SiteFolder:
                 partial.unlink(missing_ok=True)
 
 
+def numbered_models(folder: Path, without_summary: bool) -> list[SiteModel]:
+    """
+    Return the ``NNNN.pt`` models in ``folder``, oldest first, each with its ``NNNN.json``.
+
+    ``without_summary``: whether a model whose summary does not read is listed (with ``{}``).
+    """
+    out = []
+    for path in sorted(folder.glob("[0-9][0-9][0-9][0-9].pt")):
+        try:
+            summary = json.loads(path.with_suffix(".json").read_text())
+        except (OSError, ValueError):
+            if not without_summary:
+                continue
+            summary = {}
+        out.append(SiteModel(int(path.stem), path, summary))
+    return out
+
+
 def sites(root: str | Path) -> list[SiteFolder]:
     """Every site folder under ``root`` (an ``adaptation_dir``)."""
     root = adaptation_root(str(root))
@@ -248,15 +259,8 @@ class Priors:
         self.path = adaptation_root(str(root)) / PRIORS
 
     def kept(self) -> list[SiteModel]:
-        """Return every prior kept, oldest first."""
-        out = []
-        for path in sorted(self.path.glob("[0-9][0-9][0-9][0-9].pt")):
-            try:
-                summary = json.loads(path.with_suffix(".json").read_text())
-            except (OSError, ValueError):
-                continue  # a prior without its summary names no sources: not used
-            out.append(SiteModel(int(path.stem), path, summary))
-        return out
+        """Return every prior kept, oldest first; one without its summary names no sources."""
+        return numbered_models(self.path, without_summary=False)
 
     def find(self, sources: list[str], base: str) -> SiteModel | None:
         """Return the newest prior made from the configured ``base`` on exactly ``sources``."""
