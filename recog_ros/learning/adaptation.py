@@ -278,7 +278,7 @@ def adapt_prior(dirs: list[Path], recordings: list[SiteRecording], out: Path,
     ``out`` is written only when the prior passes the gate; the report says either way.
     """
     from .live import Gate
-    from .prior import fine_tune, PER_SITE, pooled_samples, steps_for
+    from .prior import PER_SITE, pooled_samples, steps_for, train_prior
     from .reference import load_reference
     out = Path(out)
     check_writable(out)
@@ -300,13 +300,9 @@ def adapt_prior(dirs: list[Path], recordings: list[SiteRecording], out: Path,
                          "is kept)")
     train, validation = pooled
     started = time.time()
-    model.eval()
     gate = Gate(model, model, reference=load_reference(config.th, config.tf))
-    before = validation_scores(model, validation)
-    rng = np.random.default_rng(seed)
-    candidate = fine_tune(model, payload, train, steps_for(len(train)), lr, rng)
-    after = validation_scores(candidate, validation)
-    refused, figures = gate.refusal(candidate, after, before)
+    candidate, refused, figures = train_prior(model, payload, pooled, gate, lr,
+                                              np.random.default_rng(seed))
     report = {"checkpoint": str(out) if refused is None else None, "init": str(init or PACKAGED),
               "variant": config.variant, "sources": list(train.scenarios),
               "samples": {"train": len(train), "validation": len(validation)},

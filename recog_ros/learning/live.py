@@ -32,7 +32,7 @@ import numpy as np
 from .acceptance import accept_scores, MARGIN, validation_scores
 from .adaptation import LEARNING_RATE
 from .live_samples import SampleRecorder, SampleStore
-from .prior import fine_tune, pooled_samples, site_sources, steps_for
+from .prior import fine_tune, pooled_samples, site_sources, train_prior
 from .reference import load_reference
 from .samples import SampleSet
 from .sanity import failed_cases, passed_cases
@@ -360,12 +360,9 @@ class LiveWorker:
             self.status["prior"] = {"sources": names, "refused": "no samples"}
             return False
         train, validation = pooled
-        self.live.eval()
-        start_scores = validation_scores(self.live, validation)
-        candidate = fine_tune(self.live, self.payload, train, steps_for(len(train)),
-                              self.setup.get("lr", LEARNING_RATE), self.rng, self.augmentation)
-        reason, figures = self.gate.refusal(candidate, validation_scores(candidate, validation),
-                                            start_scores)
+        candidate, reason, figures = train_prior(self.live, self.payload, pooled, self.gate,
+                                                 self.setup.get("lr", LEARNING_RATE), self.rng,
+                                                 self.augmentation)
         summary = {"kind": "prior", "sources": names, "used": list(train.scenarios),
                    "base": self.setup.get("base", self.setup["live"]),
                    "train_samples": len(train), "validation_samples": len(validation),

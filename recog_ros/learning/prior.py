@@ -117,3 +117,20 @@ def fine_tune(model, payload: dict, train: SampleSet, steps: int, lr: float,
         augmentation=augmentation if augmentation is not None else augmentation_of(payload),
         mode_loss=mode_loss_of(payload))
     return candidate.eval()
+
+
+def train_prior(model, payload: dict, pooled: tuple[SampleSet, SampleSet], gate, lr: float,
+                rng: np.random.Generator, augmentation: dict | None = None):
+    """
+    Fine-tune ``model`` on the pooled sources and judge it by ``gate`` against ``model``.
+
+    One recipe for the live worker's prior and ``recog adapt --prior-from``'s. Returns the
+    candidate, the gate's refusal (None: accepted) and its figures.
+    """
+    from .acceptance import validation_scores
+    train, validation = pooled
+    model.eval()
+    before = validation_scores(model, validation)
+    candidate = fine_tune(model, payload, train, steps_for(len(train)), lr, rng, augmentation)
+    refused, figures = gate.refusal(candidate, validation_scores(candidate, validation), before)
+    return candidate, refused, figures
