@@ -93,7 +93,6 @@ class LiveAdaptation:
         self.logger = logger
         self.on_failure = on_failure  # the node's supervision: logged once, counted
         self.root = adaptation_root(settings.adaptation_dir)
-        self.min_samples = int(settings.adaptation_min_samples)
         no_map = settings.no_map_checkpoint
         self.base = {"main": str(resolve(settings.checkpoint or None)),
                      "no_map": str(resolve(no_map or packaged_no_map(models.config.modes)))
@@ -299,14 +298,12 @@ class LiveAdaptation:
             return
         prior = summary.get("kind") == "prior"  # the site's start from now on, once kept
         self.models.swap(runner, self.role, start=prior)  # watched: one worse is undone
-        if prior:
-            self.start_path = path
         self.swaps += 1
         self.last_swap = summary
         self._replaced_live, self.setup["live"] = self.setup.get("live"), path
         what = path
-        if summary.get("kind") == "prior":
-            self.prior, self.setup["prior_sources"] = summary, []
+        if prior:
+            self.start_path, self.prior, self.setup["prior_sources"] = path, summary, []
             what = f"the prior of {len(summary['sources'])} other sites {path}"
         self.logger.info(
             f"adaptation: swapped in {what} (validation ADE "
@@ -375,9 +372,9 @@ class LiveAdaptation:
             reason = status.get("last_round", {}).get("refused") or "validation"
             return (f"no: the last {refused} candidates were refused ({reason}); the live model "
                     "stays")
-        samples = status.get("samples", 0)
-        if not status.get("rounds") and samples < self.min_samples:
-            return f"yes: collecting, {samples} of {self.min_samples} samples for the first round"
+        samples, first = status.get("samples", 0), self.common["rounds"]["min_samples"]
+        if not status.get("rounds") and samples < first:
+            return f"yes: collecting, {samples} of {first} samples for the first round"
         return f"yes: {state}" if state else "yes"
 
     def values(self) -> dict:
