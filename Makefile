@@ -183,28 +183,27 @@ queues-live: setup
 # (seed 302 of each family, 5 minutes each at 1.5x) gives the 15-minute roundabout its start;
 # compare with out/live_left_adapt (a fresh adaptation_dir, adapt-left-live)
 prior-left: site-left
-	for family in roundabout intersection merge; do \
-	  $(BIN)/recog synth --family $$family --seed 302 --minutes 6 --out data/prior_base || exit 1; done
-	$(BIN)/recog mirror --root data/prior_base --out data/prior_left
-	rm -rf out/prior_left
-	for scene in Roundabout Intersection Merging; do \
-	  $(BIN)/recog bag --root data/prior_left --scenario SUMO_$${scene}_s302 --file 0 \
-	      --duration 300 --out data/bags/left_$${scene}_s302_5min || exit 1; \
-	  $(BIN)/recog demo --rate 1.5 --bag data/bags/left_$${scene}_s302_5min \
-	      --adaptation-dir out/prior_left/adaptation --out out/prior_left/$${scene} || exit 1; done
-	ls out/prior_left/adaptation > out/prior_left/sites_before
+	$(BIN)/recog synth --family roundabout --seed 303 304 306 --minutes 6 --out data/prior_rb_base
+	$(BIN)/recog mirror --root data/prior_rb_base --out data/prior_rb_left
+	rm -rf out/prior_left out/prior_fresh
+	# three other left-hand roundabouts learnt one after the other, 6 minutes each at 1x: each
+	# builds the next site's prior once it stored 2,000 samples
+	for seed in 303 304 306; do \
+	  $(BIN)/recog bag --root data/prior_rb_left --scenario SUMO_Roundabout_s$$seed --file 0 \
+	      --duration 360 --out data/bags/left_Roundabout_s$${seed}_6min || exit 1; \
+	  $(BIN)/recog demo --rate 1 --bag data/bags/left_Roundabout_s$${seed}_6min \
+	      --adaptation-dir out/prior_left/adaptation --out out/prior_left/s$$seed || exit 1; done
+	$(BIN)/recog sites out/prior_left/adaptation > out/prior_left/sites_before.json
+	cp $$(ls out/prior_left/adaptation/priors/*.pt | tail -1) out/prior_left/start_prior.pt
 	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min \
 	    --adaptation-dir out/prior_left/adaptation --out out/prior_left/live_left
-	# the prior ready at the start: the same folder less the new site's own (what it learnt above)
-	rm -rf out/prior_ready && mkdir -p out/prior_ready && cp -r out/prior_left/adaptation out/prior_ready/
-	for d in $$(ls out/prior_ready/adaptation); do \
-	  grep -qx $$d out/prior_left/sites_before || rm -rf out/prior_ready/adaptation/$$d; done
+	# the same replay into a fresh adaptation_dir
 	$(BIN)/recog demo --rate 1 --bag data/bags/left_roundabout_s301_15min \
-	    --adaptation-dir out/prior_ready/adaptation --out out/prior_ready/live_left
+	    --adaptation-dir out/prior_fresh/adaptation --out out/prior_fresh/live_left
 	$(BIN)/recog dataset --root data/live_left --th 30 --tf 50 --stride 1.0 --out data/live_left_th30_tf50
 	$(BIN)/recog eval --data data/live_left_th30_tf50 --checkpoint \
 	    recog_ros/model/packaged/recog_gh_k6_gru_gat_d4_th30_tf50.pt \
-	    out/prior_left/adaptation/priors/0003.pt --out out/eval/prior_left
+	    out/prior_left/start_prior.pt --out out/eval/prior_left
 
 # the live model choice where the map misleads (docs/adaptation.md): the mirrored intersection of
 # seed 300, 5 minutes at 1x with the default node (adaptation off)

@@ -38,7 +38,7 @@ from .samples import SampleSet
 from .sanity import failed_cases, passed_cases
 from ..accel.predict import most_likely_ade
 from ..common import adaptation_protocol as protocol
-from ..common.sites import enforce_disk_bound, Priors, SiteFolder
+from ..common.sites import enforce_disk_bound, NO_MAP_SITE, prior_sources, Priors, SiteFolder
 
 STRIDE_S = 1.0             # between anchor frames of the live samples
 REFERENCE_SHARE = 1.0      # ... and at most this much worse than the base on the reference set
@@ -48,6 +48,9 @@ DISK_EVERY_S = 30.0        # how often the adaptation folder is held to its disk
 # whose cars slow before every entry must not teach that a lone car on an open road slows
 CRUISE_SHARE = 0.05
 BATCH = 64
+# the site's own stored samples before its worker builds the prior a new site starts from (the
+# sites learnt so far, this one included): once a session, so that the next site finds it ready
+NEXT_SITE_PRIOR_SAMPLES = 2000
 
 
 @dataclass(frozen=True)
@@ -159,7 +162,8 @@ def worker_main(inbox, outbox, setup: dict) -> None:
     ``site`` (where accepted ones go), ``cap_bytes`` (the store's memory cap), ``disk_bytes``
     (the folder's disk bound, all sites), ``margin``, ``reference_share``, ``rounds``
     (:class:`Rounds`' fields), ``prior_sources`` (other sites to build this site's prior from
-    first: ``learning.prior``), and for tests ``reference`` (a sample folder; default the
+    first: ``learning.prior``), ``next_site_prior_samples`` (default
+    :data:`NEXT_SITE_PRIOR_SAMPLES`), and for tests ``reference`` (a sample folder; default the
     shipped set), ``stride_s``, ``lr``, ``seed``. Messages in and out are
     ``common.adaptation_protocol``'s: it sends a Status after each sampling and round, an
     Accepted for each model that goes live.
@@ -228,7 +232,7 @@ class LiveWorker:
         """Receive in a thread of its own (the node never waits); sample and train here."""
         threading.Thread(target=self.receive, daemon=True).start()
         if self.setup.get("prior_sources"):
-            self.build_prior_while_sampling()
+            self.build_prior_while_sampling(list(self.setup["prior_sources"]))
         sampled_at = bounded_at = 0.0
         while not self.stopping:
             time.sleep(0.2)
@@ -242,11 +246,14 @@ class LiveWorker:
             sampled_at = time.monotonic()
             if self.sample() and self.train_round():
                 self.outbox.put(protocol.Status(dict(self.status)))
+            sources = self.next_site_prior_sources()
+            if sources:
+                self.build_prior_while_sampling(sources, next_site=True)
         self.sample()  # what the recorder finished before the stop is stored, not dropped
 
-    def build_prior_while_sampling(self) -> None:
+    def build_prior_while_sampling(self, sources: list[str], next_site: bool = False) -> None:
         """
-        Build the prior while the site's own samples keep going to its store.
+        Build a prior (:meth:`build_prior`) while the site's own samples keep going to its store.
 
         A prior takes minutes of an idle core, longer on a busy host; the site's samples
         finished meanwhile are stored as they come, so a node stopped before the prior is done
@@ -264,7 +271,7 @@ class LiveWorker:
         sampler = threading.Thread(target=keep_sampling, daemon=True)
         sampler.start()
         try:
-            self.build_prior()
+            self.build_prior(sources, next_site)
         finally:
             building.clear()
             sampler.join()
@@ -342,43 +349,83 @@ class LiveWorker:
             self.go_live(candidate, figures, len(train), len(validation))
         return True
 
-    def build_prior(self) -> bool:
+    def next_site_prior_sources(self) -> list[str] | None:
         """
-        Fine-tune the start on the other sites' samples; make it the live model if it passes.
+        The sources of the prior a new site would start from, when it is time to build it.
 
-        The gate is the rounds' (``Gate``): better than the start on the sources' newest
-        samples by the margin, the reference set, the sanity cases. Whether it went live.
+        A prior built when a new site starts takes the worker's first minutes there, while the
+        site is served by the configured model; built here, ahead, the next new site starts
+        from it at its first tick. Once a session, once this site has stored
+        :data:`NEXT_SITE_PRIOR_SAMPLES` (and its raster, for a map model), and only when no
+        prior of exactly these sites from the configured model is kept yet.
         """
-        from ..model.checkpoint import save_checkpoint
-        names = list(self.setup["prior_sources"])
-        self.status.update(state=f"building a prior from {len(names)} sites")
+        if self.status.get("next_site_prior") is not None or self.site.site == NO_MAP_SITE \
+                or len(self.store) < self.setup.get("next_site_prior_samples",
+                                                    NEXT_SITE_PRIOR_SAMPLES):
+            return None
+        needs_map = self.config.variant == "GH"
+        sources = prior_sources(self.setup["adaptation_dir"], "", needs_map)
+        if self.site.site not in sources:  # its raster or enough of its samples not stored yet
+            return None
+        if Priors(self.setup["adaptation_dir"]).find(sources, self.base_path) is not None:
+            self.status["next_site_prior"] = {"sources": sources, "refused": None, "kept": True}
+            return None
+        return sources
+
+    @property
+    def base_path(self) -> str:
+        """The checkpoint the node was configured with: what every prior is fine-tuned from."""
+        return self.setup.get("base", self.setup["live"])
+
+    def build_prior(self, names: list[str], next_site: bool = False) -> bool:
+        """
+        Fine-tune the configured model on ``names``' samples; keep it if it passes the gate.
+
+        The gate is the rounds' (``Gate``): better than the configured model on the sources'
+        newest samples by the margin, the reference set, the sanity cases. The site's own prior
+        (``next_site`` False: built from the other sites, the live model still the configured
+        one) goes live; the next site's (this one among its sources) is only kept. Whether it
+        was kept.
+        """
+        from ..model.checkpoint import load_checkpoint, save_checkpoint
+        key = "next_site_prior" if next_site else "prior"
+        self.status.update(state=f"building {'the next site' if next_site else 'a'} prior from "
+                                 f"{len(names)} sites")
+        self.status[key] = {"sources": names, "refused": "building"}
         self.outbox.put(protocol.Status(dict(self.status)))
+        start, payload, gate = self.live, self.payload, self.gate
+        if next_site:
+            start, payload = load_checkpoint(self.base_path)
+            gate = Gate(start, start, self.gate.margin, self.gate.share, self.gate.reference)
         pooled = pooled_samples(site_sources(self.setup["adaptation_dir"], names,
                                              self.config.variant == "GH"),
                                 self.config.th, self.config.tf)
         if pooled is None:
-            self.status["prior"] = {"sources": names, "refused": "no samples"}
+            self.status[key] = {"sources": names, "refused": "no samples"}
             return False
         train, validation = pooled
-        candidate, reason, figures = train_prior(self.live, self.payload, pooled, self.gate,
+        candidate, reason, figures = train_prior(start, payload, pooled, gate,
                                                  self.setup.get("lr", LEARNING_RATE), self.rng,
                                                  self.augmentation)
         summary = {"kind": "prior", "sources": names, "used": list(train.scenarios),
-                   "base": self.setup.get("base", self.setup["live"]),
+                   "base": self.base_path, "built_at": self.site.site,
                    "train_samples": len(train), "validation_samples": len(validation),
                    **{k: v for k, v in figures.items() if k != "broken"},
                    "written_unix_s": round(time.time(), 1)}
-        self.status["prior"] = {"sources": names, "refused": reason,
-                                "validation_ade_before_m": figures["validation_ade_before_m"],
-                                "validation_ade_after_m": figures["validation_ade_after_m"]}
+        self.status[key] = {"sources": names, "refused": reason,
+                            "validation_ade_before_m": figures["validation_ade_before_m"],
+                            "validation_ade_after_m": figures["validation_ade_after_m"]}
         if reason is not None:
             return False
         kept = Priors(self.setup["adaptation_dir"]).add(
             lambda path: save_checkpoint(path, candidate, {
-                **self.payload.get("data_summary", {}), "adaptation": summary}), summary)
+                **payload.get("data_summary", {}), "adaptation": summary}), summary)
+        self.status[key].update(path=str(kept.path), kept=True)
+        if next_site:
+            self.outbox.put(protocol.Status(dict(self.status)))
+            return True
         self.live = candidate
         self.setup["live"] = str(kept.path)
-        self.status["prior"]["path"] = str(kept.path)
         self.outbox.put(protocol.Accepted(str(kept.path), {**summary, "prior": kept.number}))
         return True
 

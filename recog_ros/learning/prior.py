@@ -26,7 +26,7 @@ from ..common.sites import SiteFolder
 from ..data.raster import MapRaster
 
 PER_SITE = 4000        # newest samples each source site lends
-PASSES = 2.0           # over the pooled training samples
+PASSES = 4.0           # over the pooled sources (2 made a weaker prior: docs/adaptation.md)
 MAX_STEPS = 1500       # batches of 64 at most
 BATCH = 64
 

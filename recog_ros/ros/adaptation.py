@@ -67,6 +67,18 @@ def resume_problem(site_model: Path, base: str, device: str = "cpu"):
     return model, None
 
 
+def _next_site_prior(built: dict | None) -> str:
+    """Say what became of the next site's prior: not yet, building, kept (where) or refused."""
+    if not built:
+        return ""
+    sources = f"{len(built['sources'])} sites"
+    if built.get("refused") == "building":
+        return f"building from {sources}"
+    if built.get("refused"):
+        return f"refused ({built['refused']}), from {sources}"
+    return f"kept from {sources}" + (f": {built['path']}" if built.get("path") else "")
+
+
 def _figure(values: dict, key: str) -> str:
     value = values.get(key)
     return f"{value:.3f}" if isinstance(value, float) else ""
@@ -386,6 +398,8 @@ class LiveAdaptation:
                 else "on",
                 "adaptation_learning": self.learning(),
                 "adaptation_prior_sources": " ".join(prior.get("sources", [])),
+                # the prior the next new site will start from, built here ahead of it
+                "adaptation_next_site_prior": _next_site_prior(status.get("next_site_prior")),
                 "adaptation_worker": ("running" if self.process is not None else "down")
                 if self.running else "stopped",
                 "adaptation_site": self.site or "", "adaptation_role": self.role,

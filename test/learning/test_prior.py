@@ -93,6 +93,12 @@ def test_pooled_samples_validate_on_each_sites_newest_slice_apart_from_training(
     assert not (train_mask & held_mask).any() and held_mask.sum() == 20
 
 
+def built(key: str):
+    """Whether the worker's last status says its prior ``key`` was built (kept or refused)."""
+    return lambda w: bool(w.statuses) and w.statuses[-1].get(key, {}).get(
+        "refused", "building") != "building"
+
+
 def untrained_start(tmp_path: Path) -> Path:
     torch.manual_seed(0)
     start = tmp_path / "start.pt"
@@ -109,7 +115,7 @@ def test_the_worker_builds_a_prior_from_other_sites_and_uses_it_only_if_it_passe
     stored_site(root, "test", frames=200)  # the current site's own: never in its prior
     worker = Worker(worker_setup(tmp_path, start, lr=lr, prior_sources=["other"]))
     try:
-        worker.until(lambda w: w.statuses and "prior" in w.statuses[-1])
+        worker.until(built("prior"))
     finally:
         worker.stop()
     prior = worker.statuses[-1]["prior"]
@@ -126,6 +132,29 @@ def test_the_worker_builds_a_prior_from_other_sites_and_uses_it_only_if_it_passe
     kept, = Priors(root).kept()
     assert Path(accepted.path) == kept.path and kept.summary["sources"] == ["other"]
     assert not SiteFolder(root, "test").models()  # a prior is not the site's own model
+
+
+def test_a_site_builds_the_next_sites_prior_ahead_and_a_new_site_finds_it_ready(tmp_path):
+    """Built from the sites learnt so far, this one included; kept, not made live here."""
+    from recog_ros.common import adaptation_protocol as protocol
+    start = untrained_start(tmp_path)
+    root = tmp_path / "adapt"
+    stored_site(root, "other", frames=1300)  # enough to lend (PRIOR_MIN_STORE_BYTES)
+    worker = Worker(worker_setup(tmp_path, start, rounds={"min_samples": 10**6},
+                                 next_site_prior_samples=50))
+    try:
+        worker.inbox.put(protocol.Rows(recording_rows(toy_tracks(frames=1300))))
+        worker.until(built("next_site_prior"))
+    finally:
+        worker.stop()
+    ahead = worker.statuses[-1]["next_site_prior"]
+    assert ahead["refused"] is None and ahead["sources"] == ["other", "test"], ahead
+    assert not worker.accepted  # the current site keeps its own start
+    kept, = Priors(root).kept()
+    assert kept.summary["built_at"] == "test" and kept.path == Path(ahead["path"])
+    # a new site finds it ready; the site it was built at never starts from it
+    assert Priors(root).find(prior_sources(root, "new", needs_map=False), str(start)) == kept
+    assert Priors(root).find(prior_sources(root, "test", needs_map=False), str(start)) is None
 
 
 def test_the_disk_bound_removes_what_matters_least_and_never_the_current_site(tmp_path):
@@ -191,7 +220,7 @@ def test_the_sites_own_samples_are_stored_while_its_prior_builds_and_at_a_stop(
         tmp_path, start, rounds={"min_samples": 10**6}, prior_sources=["other"]))
     seen_while_building = []
 
-    def slow_prior() -> bool:  # stands for minutes of an idle core
+    def slow_prior(names, next_site=False) -> bool:  # stands for minutes of an idle core
         worker.status["state"] = "building a prior from 1 sites"
         deadline = time.monotonic() + 30
         while not len(worker.store) and time.monotonic() < deadline:

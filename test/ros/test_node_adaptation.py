@@ -284,6 +284,12 @@ def test_diagnostics_say_whether_the_site_learns_and_why_not(make_node, tmp_path
                            "(reference)") and "the live model stays" in line
     adaptation.worker_status["refused_in_a_row"] = 0  # a round accepted: learning again
     assert adaptation.learning() == "yes: collecting"
+    # the prior this site builds for the next new one
+    assert status(node)[2]["adaptation_next_site_prior"] == ""
+    adaptation.worker_status["next_site_prior"] = {"sources": ["a", "b"], "refused": "building"}
+    assert status(node)[2]["adaptation_next_site_prior"] == "building from 2 sites"
+    adaptation.worker_status["next_site_prior"].update(refused=None, path="priors/0004.pt")
+    assert status(node)[2]["adaptation_next_site_prior"] == "kept from 2 sites: priors/0004.pt"
     adaptation.process = None
     assert adaptation.learning() == "no: the worker is down, restarting"
 
