@@ -244,11 +244,12 @@ class LiveWorker:
             if time.monotonic() - sampled_at < SAMPLE_EVERY_S:
                 continue
             sampled_at = time.monotonic()
-            if self.sample() and self.train_round():
-                self.outbox.put(protocol.Status(dict(self.status)))
+            round_due = self.sample()
             sources = self.next_site_prior_sources()
-            if sources:
+            if sources:  # before the next round: a busy site's rounds follow each other
                 self.build_prior_while_sampling(sources, next_site=True)
+            elif round_due and self.train_round():
+                self.outbox.put(protocol.Status(dict(self.status)))
         self.sample()  # what the recorder finished before the stop is stored, not dropped
 
     def build_prior_while_sampling(self, sources: list[str], next_site: bool = False) -> None:
