@@ -184,6 +184,9 @@ class LiveWorker:
         from ..model.checkpoint import load_checkpoint
         from .train import augmentation_of, mode_loss_of
         self.inbox, self.outbox, self.setup = inbox, outbox, setup
+        # the checkpoint the node was configured with (every prior is fine-tuned from it); the
+        # live one, ``setup["live"]``, moves on with each accepted model
+        self.base_path = setup.get("base", setup["live"])
         self.live, self.payload = load_checkpoint(setup["live"])
         self.config = self.live.config
         self.augmentation = {**augmentation_of(self.payload),
@@ -216,7 +219,7 @@ class LiveWorker:
     def _gate(self) -> Gate:
         from ..model.checkpoint import load_checkpoint
         setup = self.setup
-        base = load_checkpoint(setup.get("base", setup["live"]))[0]
+        base = load_checkpoint(self.base_path)[0]
         reference = (SampleSet.load(setup["reference"]) if setup.get("reference")
                      else load_reference(self.config.th, self.config.tf))
         if reference is not None and reference.th < self.config.th:
@@ -246,15 +249,15 @@ class LiveWorker:
             sampled_at = time.monotonic()
             round_due = self.sample()
             sources = self.next_site_prior_sources()
-            if sources:  # before the next round: a busy site's rounds follow each other
-                self.build_prior_while_sampling(sources, next_site=True)
-            elif round_due and self.train_round():
+            if sources:
+                self.start_next_site_prior(sources)
+            if round_due and self.train_round():
                 self.outbox.put(protocol.Status(dict(self.status)))
         self.sample()  # what the recorder finished before the stop is stored, not dropped
 
-    def build_prior_while_sampling(self, sources: list[str], next_site: bool = False) -> None:
+    def build_prior_while_sampling(self, sources: list[str]) -> None:
         """
-        Build a prior (:meth:`build_prior`) while the site's own samples keep going to its store.
+        Build the site's prior (:meth:`build_prior`) while its own samples keep going to its store.
 
         A prior takes minutes of an idle core, longer on a busy host; the site's samples
         finished meanwhile are stored as they come, so a node stopped before the prior is done
@@ -272,7 +275,7 @@ class LiveWorker:
         sampler = threading.Thread(target=keep_sampling, daemon=True)
         sampler.start()
         try:
-            self.build_prior(sources, next_site)
+            self.build_prior(sources)
         finally:
             building.clear()
             sampler.join()
@@ -373,10 +376,25 @@ class LiveWorker:
             return None
         return sources
 
-    @property
-    def base_path(self) -> str:
-        """The checkpoint the node was configured with: what every prior is fine-tuned from."""
-        return self.setup.get("base", self.setup["live"])
+    def start_next_site_prior(self, sources: list[str]) -> None:
+        """
+        Build the next site's prior in a thread of its own, beside this site's rounds.
+
+        The rounds run one torch thread and leave the host's second core to the node, which
+        mostly idles between ticks; built before a round instead, the prior held a busy site's
+        own rounds back for minutes just when they paid most. Both threads stay at the lowest
+        priority, so a tick still takes either core at once.
+        """
+        self.status["next_site_prior"] = {"sources": sources, "refused": "building"}
+
+        def build() -> None:
+            try:
+                self.build_prior(sources, next_site=True)
+            except Exception as error:  # this site's rounds go on; the next site builds its own
+                self.status["next_site_prior"] = {"sources": sources,
+                                                  "refused": f"failed: {error!r}"[:200]}
+
+        threading.Thread(target=build, daemon=True).start()
 
     def build_prior(self, names: list[str], next_site: bool = False) -> bool:
         """
@@ -390,14 +408,15 @@ class LiveWorker:
         """
         from ..model.checkpoint import load_checkpoint, save_checkpoint
         key = "next_site_prior" if next_site else "prior"
-        self.status.update(state=f"building {'the next site' if next_site else 'a'} prior from "
-                                 f"{len(names)} sites")
+        if not next_site:  # the next site's is built beside this site's rounds, their state
+            self.status.update(state=f"building a prior from {len(names)} sites")
         self.status[key] = {"sources": names, "refused": "building"}
         self.outbox.put(protocol.Status(dict(self.status)))
-        start, payload, gate = self.live, self.payload, self.gate
+        start, payload, gate, rng = self.live, self.payload, self.gate, self.rng
         if next_site:
             start, payload = load_checkpoint(self.base_path)
             gate = Gate(start, start, self.gate.margin, self.gate.share, self.gate.reference)
+            rng = np.random.default_rng(self.setup.get("seed", 0) + 1)  # not the rounds' one
         pooled = pooled_samples(site_sources(self.setup["adaptation_dir"], names,
                                              self.config.variant == "GH"),
                                 self.config.th, self.config.tf)
@@ -406,7 +425,7 @@ class LiveWorker:
             return False
         train, validation = pooled
         candidate, reason, figures = train_prior(start, payload, pooled, gate,
-                                                 self.setup.get("lr", LEARNING_RATE), self.rng,
+                                                 self.setup.get("lr", LEARNING_RATE), rng,
                                                  self.augmentation)
         summary = {"kind": "prior", "sources": names, "used": list(train.scenarios),
                    "base": self.base_path, "built_at": self.site.site,

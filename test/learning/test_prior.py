@@ -11,7 +11,7 @@ from recog_ros.common.sites import (enforce_disk_bound, folder_bytes, NO_MAP_SIT
 from recog_ros.learning.live_samples import recording_rows, SampleRecorder, SampleStore
 from recog_ros.learning.prior import pooled_samples, read_store, time_split
 from recog_ros.learning.sanity import straight_road_raster
-from recog_ros.model.checkpoint import save_checkpoint
+from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
 from scenes import toy_tracks
 from test_live import TF, TH, Worker, worker_setup
@@ -135,13 +135,12 @@ def test_the_worker_builds_a_prior_from_other_sites_and_uses_it_only_if_it_passe
 
 
 def test_a_site_builds_the_next_sites_prior_ahead_and_a_new_site_finds_it_ready(tmp_path):
-    """Built from the sites learnt so far, this one included; kept, not made live here."""
+    """Built beside the site's rounds from the sites learnt so far, this one included; kept."""
     from recog_ros.common import adaptation_protocol as protocol
     start = untrained_start(tmp_path)
     root = tmp_path / "adapt"
     stored_site(root, "other", frames=1300)  # enough to lend (PRIOR_MIN_STORE_BYTES)
-    worker = Worker(worker_setup(tmp_path, start, rounds={"min_samples": 10**6},
-                                 next_site_prior_samples=50))
+    worker = Worker(worker_setup(tmp_path, start, next_site_prior_samples=50))
     try:
         worker.inbox.put(protocol.Rows(recording_rows(toy_tracks(frames=1300))))
         worker.until(built("next_site_prior"))
@@ -149,7 +148,9 @@ def test_a_site_builds_the_next_sites_prior_ahead_and_a_new_site_finds_it_ready(
         worker.stop()
     ahead = worker.statuses[-1]["next_site_prior"]
     assert ahead["refused"] is None and ahead["sources"] == ["other", "test"], ahead
-    assert not worker.accepted  # the current site keeps its own start
+    # the site's own rounds went on (and go live); the next site's prior does not go live here
+    assert worker.rounds() >= 1
+    assert all(a.summary.get("kind") != "prior" for a in worker.accepted)
     kept, = Priors(root).kept()
     assert kept.summary["built_at"] == "test" and kept.path == Path(ahead["path"])
     # a new site finds it ready; the site it was built at never starts from it
@@ -204,6 +205,28 @@ def test_recog_adapt_builds_the_prior_from_two_adaptation_dirs_and_a_root(
     assert main(args[:-1] + ["0", "--out", str(tmp_path / "refused.pt")]) == 1
     assert "refused by the gate (validation)" in capsys.readouterr().err
     assert not (tmp_path / "refused.pt").exists()
+
+
+def test_recog_adapt_builds_the_prior_under_torchrun(tmp_path):
+    """Two ranks (DDP), rank 0 writes and reports: many sites train as `recog train` does."""
+    import json
+    import subprocess
+    import sys
+    start = untrained_start(tmp_path)
+    for site in ("a", "b"):
+        stored_site(tmp_path / "adapt", site, frames=250)
+    torchrun = Path(sys.executable).parent / "torchrun"
+    result = subprocess.run(
+        [str(torchrun), "--nproc_per_node", "2", "-m", "recog_ros.tools.cli", "adapt",
+         "--prior-from", str(tmp_path / "adapt"), "--init", str(start), "--lr", "3e-3",
+         "--out", str(tmp_path / "prior.pt")], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    report = json.loads(result.stdout.split("\nprior of")[0])  # one report: rank 0's
+    assert result.stdout.count("prior of 2 sources") == 1
+    assert report["world_size"] == 2 and report["refused"] is None
+    assert report["validation_ade_after_m"] < report["validation_ade_before_m"]
+    _, payload = load_checkpoint(tmp_path / "prior.pt")
+    assert payload["data_summary"]["prior"]["world_size"] == 2
 
 
 def test_the_sites_own_samples_are_stored_while_its_prior_builds_and_at_a_stop(
