@@ -21,12 +21,13 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 demo: setup
 	$(BIN)/recog demo --out out/demo
 
+# two workers on the two cores; the DDS tests one after another on one of them (test/conftest.py)
 test: setup
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup test
 
 # the suite without the tests marked slow (processes, DDS, colcon, the bench)
 test-fast: setup
-	$(BIN)/python -m pytest -q -m "not slow" test
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not slow" test
 
 clean:
 	rm -rf out build install log
@@ -189,6 +190,7 @@ prior-left: site-left
 	# three other left-hand roundabouts learnt one after the other, 6 minutes each at 1x: each
 	# builds the next site's prior once it stored 2,000 samples
 	for seed in 303 304 306; do \
+	  rm -rf data/bags/left_Roundabout_s$${seed}_6min; \
 	  $(BIN)/recog bag --root data/prior_rb_left --scenario SUMO_Roundabout_s$$seed --file 0 \
 	      --duration 360 --out data/bags/left_Roundabout_s$${seed}_6min || exit 1; \
 	  $(BIN)/recog demo --rate 1 --bag data/bags/left_Roundabout_s$${seed}_6min \

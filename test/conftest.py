@@ -12,11 +12,25 @@ import pytest
 # the test helpers (scenes.py, reference_arrays.py) importable, after the repository root: the
 # test folders mirror the layers, and test/msg_adapters must not shadow the package of that name
 sys.path[:0] = [str(Path(__file__).resolve().parents[1]), str(Path(__file__).parent)]
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+# `make test` runs two pytest-xdist workers on the two cores: one torch thread each
+WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+os.environ.setdefault("OMP_NUM_THREADS", "1" if WORKERS > 1 else "2")
 
 from scenes import write_toy_root  # noqa: E402
 
 HOME_ROS = Path("~/.ros").expanduser()
+TEST_DIR = Path(__file__).parent
+# the tests that put nodes or players on DDS: under `--dist loadgroup` they run one after another
+# on one worker, so that no two of them share a ROS domain (each picks one at random or by pid)
+DDS_TESTS = ("ros/", "data/test_bag.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Put every DDS test in the xdist group ``dds`` (one worker, one at a time)."""
+    for item in items:
+        where = Path(str(item.fspath)).resolve().relative_to(TEST_DIR.resolve()).as_posix()
+        if where.startswith(DDS_TESTS):
+            item.add_marker(pytest.mark.xdist_group("dds"))
 
 
 def _files_under(folder: Path) -> set[str]:

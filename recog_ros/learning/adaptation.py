@@ -277,11 +277,22 @@ def adapt_prior(dirs: list[Path], recordings: list[SiteRecording], out: Path,
     each source lends its newest ``prior.PER_SITE`` samples and validates on its newest fifth.
     ``out`` is written only when the prior passes the gate; the report says either way.
     """
+    from .train import join_process_group, leave_process_group, rank_and_world
+    out = Path(out)
+    check_writable(out)
+    joined = join_process_group("cpu")  # under torchrun: DDP, rank 0 writes
+    try:
+        return _adapt_prior(dirs, recordings, out, init, lr, seed, stride_s, *rank_and_world())
+    finally:
+        leave_process_group(joined)
+
+
+def _adapt_prior(dirs, recordings, out: Path, init, lr: float, seed: int, stride_s: float,
+                 rank: int, world: int) -> dict:
+    """:func:`adapt_prior` on one rank of ``world`` (every rank gates; rank 0 writes)."""
     from .live import Gate
     from .prior import PER_SITE, pooled_samples, steps_for, train_prior
     from .reference import load_reference
-    out = Path(out)
-    check_writable(out)
     model, payload = initial_model(init or PACKAGED)
     config = model.config
     needs_map = config.variant == "GH"
@@ -302,15 +313,17 @@ def adapt_prior(dirs: list[Path], recordings: list[SiteRecording], out: Path,
     started = time.time()
     gate = Gate(model, model, reference=load_reference(config.th, config.tf))
     candidate, refused, figures = train_prior(model, payload, pooled, gate, lr,
-                                              np.random.default_rng(seed))
+                                              np.random.default_rng(seed), rank=rank,
+                                              world=world)
     report = {"checkpoint": str(out) if refused is None else None, "init": str(init or PACKAGED),
               "variant": config.variant, "sources": list(train.scenarios),
               "samples": {"train": len(train), "validation": len(validation)},
-              "steps": steps_for(len(train)), "lr": lr, "refused": refused,
+              "steps": steps_for(len(train)), "world_size": world, "lr": lr,
+              "refused": refused,
               "validation_cv_ade_m": cv_ade(validation),
               **{k: v for k, v in figures.items() if k != "broken"},
               "seconds": round(time.time() - started, 1)}
-    if refused is None:
+    if refused is None and rank == 0:
         save_checkpoint(out, candidate, {**payload.get("data_summary", {}), "prior": {
-            k: report[k] for k in ("init", "sources", "samples", "steps", "lr")}})
+            k: report[k] for k in ("init", "sources", "samples", "steps", "world_size", "lr")}})
     return report

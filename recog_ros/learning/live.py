@@ -355,7 +355,7 @@ class LiveWorker:
 
     def next_site_prior_sources(self) -> list[str] | None:
         """
-        The sources of the prior a new site would start from, when it is time to build it.
+        Return the sources of the prior a new site would start from, when it is time to build it.
 
         A prior built when a new site starts takes the worker's first minutes there, while the
         site is served by the configured model; built here, ahead, the next new site starts
@@ -432,15 +432,17 @@ class LiveWorker:
                    "train_samples": len(train), "validation_samples": len(validation),
                    **{k: v for k, v in figures.items() if k != "broken"},
                    "written_unix_s": round(time.time(), 1)}
-        self.status[key] = {"sources": names, "refused": reason,
-                            "validation_ade_before_m": figures["validation_ade_before_m"],
-                            "validation_ade_after_m": figures["validation_ade_after_m"]}
+        # each status is set whole: the rounds' thread sends statuses meanwhile
+        result = {"sources": names, "refused": reason,
+                  "validation_ade_before_m": figures["validation_ade_before_m"],
+                  "validation_ade_after_m": figures["validation_ade_after_m"]}
         if reason is not None:
+            self.status[key] = result
             return False
         kept = Priors(self.setup["adaptation_dir"]).add(
             lambda path: save_checkpoint(path, candidate, {
                 **payload.get("data_summary", {}), "adaptation": summary}), summary)
-        self.status[key].update(path=str(kept.path), kept=True)
+        self.status[key] = {**result, "path": str(kept.path), "kept": True}
         if next_site:
             self.outbox.put(protocol.Status(dict(self.status)))
             return True

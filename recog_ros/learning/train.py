@@ -114,7 +114,8 @@ def split_train_val(samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
 
-def _distributed() -> tuple[int, int]:
+def rank_and_world() -> tuple[int, int]:
+    """Return this process's rank and the number of ranks (torchrun's; 0 and 1 without it)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     return rank, world
@@ -128,7 +129,7 @@ def join_process_group(device: str) -> bool:
     reads the first group's addresses from torchrun's store and fails to connect (seen under
     load), so the caller that joined is the one that leaves.
     """
-    _, world = _distributed()
+    _, world = rank_and_world()
     if world == 1:
         return False
     import torch.distributed as dist
@@ -142,7 +143,7 @@ def join_process_group(device: str) -> bool:
 
 def leave_process_group(joined: bool) -> None:
     """Wait until every rank is here (rank 0's checkpoint is written); leave if ``joined``."""
-    if _distributed()[1] == 1:
+    if rank_and_world()[1] == 1:
         return
     import torch.distributed as dist
     dist.barrier()
@@ -166,7 +167,7 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     None take ``MODE_DEFAULTS`` for K > 1 and 0 for one path; a K > 1 model's temperature is
     fitted on the validation data at the end (``learning.calibration``).
     """
-    rank, world = _distributed()
+    rank, world = rank_and_world()
     joined = join_process_group(device)
     if device == "cuda" and not torch.cuda.is_available():
         raise RecogError("--device cuda given but no CUDA device is available")

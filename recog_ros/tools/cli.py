@@ -334,12 +334,15 @@ def _print_calibration_error(report: dict, part: str, label: str) -> None:
 def _adapt_prior(args) -> int:
     """``recog adapt --prior-from``: the node's prior, built offline from many sites."""
     from ..learning import adaptation
+    from ..learning.train import rank_and_world
     if args.bag is not None:
         raise RecogError("--prior-from pools adaptation_dirs and --root recordings; not a bag")
     recordings = (adaptation.root_recordings(args.root, args.scenario) if args.root is not None
                   else [])
     report = adaptation.adapt_prior(args.prior_from, recordings, args.out, args.init, args.lr,
                                     args.seed, args.stride)
+    if rank_and_world()[0] != 0:  # under torchrun rank 0 reports
+        return 0 if report["refused"] is None else 1
     _print_report(report, args.json)
     print(f"prior of {len(report['sources'])} sources: validation ADE constant velocity "
           f"{report['validation_cv_ade_m']:.3f} m, before {report['validation_ade_before_m']:.3f}"

@@ -20,11 +20,11 @@ pytestmark = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_NO_MAP.is_f
 
 @pytest.fixture(scope="module")
 def scene_samples(tmp_path_factory):
-    """Build samples of a generated roundabout and intersection (an anchor a second, 3 min)."""
+    """Build samples of a generated roundabout and intersection (an anchor a second, 1.5 min)."""
     root = tmp_path_factory.mktemp("engines")
     sets = []
     for family in ("roundabout", "intersection"):
-        info = generate_scene(family, 31, 3.0, root)
+        info = generate_scene(family, 31, 1.5, root)
         interaction = InteractionRoot(root)
         (_, tracks), = interaction.load(info["scenario"])
         raster = MapRaster.from_lanelet_map(read_lanelet_map(

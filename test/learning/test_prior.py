@@ -94,7 +94,7 @@ def test_pooled_samples_validate_on_each_sites_newest_slice_apart_from_training(
 
 
 def built(key: str):
-    """Whether the worker's last status says its prior ``key`` was built (kept or refused)."""
+    """Make a condition: the worker's last status says its prior ``key`` was kept or refused."""
     return lambda w: bool(w.statuses) and w.statuses[-1].get(key, {}).get(
         "refused", "building") != "building"
 
