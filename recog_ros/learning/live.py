@@ -371,8 +371,10 @@ class LiveWorker:
         sources = prior_sources(self.setup["adaptation_dir"], "", needs_map)
         if self.site.site not in sources:  # its raster or enough of its samples not stored yet
             return None
-        if Priors(self.setup["adaptation_dir"]).find(sources, self.base_path) is not None:
-            self.status["next_site_prior"] = {"sources": sources, "refused": None, "kept": True}
+        kept = Priors(self.setup["adaptation_dir"]).find(sources, self.base_path)
+        if kept is not None:
+            self.status["next_site_prior"] = {"sources": sources, "refused": None, "kept": True,
+                                              "path": str(kept.path)}
             return None
         return sources
 
