@@ -66,7 +66,7 @@ model: setup
 	    --out out/eval/ablation --json out/eval/ablation.json
 
 # The six-mode models (docs/model.md): `recog train --modes 6` from the packaged single-path
-# models, which runs the stages of learning.train.MODE_STAGES (4 epochs of winner-takes-all on
+# models, which runs the stages of learning.stages.MODE_STAGES (4 epochs of winner-takes-all on
 # ADE + the scores' cross-entropy + the most likely mode's ADE; 3 at half the learning rate with
 # the end point in the winner's error and lone cruising cars; 1 at an eighth with the most
 # likely mode's ADE weighed twice), each stage's checkpoint beside the last, and fits the

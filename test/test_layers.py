@@ -22,13 +22,16 @@ ALLOWED = {
     "data": {"common"},
     "model": {"common"},
     "accel": {"common", "model"},
-    "learning": {"common", "data", "model", "accel"},
-    "predictor": {"common", "data", "model", "accel"},
+    # live learning as the node and its worker share it (the adaptation folder, the protocol,
+    # the node's side): below both, so the node never loads the training stack (the worker is
+    # started by module path) and the worker never loads the node's
+    "live": {"common", "model"},
+    "learning": {"common", "data", "model", "accel", "live"},
+    "predictor": {"common", "data", "model", "accel", "live"},
     "msg_adapters": {"common", "data", "predictor"},
-    # the node never loads the training stack: live adaptation's worker is started by module
-    # path, and both sides share only common.adaptation_protocol
-    "ros": {"common", "data", "model", "accel", "predictor", "msg_adapters"},
-    "tools": {"common", "data", "model", "accel", "learning", "predictor", "msg_adapters", "ros"},
+    "ros": {"common", "data", "model", "accel", "live", "predictor", "msg_adapters"},
+    "tools": {"common", "data", "model", "accel", "live", "learning", "predictor", "msg_adapters",
+              "ros"},
 }
 ROS_ONLY = ("rclpy",)
 
@@ -142,10 +145,11 @@ def member_chains(text: str, name: str = "core") -> list[tuple[int, str]]:
                               for _, other in found)})
 
 
-def test_no_module_of_ros_reaches_through_the_predictor_s_members():
+def test_no_module_of_ros_or_live_reaches_through_the_predictor_s_members():
     """The node reads the predictor's status snapshot and calls its methods, nothing deeper."""
     bad = [f"{path.relative_to(ROOT)}:{line}: {chain}"
-           for path in sorted((ROOT / "recog_ros" / "ros").glob("*.py"))
+           for layer in ("ros", "live")
+           for path in sorted((ROOT / "recog_ros" / layer).glob("*.py"))
            for line, chain in member_chains(path.read_text())]
     assert not bad, "\n".join(bad)
 
@@ -168,4 +172,15 @@ def test_no_function_is_over_eighty_lines_outside_the_scene_generator():
                 length = node.end_lineno - node.lineno + 1
                 if length > MAX_FUNCTION_LINES:
                     long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}: {length}")
+    assert not long, "\n".join(long)
+
+
+MAX_MODULE_LINES = 300
+
+
+def test_no_module_is_over_three_hundred_lines_outside_the_scene_generator():
+    """A module past this does more than one job: split it by job (docs/design-notes.md)."""
+    long = [f"{path.relative_to(ROOT)}: {len(path.read_text().splitlines())}"
+            for path in sources() if "synth" not in path.relative_to(ROOT).parts
+            and len(path.read_text().splitlines()) > MAX_MODULE_LINES]
     assert not long, "\n".join(long)

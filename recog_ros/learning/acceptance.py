@@ -9,16 +9,8 @@ and, for K > 1, its modes and their probabilities (brier-minFDE).
 """
 from __future__ import annotations
 
-import numpy as np
-
 from ..accel.predict import most_likely_ade
-
-MARGIN = 0.02              # a candidate must be this much better (relative) on validation
-
-
-def accept(candidate_ade: float, live_ade: float, margin: float = MARGIN) -> bool:
-    """Whether a candidate goes live: finite, and better than the live model by the margin."""
-    return bool(np.isfinite(candidate_ade) and candidate_ade < live_ade * (1.0 - margin))
+from ..common.evidence import beats, MARGIN, within
 
 
 def validation_scores(model, samples) -> dict[str, float]:
@@ -46,10 +38,11 @@ def accept_scores(candidate: dict[str, float], live: dict[str, float],
     """
     Whether a candidate goes live by :func:`validation_scores`' figures.
 
-    One path: :func:`accept` on the ADE. K modes: brier-minFDE better by the margin, and the
-    most likely mode's ADE (``~/predictions``) finite and not worse.
+    One path: its ADE beats the live model's by the margin (``common.evidence.beats``). K modes:
+    brier-minFDE beats it by the margin, and the most likely mode's ADE (``~/predictions``) is
+    finite and not worse (``within``, no allowance).
     """
     if "brier_min_fde" not in live:
-        return accept(candidate["ade"], live["ade"], margin)
-    return bool(accept(candidate["brier_min_fde"], live["brier_min_fde"], margin)
-                and np.isfinite(candidate["ade"]) and candidate["ade"] <= live["ade"])
+        return beats(candidate["ade"], live["ade"], margin)
+    return (beats(candidate["brier_min_fde"], live["brier_min_fde"], margin)
+            and within(candidate["ade"], live["ade"]))

@@ -12,9 +12,10 @@ it also weighs the modes a planner reads least. ``recog train`` fits it after a 
 on its validation recordings and stores it in the model config (``mode_temperature``);
 ``recog calibrate`` fits it for a checkpoint on any sample cache.
 
-The measure is the expected calibration error of the top mode: over equal bins of its
-probability, the gap between the mean probability and how often the top mode was the min-FDE
-mode, weighed by the bin's share of the cases.
+The measure is the expected calibration error of the top mode: over ``ECE_BINS`` equal bins of
+its probability, the gap between the mean probability and how often the top mode was the min-FDE
+mode, weighed by the bin's share of the cases. ``recog eval``'s reliability table, ``recog
+calibrate``, ``recog adapt`` and the live worker all read it from here, bins and all.
 """
 from __future__ import annotations
 
@@ -32,18 +33,44 @@ def best_mode(modes: np.ndarray, future: np.ndarray) -> np.ndarray:
     return displacement_errors(modes[:, :, -1], future[:, None, -1]).argmin(1)
 
 
+def top_mode_bins(probabilities: np.ndarray, best: np.ndarray, bins: int = ECE_BINS
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    (p_top, hit, bin) of each case: the top mode's probability, whether it was the min-FDE mode.
+
+    The one binning of the project: ``bins`` equal bins of [0, 1], the last one closed. The
+    calibration error and the reliability table (:func:`reliability`) both use it, so a table
+    printed next to an error is of the same bins.
+    """
+    top = probabilities.argmax(1)
+    p_top = probabilities[np.arange(len(top)), top]
+    hit = (top == best).astype(np.float64)
+    return p_top, hit, np.clip((p_top * bins).astype(np.int64), 0, bins - 1)
+
+
 def expected_calibration_error(probabilities: np.ndarray, best: np.ndarray,
                                bins: int = ECE_BINS) -> float:
     """ECE of the top mode's probability against its being the min-FDE mode (0: calibrated)."""
     if len(best) == 0:
         return float("nan")
-    top = probabilities.argmax(1)
-    p_top = probabilities[np.arange(len(top)), top]
-    hit = (top == best).astype(np.float64)
-    index = np.clip((p_top * bins).astype(np.int64), 0, bins - 1)
+    p_top, hit, index = top_mode_bins(probabilities, best, bins)
     count = np.bincount(index, minlength=bins)
     gap = np.abs(np.bincount(index, p_top, bins) - np.bincount(index, hit, bins))
     return float(gap.sum() / count.sum())
+
+
+def reliability(probabilities: np.ndarray, best: np.ndarray, bins: int = ECE_BINS
+                ) -> list[dict]:
+    """Tabulate reliability: per bin, the cases, their mean top probability, how often best."""
+    p_top, hit, index = top_mode_bins(probabilities, best, bins)
+    rows = []
+    for b in range(bins):
+        pick = index == b
+        rows.append({"p_from": round(b / bins, 3), "p_to": round((b + 1) / bins, 3),
+                     "n": int(pick.sum()),
+                     "mean_p": float(p_top[pick].mean()) if pick.any() else None,
+                     "best_share": float(hit[pick].mean()) if pick.any() else None})
+    return rows
 
 
 def top_mode_ece(modes: np.ndarray, probabilities: np.ndarray, future: np.ndarray) -> float:

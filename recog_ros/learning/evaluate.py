@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import top_mode_ece
+from .calibration import best_mode, ECE_BINS, reliability, top_mode_ece
 from .samples import SampleSet
 from ..common.frames import constant_velocity, STEP_S
 from ..common.metrics import displacement_errors, misses
@@ -67,19 +67,9 @@ def benchmark_metrics(modes: np.ndarray, probabilities: np.ndarray, future: np.n
 
 
 def calibration(modes: np.ndarray, probabilities: np.ndarray, future: np.ndarray,
-                bins: int = 5) -> list[dict]:
-    """Top mode's probability against how often it was the min-FDE mode, in equal bins."""
-    fde = displacement_errors(modes[:, :, -1], future[:, None, -1])
-    top = probabilities.argmax(1)
-    p_top = probabilities[np.arange(len(top)), top]
-    hit = top == fde.argmin(1)
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    index = np.clip(np.searchsorted(edges, p_top, side="right") - 1, 0, bins - 1)
-    return [{"p_from": round(float(edges[b]), 3), "p_to": round(float(edges[b + 1]), 3),
-             "n": int((index == b).sum()),
-             "mean_p": float(p_top[index == b].mean()) if (index == b).any() else None,
-             "best_share": float(hit[index == b].mean()) if (index == b).any() else None}
-            for b in range(bins)]
+                bins: int = ECE_BINS) -> list[dict]:
+    """Tabulate the top mode's reliability (``calibration.reliability``), in the ECE's bins."""
+    return reliability(probabilities, best_mode(modes, future), bins)
 
 
 def benchmark_table(modes: np.ndarray, probabilities: np.ndarray,

@@ -1,7 +1,7 @@
 """
 Live adaptation's samples: a tracker's observations on the 0.1 s grid, checked, then sampled.
 
-The node sends every accepted observation as a row of ``common.adaptation_protocol.ROW_FIELDS``
+The node sends every accepted observation as a row of ``live.protocol.ROW_FIELDS``
 with its own stamp. :class:`SampleRecorder` brings each track onto the 0.1 s grid with the
 resampling the node's history buffers use (``common.resampling``), so a 20 Hz or jittered
 tracker gives the samples a 10 Hz one gives, and builds the samples with
@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from .samples import build_recording_samples, SampleSet, select
-from ..common.adaptation_protocol import ROW_FIELDS, SAMPLE_REFUSALS
 from ..common.frames import STEP_NS, STEP_S, wrap_angle
 from ..common.resampling import resample_rings
 from ..data.interaction.tracks import Tracks
+from ..live.protocol import ROW_FIELDS, SAMPLE_REFUSALS
 
-VALIDATION_SHARE = 0.2     # the newest fifth of the store, in time
+VALIDATION_SHARE = 0.2     # the newest fifth of the store, in time: judges a round, a prior
 #: why a sample is refused, in the order the checks run
 REFUSALS = SAMPLE_REFUSALS
 STEP_MS = STEP_NS / 1e6

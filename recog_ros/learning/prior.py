@@ -8,9 +8,9 @@ live worker builds a prior from the other sites' stored samples, and ``recog ada
 builds the same from ``adaptation_dir``s and INTERACTION roots.
 
 Each source site lends its newest :data:`PER_SITE` samples, their map crops cut again from the
-raster the site kept (``common.sites.SiteFolder.save_raster``). Each site's newest fifth in time
+raster the site kept (``live.sites.SiteFolder.save_raster``). Each site's newest fifth in time
 validates (Th + Tf frames apart from what trains), so a prior is judged on samples it did not
-train on. It goes live only through the worker's gate (``live.Gate``: better than the
+train on. It goes live only through the worker's gate (``rounds.Gate``: better than the
 configured model on those samples by the margin, the reference set, the sanity cases); a prior
 that fails stays out and the configured model is the start.
 """
@@ -22,8 +22,8 @@ import numpy as np
 
 from .live_samples import VALIDATION_SHARE
 from .samples import SampleSet, select
-from ..common.sites import SiteFolder
 from ..data.raster import MapRaster
+from ..live.sites import SiteFolder
 
 PER_SITE = 4000        # newest samples each source site lends
 PASSES = 4.0           # over the pooled sources (2 made a weaker prior: docs/adaptation.md)
@@ -116,7 +116,8 @@ def fine_tune(model, payload: dict, train: SampleSet, steps: int, lr: float,
     samples seen and the steps of the optimiser's schedule are those of one process.
     """
     import copy
-    from .train import augmentation_of, fit, mode_loss_of
+    from .batches import augmentation_of
+    from .train import fit, mode_loss_of
     candidate = copy.deepcopy(model).train()
     index = rng.permutation(np.resize(np.arange(len(train)), steps * BATCH))
     fit(candidate, train, index, None, lambda *_: None, 1, BATCH, lr, rng, progress=False,

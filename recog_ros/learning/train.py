@@ -7,9 +7,7 @@ nccl on CUDA), each rank on its share of the samples, rank 0 writing the best-on
 from __future__ import annotations
 
 from dataclasses import replace
-from functools import lru_cache
 import json
-import os
 from pathlib import Path
 import time
 from typing import Callable
@@ -17,89 +15,18 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .batches import make_batch
+from .distributed import join_process_group, leave_process_group, rank_and_world
 from .samples import is_validation_recording, SampleSet
 from ..accel.predict import most_likely_ade
 from ..common.errors import RecogError
-from ..common.frames import step_offsets, STEP_S
 from ..model.checkpoint import save_checkpoint
 from ..model.fit import check_samples
-from ..model.graph import build_graph_batch
 from ..model.loss import multimodal_loss
 from ..model.network import ModelConfig, ReCoG
 
 MILESTONES = (1, 2, 4, 6)
 LEARNING_RATE = 1e-3  # the paper's, from scratch
-
-
-def make_batch(samples: SampleSet, index: np.ndarray, config: ModelConfig, device="cpu",
-               map_dropout: float = 0.0, rng: np.random.Generator | None = None,
-               neighbour_dropout: float = 0.0, standing_share: float = 0.0,
-               cruise_share: float = 0.0):
-    """
-    (graph batch, future tensor) of the chosen samples.
-
-    Four augmentations, for training only. ``map_dropout`` blanks that share of the map
-    patches: the map node then carries no road, so the model learns to predict from the vehicles
-    alone where the map says little, instead of reading roads into an empty or unfamiliar patch.
-    ``neighbour_dropout`` removes every neighbour of that share of the targets: a vehicle alone
-    (or one whose neighbours the tracker missed) is rare in the scenes, and without it the model
-    has next to no examples of how a lone car moves. ``standing_share`` turns that share of the
-    targets into a car that stood where the target is for the whole history, alone, and stays:
-    in the scenes a lone standing car waits at a junction and then drives off, so without it the
-    model starts a car that stands on an open road with nothing to wait for. ``cruise_share``
-    turns that share into a lone car cruising in the lane of a straight road at a speed between 2
-    and 16 m/s, and keeping it: live adaptation adds it, so that a site where cars slow before
-    every entry does not teach the model that a lone car on an open road slows.
-    """
-    rng = rng if rng is not None else np.random.default_rng()
-    hist, _, counts = samples.neighbours_of(index)
-    target_hist, future = samples.target_hist[index], samples.future[index]
-    alone = np.zeros(len(index), bool)
-    if neighbour_dropout > 0:
-        alone |= rng.uniform(size=len(index)) < neighbour_dropout
-    if standing_share > 0:
-        standing = rng.uniform(size=len(index)) < standing_share
-        target_hist, future = target_hist.copy(), future.copy()
-        target_hist[standing] = 0.0  # the target's own frame: at the origin, at rest
-        future[standing] = 0.0
-        alone |= standing
-    cruising = np.zeros(len(index), bool)
-    if cruise_share > 0:
-        cruising = rng.uniform(size=len(index)) < cruise_share
-        target_hist, future = cruise(target_hist, future, cruising, rng)
-        alone |= cruising
-    if alone.any() and counts.size:
-        hist = hist[~np.repeat(alone, counts)]
-        counts = np.where(alone, 0, counts)
-    patches = samples.map_crops(index) if config.variant == "GH" else None
-    if patches is not None and map_dropout > 0:
-        patches[rng.uniform(size=len(index)) < map_dropout] = 0.0
-    if patches is not None and cruising.any():
-        patches[cruising] = straight_road_patch()
-    graph = build_graph_batch(config, target_hist, hist, counts, patches, device)
-    return graph, torch.from_numpy(future).to(device)
-
-
-def cruise(target_hist: np.ndarray, future: np.ndarray, chosen: np.ndarray, rng):
-    """Make the chosen targets lone cars cruising along +x at a speed drawn in 2-16 m/s."""
-    if not chosen.any():
-        return target_hist, future
-    target_hist, future = target_hist.copy(), future.copy()
-    speed = rng.uniform(2.0, 16.0, size=int(chosen.sum()))[:, None]
-    th = target_hist.shape[1]
-    target_hist[chosen] = 0.0
-    target_hist[chosen, :, 0] = speed * (np.arange(th) - (th - 1)) * STEP_S
-    target_hist[chosen, :, 2] = speed
-    future[chosen] = 0.0
-    future[chosen, :, 0] = speed * step_offsets(future.shape[1])
-    return target_hist, future
-
-
-@lru_cache(maxsize=1)
-def straight_road_patch() -> np.ndarray:
-    """Return the map patch of a car in the lane of ``sanity.straight_road_raster``, heading +x."""
-    from .sanity import LANE_Y, straight_road_raster
-    return straight_road_raster().crops(np.zeros(1), np.full(1, LANE_Y), np.zeros(1))[0]
 
 
 def split_train_val(samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
@@ -112,43 +39,6 @@ def split_train_val(samples: SampleSet) -> tuple[np.ndarray, np.ndarray]:
     if not is_val.any():
         raise RecogError("cannot hold out validation data from a single recording: pass --val DIR")
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
-
-
-def rank_and_world() -> tuple[int, int]:
-    """Return this process's rank and the number of ranks (torchrun's; 0 and 1 without it)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    return rank, world
-
-
-def join_process_group(device: str) -> bool:
-    """
-    Join torchrun's process group unless this process has joined it; say whether this call did.
-
-    A staged training joins once for all its stages: a group joined again after it was left
-    reads the first group's addresses from torchrun's store and fails to connect (seen under
-    load), so the caller that joined is the one that leaves.
-    """
-    _, world = rank_and_world()
-    if world == 1:
-        return False
-    import torch.distributed as dist
-    if dist.is_initialized():
-        return False
-    dist.init_process_group("nccl" if device == "cuda" else "gloo")
-    if device == "cuda":
-        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-    return True
-
-
-def leave_process_group(joined: bool) -> None:
-    """Wait until every rank is here (rank 0's checkpoint is written); leave if ``joined``."""
-    if rank_and_world()[1] == 1:
-        return
-    import torch.distributed as dist
-    dist.barrier()
-    if joined:
-        dist.destroy_process_group()
 
 
 def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
@@ -215,68 +105,6 @@ def train(data: Path, out: Path, config: ModelConfig | None, epochs: int = 10,
     return result
 
 
-#: ``recog train --modes K`` (K > 1) by default: one path first, then these stages, each from the
-#: last one's best epoch, each with its own Adam and schedule. The packaged six-mode GH is this
-#: default run from the packaged GH (``make model-modes``). Modes trained from scratch as each
-#: other's alternatives give a most likely mode worse than one path's, because the mode scored
-#: likeliest is one branch, not the average one path learns; started from one path it keeps that
-#: path's quality (docs/model.md measures both). The first stage learns the modes apart with the
-#: most likely mode's ADE in the loss; the second ends them apart (the end point in the winner's
-#: error) and keeps lone cruising cars at their speed; the third, short and slow, weighs the most
-#: likely mode twice.
-MODE_STAGES = (
-    {"epochs": 4, "lr": 1e-3, "top_mode_weight": 1.0, "endpoint_weight": 0.0,
-     "cruise_share": 0.0},
-    {"epochs": 3, "lr": 5e-4, "top_mode_weight": 1.0, "endpoint_weight": 1.0,
-     "cruise_share": 0.05},
-    {"epochs": 1, "lr": 1.25e-4, "top_mode_weight": 2.0, "endpoint_weight": 1.0,
-     "cruise_share": 0.05},
-)
-
-
-def stage_path(out: Path, stage: str) -> Path:
-    """Return where a staged training keeps a stage's checkpoint: beside ``out``, named by it."""
-    out = Path(out)
-    return out.with_name(f"{out.stem}.{stage}{out.suffix}")
-
-
-def train_in_stages(data: Path, out: Path, config: ModelConfig | None, epochs: int | None,
-                    init: Path | None = None, lr: float = LEARNING_RATE,
-                    modes: int | None = None, mode_decoder: str | None = None,
-                    **common) -> dict:
-    """
-    Train a K-mode model as ``MODE_STAGES`` say: one path, then the mode stages, then calibrate.
-
-    From scratch (``config`` of K > 1, ``init`` None) the one path trains first for ``epochs``
-    at ``lr`` into ``stage_path(out, "one_path")``: it is a single-path model trained on the
-    same data, the one to compare the modes with. From ``init``, a single-path checkpoint, the
-    stages start from it (``modes`` K). Each stage is one ``train`` call, as the same commands
-    run by hand would be (so it is reproduced by them), into ``stage_path(out, "stageN")``; the
-    last writes ``out``. ``common``: ``train``'s other arguments, the same for every stage.
-    """
-    stages, joined = [], join_process_group(common.get("device", "cpu"))
-    if init is None:
-        init = stage_path(out, "one_path")
-        stages.append(train(data, init, replace(config, modes=1), epochs, init=None, lr=lr,
-                            **common))
-        modes, mode_decoder = config.modes, config.mode_decoder
-    for number, stage in enumerate(MODE_STAGES, start=1):
-        settings = dict(stage)
-        stage_epochs, stage_lr = settings.pop("epochs"), settings.pop("lr")
-        target = out if number == len(MODE_STAGES) else stage_path(out, f"stage{number}")
-        widening = number == 1
-        stages.append(train(data, target, None, stage_epochs, init=init, lr=stage_lr,
-                            modes=modes if widening else None,
-                            mode_decoder=mode_decoder if widening else None,
-                            **settings, **common))
-        if not Path(target).is_file():
-            raise RecogError(f"stage {number} of the K-mode training wrote no checkpoint "
-                             f"({target}): its validation ADE was never finite")
-        init = target
-    leave_process_group(joined)
-    return {**stages[-1], "stages": stages}
-
-
 #: what ``recog train --modes K`` (K > 1) uses for the settings not given; each was measured
 #: against one path trained on the same data (docs/model.md, "How the training choices were
 #: decided"): the most likely mode's ADE in the loss, the end point in the winner's error, and
@@ -311,16 +139,6 @@ def calibrate_checkpoint(path: Path, samples: SampleSet, device: str = "cpu",
     save_checkpoint(out or path, model, payload.get("data_summary", {}),
                     {**payload.get("metrics", {}), "calibration": record})
     return record
-
-
-AUGMENTATIONS = ("map_dropout", "neighbour_dropout", "standing_share",
-                 "cruise_share")  # recog train's
-
-
-def augmentation_of(payload: dict) -> dict[str, float]:
-    """Return the augmentations a checkpoint was trained with (``make_batch``'s; 0 if unset)."""
-    summary = payload.get("data_summary", {})
-    return {name: float(summary.get(name, 0.0)) for name in AUGMENTATIONS}
 
 
 def mode_loss_of(payload: dict) -> dict[str, float]:

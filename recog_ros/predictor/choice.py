@@ -19,6 +19,7 @@ again.
 from __future__ import annotations
 
 from .shadow import Shadows
+from ..common.evidence import beats
 
 
 class ModelChoice:
@@ -62,8 +63,8 @@ class ModelChoice:
             return None
         shadow_ade, _, n = shadow.score.a.summary()
         published_ade, _, _ = shadow.score.b.summary()
-        better = shadow_ade < published_ade * (1.0 - self.settings.guard_margin)
-        if n < self.settings.model_choice_window or not better:
+        if n < self.settings.model_choice_window or not beats(shadow_ade, published_ade,
+                                                              self.settings.guard_margin):
             return None
         before = self.published()
         self.models.prefer_no_map = before == "main"

@@ -33,9 +33,9 @@ from .stage_timer import StageTimer
 from .status import PredictorStatus, snapshot
 from .targets import select_targets
 from .updates import Update, UpdateTracker
-from ..common.adaptation_protocol import Observation
 from ..common.frames import STEP_NS, target_heading
 from ..data.raster import MapRaster
+from ..live.protocol import Observation
 from ..model.network import ReCoG
 
 

@@ -3,12 +3,13 @@ The model guard: constant velocity goes out while the model does worse than it, 
 
 The node scores every model prediction and the constant-velocity path of the same object once
 their future has been observed (``scoring``). Over that rolling window the guard compares the
-two realized ADEs: when the model's exceeds constant velocity's by more than ``margin`` (a
-fraction), every target is published by constant velocity, flagged ``guard``; the model keeps
-running in the shadow and keeps being scored, and once its ADE is below constant velocity's again
-its paths go out again. The gap between the two thresholds (the margin) is the hysteresis that
-keeps the guard from flapping on noise. It engages only on a half-full window, so a few early
-predictions never decide.
+two realized ADEs: when the model's is no longer within ``margin`` (a fraction) of constant
+velocity's (``common.evidence.within``; a model whose error is not a number is not), every
+target is published by constant velocity, flagged ``guard``; the model keeps running in the
+shadow and keeps being scored, and once its ADE beats constant velocity's again (``beats``, no
+margin) its paths go out again. The gap between the two thresholds (the margin) is the
+hysteresis that keeps the guard from flapping on noise. It engages only on a half-full window,
+so a few early predictions never decide.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import math
 
 from .scoring import OnlineScore
+from ..common.evidence import beats, within
 
 
 @dataclass
@@ -55,10 +57,10 @@ class ModelGuard:
         state.model_ade, state.cv_ade, state.samples = model_ade, cv_ade, samples
         if not self.enabled or samples < score.window // 2 or not math.isfinite(cv_ade):
             return None
-        if not state.engaged and model_ade > cv_ade * (1.0 + self.margin):
+        if not state.engaged and not within(model_ade, cv_ade, self.margin):
             state.engaged, state.switches = True, state.switches + 1
             return f"model guard engaged, publishing constant velocity: {state.describe()}"
-        if state.engaged and model_ade < cv_ade:
+        if state.engaged and beats(model_ade, cv_ade):
             state.engaged, state.switches = False, state.switches + 1
             return f"model guard released, publishing the model again: {state.describe()}"
         return None

@@ -15,6 +15,7 @@ import math
 
 from ..accel.engines import NODE_ENGINES
 from ..common.errors import RecogError
+from ..common.evidence import MARGIN, WINDOW
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ PARAMETERS: tuple[Parameter, ...] = (
               (10, 1_000_000)),
     Parameter("guard_margin", 0.1, "how much worse (a fraction of constant velocity's ADE) "
               "engages the guard; it releases once the model is better again", (0.0, 10.0)),
-    Parameter("score_window", 500, "scored predictions in the rolling realized ADE of "
+    Parameter("score_window", WINDOW, "scored predictions in the rolling realized ADE of "
               "diagnostics and of the model guard", (10, 100000)),
     Parameter("adaptation", True, "learn the site's traffic (on by default): a worker process "
               "at the lowest priority fine-tunes the model on the node's own realized futures "
@@ -97,7 +98,7 @@ PARAMETERS: tuple[Parameter, ...] = (
               "their older models and old priors go first", (64, 1_048_576), read_only=True),
     Parameter("adaptation_memory_mb", 256, "memory cap of the adaptation sample store; the "
               "oldest samples are evicted first", (16, 65536), read_only=True),
-    Parameter("adaptation_margin", 0.02, "how much better (a fraction of the live model's "
+    Parameter("adaptation_margin", MARGIN, "how much better (a fraction of the live model's "
               "validation ADE) a candidate must be to go live", (0.0, 0.5), read_only=True),
     Parameter("adaptation_reference_share", 1.0, "how much worse (a fraction) than the "
               "configured checkpoint a candidate may be on the packaged reference set",

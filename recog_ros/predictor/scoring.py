@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from .history import HistoryBuffers
+from ..common.evidence import WINDOW
 from ..common.frames import STEP_NS
 from ..common.metrics import displacement_errors, misses
 
@@ -23,7 +24,7 @@ from ..common.metrics import displacement_errors, misses
 class RollingAccuracy:
     """Realized ADE/FDE of past predictions once their future has been observed."""
 
-    def __init__(self, window: int = 500):
+    def __init__(self, window: int = WINDOW):
         self.ade = deque(maxlen=window)
         self.fde = deque(maxlen=window)
         self.total = np.zeros(3)  # ADE sum, FDE sum, count since start
@@ -66,7 +67,7 @@ class PairedScore:
     one (``b``), always on the same targets, so their realized ADEs differ by the models alone.
     """
 
-    def __init__(self, tf: int, window: int = 500):
+    def __init__(self, tf: int, window: int = WINDOW):
         self.tf = tf
         self.pending: deque = deque()
         self.a, self.b = RollingAccuracy(window), RollingAccuracy(window)
@@ -95,7 +96,7 @@ class PairedScore:
 class OnlineScore:
     """Pending predictions of the model and of constant velocity, scored once the future is in."""
 
-    def __init__(self, tf: int, window: int = 500):
+    def __init__(self, tf: int, window: int = WINDOW):
         self.tf = tf
         self.window = window
         self.pending: deque[tuple[int, list[str], np.ndarray, np.ndarray]] = deque()

@@ -24,6 +24,7 @@ import numpy as np
 
 from .forward import target_inputs
 from .scoring import PairedScore
+from ..common.evidence import MARGIN, WINDOW, within
 from ..common.frames import local_to_map
 
 
@@ -50,7 +51,7 @@ class Shadow:
 class Shadows:
     """The runners predicting in the shadow of the published one (see the module)."""
 
-    def __init__(self, tf: int, share: float = 0.2, window: int = 500):
+    def __init__(self, tf: int, share: float = 0.2, window: int = WINDOW):
         self.tf, self.share, self.window = tf, share, window
         self.entries: dict[str, Shadow] = {}
         self.failed: list[str] = []  # what they raised, for the caller to log once
@@ -131,13 +132,14 @@ class SwapWatch:
     A learnt model judged live against a reference model: the one it replaced, or the start.
 
     One rule for both: once both are scored on ``samples`` of the same predictions, a live model
-    whose realized ADE is above the reference's by ``margin`` is swapped out for it.
+    whose realized ADE is not within ``margin`` of the reference's (``common.evidence.within``)
+    is swapped out for it.
     """
 
     NAME = "replaced"
     START = "start"  # the shadow of the model the site started from, between swaps
 
-    def __init__(self, models, shadows: Shadows, samples: int = 300, margin: float = 0.02):
+    def __init__(self, models, shadows: Shadows, samples: int = 300, margin: float = MARGIN):
         self.models, self.shadows = models, shadows
         self.samples, self.margin = samples, margin
         self.watching: tuple | None = None  # (role, the replaced runner, the new runner)
@@ -173,7 +175,7 @@ class SwapWatch:
         start_ade, _, n = shadow.score.a.summary()  # the rolling window: a drift shows
         live_ade, _, _ = shadow.score.b.summary()
         role = shadow.role
-        if not live_ade > start_ade * (1.0 + self.margin) or self.models.runner(role) is None:
+        if within(live_ade, start_ade, self.margin) or self.models.runner(role) is None:
             return None
         self.shadows.remove(self.START)
         self.models.swap(shadow.runner, role, watch=False)
@@ -193,7 +195,7 @@ class SwapWatch:
         self.shadows.remove(self.NAME)
         old_ade, _, n = shadow.score.a.cumulative()
         new_ade, _, _ = shadow.score.b.cumulative()
-        if not new_ade > old_ade * (1.0 + self.margin) or self.models.runner(role) is not new:
+        if within(new_ade, old_ade, self.margin) or self.models.runner(role) is not new:
             self.kept += 1
             return None
         self.models.swap(previous, role, watch=False)

@@ -22,15 +22,11 @@ import os
 import signal
 import sys
 import threading
-import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import AdapterError
 from msg_adapters.diagnostics import ERROR, status_array
-from msg_adapters.markers import predictions_to_markers
-from msg_adapters.modes import bound_modes, encode_modes_cdr
 from msg_adapters.odometry import odometry_cdr_to_state
-from msg_adapters.trajectory import encode_predictions_cdr
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -40,27 +36,24 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Float64
-from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from .adaptation import check_folder, LiveAdaptation
 from .descriptors import descriptor
 from .diagnostics import DIAGNOSTIC_NAME, DIAGNOSTICS_PERIOD_S, NodeHealth
 from .map_worker import MapWorker
+from .outputs import INPUTS, LATCHED, Outputs
 from .process import make_executor, tune_allocator
+from .startup import log_startup, map_file_raster
 from .tick_loop import TickLoop
 from ..common.errors import RecogError
-from ..data.raster import MapRaster
+from ..live.node_side import LiveAdaptation
+from ..live.resume import check_folder
 from ..predictor import parameters
 from ..predictor.factory import start_predictor
 from ..predictor.input_clock import InputClock
 from ..predictor.result import TickResult
 
-INPUT_QUEUE_DEPTH = 10000  # one message per object per update: 10 updates of 1000 objects
 TOPIC_OBJECTS, TOPIC_MARKERS, TOPIC_MAP = "/tracking/objects", "/tracking/markers", "/map"
 
 
@@ -76,11 +69,11 @@ class PredictorNode(Node):
         self.settings = self._declare_parameters()
         self.frame = self.settings.map_frame
         self.input_clock = InputClock()
-        raster = self._map_file()
+        raster = map_file_raster(self.settings.map_file)
         checkpoint = self.settings.checkpoint or None
         startup = start_predictor(self.settings, raster, clock=self.input_clock)
         self.core, self.models = startup.predictor, startup.models
-        self._log_startup(startup, checkpoint, raster)
+        log_startup(self.get_logger(), startup, checkpoint, raster, self.core.status())
         self.health = NodeHealth()
         self.fatal: str | None = None  # why the node cannot go on; main() exits non-zero
         log = self.get_logger()
@@ -100,21 +93,7 @@ class PredictorNode(Node):
         if start_worker:
             self.loop.start()
         if self.settings.adaptation:
-            self._start_learning()
-
-    def _start_learning(self) -> None:
-        """
-        Start live adaptation (on by default); where it cannot write, say so once, serve frozen.
-
-        A node that merely cannot learn (a read-only home, a full disk) still predicts: with the
-        configured model, and ``/diagnostics`` says why it does not learn.
-        """
-        try:
-            self.adaptation.start()
-        except RecogError as error:
-            self.adaptation.frozen_because = str(error)
-            self.get_logger().warning(f"{error}: not learning; the node serves the configured "
-                                      "model frozen")
+            self.adaptation.start_or_freeze()
 
     def _declare_parameters(self) -> parameters.Settings:
         """Declare every parameter of the table and return their values as given at start-up."""
@@ -126,53 +105,18 @@ class PredictorNode(Node):
         return parameters.Settings(**{spec.name: self.get_parameter(spec.name).value
                                       for spec in parameters.PARAMETERS})
 
-    def _map_file(self) -> MapRaster | None:
-        """Rasterize ``map_file`` if one is given (else the map comes on /map)."""
-        if not self.settings.map_file:
-            return None
-        from ..data.interaction import read_lanelet_map
-        raster = MapRaster.from_lanelet_map(read_lanelet_map(self.settings.map_file))
-        raster.lit_pixels()
-        return raster
-
-    def _log_startup(self, startup, checkpoint: str | None, raster) -> None:
-        log = self.get_logger()
-        log.info(f"{startup.info[0]}; from {checkpoint or 'the packaged checkpoint'}; "
-                 f"map: {'map_file' if raster else 'waiting for /map'}")
-        for line in startup.info[1:]:
-            log.info(line)
-        for line in startup.warnings:
-            log.warning(line)
-        status = self.core.status()
-        if raster is None and status.no_map_model:
-            log.info(f"no map yet: predicting with the {status.active_variant} model (no map "
-                     "node) until a map arrives")
-
     def _connect(self) -> None:
         """Make the subscriptions, publishers and timers of docs/interface.md."""
-        # one message per object per update: room for 1 s of 100+ objects while a tick runs
-        inputs = QoSProfile(depth=INPUT_QUEUE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
-                            history=HistoryPolicy.KEEP_LAST)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                             history=HistoryPolicy.KEEP_LAST)
-        outputs = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                             history=HistoryPolicy.KEEP_LAST)
         for msg_type, topic, callback, qos, raw in (
-                (Odometry, TOPIC_OBJECTS, self._on_odometry, inputs, True),
-                (MarkerArray, TOPIC_MARKERS, self._on_markers, inputs, False),
-                (OccupancyGrid, TOPIC_MAP, self._on_map, latched, False)):
+                (Odometry, TOPIC_OBJECTS, self._on_odometry, INPUTS, True),
+                (MarkerArray, TOPIC_MARKERS, self._on_markers, INPUTS, False),
+                (OccupancyGrid, TOPIC_MAP, self._on_map, LATCHED, False)):
             def on_incompatible(event, topic=topic):
                 self._on_incompatible_qos(topic, event)
             events = SubscriptionEventCallbacks(incompatible_qos=on_incompatible)
             self.create_subscription(msg_type, topic, callback, qos, event_callbacks=events,
                                      raw=raw)
-        self.pub_predictions = self.create_publisher(MultiDOFJointTrajectory, "~/predictions",
-                                                     outputs)
-        self.pub_modes = self.create_publisher(PointCloud2, "~/predictions/modes", outputs)
-        self.pub_markers = self.create_publisher(MarkerArray, "~/markers", outputs)
-        self.pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", outputs)
-        self.pub_time = self.create_publisher(Float64, "~/debug/processing_time_ms", outputs)
+        self.outputs = Outputs(self, self.settings, self.health, self.frame)
         self.timer = self.create_timer(self.loop.period_s, self.loop.request)
         self.diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics,
                                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -251,23 +195,7 @@ class PredictorNode(Node):
         return self.loop.step()
 
     def _publish(self, result: TickResult, started: float) -> None:
-        self.pub_predictions.publish(encode_predictions_cdr(
-            result.stamp_ns, self.frame, result.labels, result.paths, result.yaws,
-            result.velocities))
-        modes, probabilities, counts = (result.modes, result.mode_probabilities,
-                                        result.mode_counts)
-        s = self.settings
-        kept, kept_p, kept_counts, steps = bound_modes(modes, probabilities, counts, s.modes_max,
-                                                       s.modes_probability_floor,
-                                                       s.modes_point_stride)
-        cloud = encode_modes_cdr(result.stamp_ns, self.frame, kept, kept_p, kept_counts, steps)
-        self.health.modes_message_bytes = len(cloud)
-        self.pub_modes.publish(cloud)
-        if self.pub_markers.get_subscription_count():  # visual only: skip when unwatched
-            self.pub_markers.publish(predictions_to_markers(  # every point of the kept modes
-                result.stamp_ns, self.frame, result.labels, result.paths, result.fallback,
-                modes, probabilities, kept_counts))
-        self.pub_time.publish(Float64(data=(time.perf_counter() - started) * 1e3))
+        self.outputs.publish(result, started)
 
     def status(self) -> tuple[bytes, str, dict]:
         """(level, message, values) of ``/diagnostics`` (``diagnostics.NodeHealth.status``)."""
@@ -292,7 +220,7 @@ class PredictorNode(Node):
         last = self.health.last_result
         stamp = self.clock_ns() or (last.stamp_ns if last else 0)
         msg = status_array(stamp, DIAGNOSTIC_NAME, level, message, values)
-        self.pub_diagnostics.publish(msg)
+        self.outputs.diagnostics.publish(msg)
         return msg
 
     def destroy_node(self) -> None:

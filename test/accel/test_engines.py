@@ -9,8 +9,8 @@ from recog_ros.accel.runner import ReferenceModel
 from recog_ros.data.interaction import InteractionRoot, read_lanelet_map
 from recog_ros.data.raster import MapRaster
 from recog_ros.data.synth import generate_scene
+from recog_ros.learning.batches import make_batch
 from recog_ros.learning.samples import build_recording_samples, SampleSet
-from recog_ros.learning.train import make_batch
 from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_NO_MAP
 import torch
 

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import numpy as np
-from recog_ros.learning.calibration import (expected_calibration_error, fit_factor, rescale)
+import pytest
+from recog_ros.learning.calibration import (ECE_BINS, expected_calibration_error, fit_factor,
+                                            reliability, rescale)
 
 
 def _softmax(logits):
@@ -28,3 +30,14 @@ def test_calibrated_scores_keep_a_temperature_of_one_and_a_small_error(rng):
     best = np.array([rng.choice(4, p=row) for row in p])
     assert abs(fit_factor(p, best) - 1.0) < 0.1
     assert expected_calibration_error(p, best) < 0.02
+
+
+def test_the_reliability_table_is_binned_as_the_calibration_error():
+    rng = np.random.default_rng(3)
+    probabilities = rng.dirichlet(np.ones(6) * 0.5, size=400)
+    best = rng.integers(0, 6, size=400)
+    table = reliability(probabilities, best)
+    assert len(table) == ECE_BINS and sum(row["n"] for row in table) == 400
+    from_table = sum(row["n"] * abs(row["mean_p"] - row["best_share"])
+                     for row in table if row["n"]) / 400
+    assert from_table == pytest.approx(expected_calibration_error(probabilities, best))

@@ -7,12 +7,13 @@ import queue
 
 import numpy as np
 import pytest
-from recog_ros.common import adaptation_protocol as protocol
-from recog_ros.learning.acceptance import accept, accept_scores
+from recog_ros.common.evidence import beats
+from recog_ros.learning.acceptance import accept_scores
 from recog_ros.learning.live import worker_main
 from recog_ros.learning.live_samples import (grid_states, recording_rows, SampleRecorder,
                                              SampleStore)
 from recog_ros.learning.samples import build_recording_samples
+from recog_ros.live import protocol
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
 from scenes import toy_tracks
@@ -134,9 +135,9 @@ def test_the_store_evicts_the_oldest_within_its_cap():
 
 
 def test_a_candidate_goes_live_only_when_finite_and_better_by_the_margin():
-    assert accept(0.9, 1.0, margin=0.05)
-    assert not accept(0.96, 1.0, margin=0.05)
-    assert not accept(float("nan"), 1.0) and not accept(float("inf"), 1.0)
+    assert beats(0.9, 1.0, margin=0.05)
+    assert not beats(0.96, 1.0, margin=0.05)
+    assert not beats(float("nan"), 1.0) and not beats(float("inf"), 1.0)
 
 
 def test_a_k_mode_candidate_is_judged_on_its_modes_and_its_most_likely_one():

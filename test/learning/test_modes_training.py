@@ -110,7 +110,7 @@ def weights_of(path) -> dict:
 
 def test_k_modes_train_in_stages_by_default_as_the_commands_by_hand(cache, tmp_path, capsys):
     """``--modes K`` alone is one path, then MODE_STAGES: bit for bit the commands they name."""
-    from recog_ros.learning.train import MODE_STAGES, stage_path
+    from recog_ros.learning.stages import MODE_STAGES, stage_path
     base = ["train", "--data", str(cache), "--val", str(cache), "--batch-size", "16",
             "--max-samples", "64"]
     out = tmp_path / "staged.pt"

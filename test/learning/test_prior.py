@@ -6,11 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from recog_ros.common.sites import (enforce_disk_bound, folder_bytes, NO_MAP_SITE,
-                                    PRIOR_MIN_STORE_BYTES, prior_sources, Priors, SiteFolder)
 from recog_ros.learning.live_samples import recording_rows, SampleRecorder, SampleStore
 from recog_ros.learning.prior import pooled_samples, read_store, time_split
 from recog_ros.learning.sanity import straight_road_raster
+from recog_ros.live.disk import enforce_disk_bound, folder_bytes
+from recog_ros.live.priors import PRIOR_MIN_STORE_BYTES, prior_sources, Priors
+from recog_ros.live.sites import NO_MAP_SITE, SiteFolder
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
 from scenes import toy_tracks
@@ -136,7 +137,7 @@ def test_the_worker_builds_a_prior_from_other_sites_and_uses_it_only_if_it_passe
 
 def test_a_site_builds_the_next_sites_prior_ahead_and_a_new_site_finds_it_ready(tmp_path):
     """Built beside the site's rounds from the sites learnt so far, this one included; kept."""
-    from recog_ros.common import adaptation_protocol as protocol
+    from recog_ros.live import protocol
     start = untrained_start(tmp_path)
     root = tmp_path / "adapt"
     stored_site(root, "other", frames=1300)  # enough to lend (PRIOR_MIN_STORE_BYTES)
@@ -235,9 +236,10 @@ def test_the_sites_own_samples_are_stored_while_its_prior_builds_and_at_a_stop(
     import queue
     import threading
     import time
-    from recog_ros.common import adaptation_protocol as protocol
-    from recog_ros.learning import live
-    monkeypatch.setattr(live, "SAMPLE_EVERY_S", 0.1)
+    from recog_ros.live import protocol
+    from recog_ros.learning import live, live_priors
+    for module in (live, live_priors):  # the worker's loop and the one beside a prior
+        monkeypatch.setattr(module, "SAMPLE_EVERY_S", 0.1)
     start = untrained_start(tmp_path)
     worker = live.LiveWorker(queue.Queue(), queue.Queue(), worker_setup(
         tmp_path, start, rounds={"min_samples": 10**6}, prior_sources=["other"]))

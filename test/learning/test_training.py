@@ -50,7 +50,7 @@ def test_samples_pad_and_mask_short_neighbour_histories():
 def test_tiny_dataset_is_overfit(toy_root, tmp_path):
     samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
     samples.save(tmp_path / "cache")
-    from recog_ros.learning.train import make_batch
+    from recog_ros.learning.batches import make_batch
     torch.manual_seed(0)
     config = ModelConfig(variant="GH", th=10, tf=10)
     model = ReCoG(config)
@@ -73,7 +73,7 @@ def test_tiny_dataset_is_overfit(toy_root, tmp_path):
 
 
 def test_training_augmentations_make_lone_and_standing_cars(toy_root):
-    from recog_ros.learning.train import make_batch
+    from recog_ros.learning.batches import make_batch
     samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
     config = ModelConfig(variant="GR", th=10, tf=10)
     index = np.arange(len(samples))
@@ -92,7 +92,7 @@ def test_training_augmentations_make_lone_and_standing_cars(toy_root):
 
 
 def test_the_cruise_augmentation_makes_lone_cars_keep_their_speed_on_a_straight_road(toy_root):
-    from recog_ros.learning.train import make_batch, straight_road_patch
+    from recog_ros.learning.batches import make_batch, straight_road_patch
     samples = build_samples(toy_root, None, th=10, tf=10, stride_s=0.5, progress=False)
     config = ModelConfig(variant="GH", th=10, tf=10)
     index = np.arange(len(samples))
@@ -160,7 +160,7 @@ def test_training_under_torchrun_uses_distributed_data_parallel(toy_root, tmp_pa
 
 def test_k_modes_train_in_stages_under_torchrun(toy_root, tmp_path):
     """Every stage runs on both ranks, each reading the checkpoint rank 0 wrote before it."""
-    from recog_ros.learning.train import MODE_STAGES, stage_path
+    from recog_ros.learning.stages import MODE_STAGES, stage_path
     out = tmp_path / "ddp_k2.pt"
     summary = train_under_torchrun(toy_root, tmp_path, "--variant", "GR", "--modes", "2",
                                    "--epochs", "1", "--max-samples", "64", "--out", str(out))

@@ -114,3 +114,12 @@ def test_a_prior_that_proves_worse_is_no_longer_the_start():
     drive(core, 0, 90)
     assert core.models.main is configured and core.models.started["main"] is configured
     assert core.status().start_rollbacks == 0 and core.status().rollbacks == 1
+
+
+@pytest.mark.parametrize("new_offset_m, rolled_back", [(1.01, False), (1.05, True)])
+def test_a_swap_within_the_margin_is_kept_and_one_beyond_it_is_rolled_back(
+        new_offset_m, rolled_back):
+    # realized ADE 1.0 m for the replaced model: 1 % worse is within adaptation_margin (2 %)
+    core, before = run(offset_model(1.0), offset_model(new_offset_m))
+    assert (core.models.main is before) is rolled_back
+    assert core.status().rollbacks == int(rolled_back) and core.watch.kept == int(not rolled_back)

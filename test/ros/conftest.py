@@ -37,8 +37,8 @@ def make_node(checkpoint, monkeypatch):
 
         def publish(raw):
             node.published["predictions"].append(deserialize_message(raw, MultiDOFJointTrajectory))
-        monkeypatch.setattr(node.pub_predictions, "publish", publish)
-        monkeypatch.setattr(node.pub_diagnostics, "publish",
+        monkeypatch.setattr(node.outputs.predictions, "publish", publish)
+        monkeypatch.setattr(node.outputs.diagnostics, "publish",
                             lambda msg: node.published["diagnostics"].append(msg))
         return node
 

@@ -12,10 +12,11 @@ from msg_adapters import ObjectState, state_to_odometry
 from node_harness import BASE, frame, send, set_clock, status
 import numpy as np
 import rclpy
-from recog_ros.common.sites import NO_MAP_SITE, PRIOR_MIN_STORE_BYTES, Priors, SiteFolder
 from recog_ros.learning.live_samples import SampleRecorder
 from recog_ros.learning.samples import build_recording_samples
 from recog_ros.learning.sanity import straight_road_raster
+from recog_ros.live.priors import PRIOR_MIN_STORE_BYTES, Priors
+from recog_ros.live.sites import NO_MAP_SITE, SiteFolder
 from recog_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from recog_ros.model.network import ModelConfig, ReCoG
 from scenes import toy_tracks
@@ -33,7 +34,7 @@ def wait_for(condition, timeout_s=60.0):
 
 def test_the_node_records_the_samples_the_dataset_builds(make_node):
     """A recording sent as Odometry, judged by the node: the same samples as `recog dataset`."""
-    from recog_ros.ros.adaptation import drain
+    from recog_ros.live.node_side import drain
     node = make_node()
     recorded = queue.SimpleQueue()
     node.core.record_observations(recorded)
@@ -152,7 +153,7 @@ def test_a_site_model_of_another_horizon_is_named_and_left(make_node, tmp_path):
 
 
 def test_a_site_model_of_another_mode_count_is_not_resumed(tmp_path):
-    from recog_ros.ros.adaptation import resume_problem
+    from recog_ros.live.resume import resume_problem
     configured = tmp_path / "k1.pt"
     save_checkpoint(configured, ReCoG(ModelConfig(th=10, tf=10)), {})
     adapted = tmp_path / "site.pt"
@@ -265,7 +266,8 @@ def test_learning_is_on_when_no_parameter_is_given(make_node, ros_home_of_the_su
 
 
 def test_diagnostics_say_whether_the_site_learns_and_why_not(make_node, tmp_path, monkeypatch):
-    from recog_ros.ros.adaptation import LiveAdaptation, NOT_LEARNING_AFTER
+    from recog_ros.live.node_side import LiveAdaptation
+    from recog_ros.live.report import NOT_LEARNING_AFTER
     node = make_node("adaptation:=true", f"adaptation_dir:={tmp_path / 'adapt'}",
                      "adaptation_min_samples:=300")
     adaptation = node.adaptation
@@ -325,7 +327,7 @@ class _Inbox(list):
 
 def test_a_history_reset_restarts_the_workers_sampling(make_node):
     """After a bag loop the rows of the last second mix two time bases: none is sent."""
-    from recog_ros.common import adaptation_protocol as protocol
+    from recog_ros.live import protocol
     node = make_node()
     adaptation = node.adaptation
     adaptation.process, adaptation._inbox = _Alive(), _Inbox()
@@ -361,7 +363,7 @@ def node_at(checkpoint, folder, map_file):
 
 def test_each_map_is_a_site_of_its_own_and_only_its_model_is_resumed(
         checkpoint, tmp_path, toy_root):
-    from recog_ros.common.sites import map_digest
+    from recog_ros.live.sites import map_digest
     from recog_ros.data.interaction import read_lanelet_map
     from recog_ros.data.interaction.lanelet_map import write_lanelet_map
     from recog_ros.data.raster import MapRaster
@@ -446,7 +448,7 @@ def test_a_swap_that_proves_worse_on_the_traffic_after_it_is_rolled_back(tmp_pat
     """A site model learnt where traffic drifted sideways, then straight traffic: undone."""
     node, base, drifted = drifted_site_node(tmp_path)
     published = []
-    node.pub_predictions.publish = published.append
+    node.outputs.predictions.publish = published.append
     try:
         # the newest site model was resumed at start; the base goes live, then the swap comes
         node.models.swap(node.models.prepare(load_checkpoint(base)[0]), watch=False)
@@ -480,7 +482,7 @@ def test_a_swap_that_proves_worse_on_the_traffic_after_it_is_rolled_back(tmp_pat
 def test_a_resumed_site_model_worse_than_the_start_goes_back_to_the_start(tmp_path, capfd):
     """No swap to watch: the model resumed at start-up is judged against the configured one."""
     node, base, drifted = drifted_site_node(tmp_path)
-    node.pub_predictions.publish = lambda raw: None
+    node.outputs.predictions.publish = lambda raw: None
     try:
         assert node.adaptation.setup["live"] == str(drifted)
         started = node.models.started["main"]

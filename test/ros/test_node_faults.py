@@ -449,7 +449,7 @@ def test_a_thousand_objects_per_update_all_predicted_over_dds(make_node, monkeyp
     # the bytes as published, parsed after the run: rclpy takes seconds to deserialize one
     # message of 1000 objects x 51 points on a slow host, the harness's time, not the node's
     published = []
-    monkeypatch.setattr(node.pub_predictions, "publish", published.append)
+    monkeypatch.setattr(node.outputs.predictions, "publish", published.append)
     executor = make_executor()
     executor.add_node(node)
     tracker = subprocess.Popen([sys.executable, "-c", TRACKER, "12", "0.5"],

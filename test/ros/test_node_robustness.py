@@ -23,8 +23,8 @@ CARS = ["car/0", "car/1", "car/2"]
 def watched(node, monkeypatch):
     """Pretend RViz subscribes to ~/markers, and keep what the node publishes there."""
     markers = []
-    monkeypatch.setattr(node.pub_markers, "get_subscription_count", lambda: 1)
-    monkeypatch.setattr(node.pub_markers, "publish", lambda msg: markers.append(
+    monkeypatch.setattr(node.outputs.markers, "get_subscription_count", lambda: 1)
+    monkeypatch.setattr(node.outputs.markers, "publish", lambda msg: markers.append(
         serialize_message(msg)))
     return markers
 

@@ -56,7 +56,7 @@ def test_looped_bag_with_faults_stays_flat(tmp_path):
         published[0] += 1
         if published[0] % 97 == 0:
             kept.append(raw)
-    node.pub_predictions.publish = publish
+    node.outputs.predictions.publish = publish
     loops = []
     try:
         for loop in range(3):  # the bag looped, as `ros2 bag play --loop` does, /clock with it

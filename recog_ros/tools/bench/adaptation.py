@@ -21,11 +21,11 @@ import time
 
 from .report import TARGETS
 from .ticks import bench_ticks, latency_summary, Variant
-from ...common import adaptation_protocol as protocol
 from ...common.errors import RecogError
+from ...common.evidence import MARGIN
 from ...data.raster import MapRaster
-from ...learning.acceptance import MARGIN
 from ...learning.live_samples import recording_rows
+from ...live import protocol
 from ...model.checkpoint import PACKAGED
 
 

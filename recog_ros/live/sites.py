@@ -16,9 +16,9 @@ no-map model in the folder :data:`NO_MAP_SITE`. Layout (docs/interface.md):
     <adaptation_dir>/priors/NNNN.pt            priors: the configured model fine-tuned on the
     <adaptation_dir>/priors/NNNN.json          samples of other sites, and which sites
 
-A site with no accepted model of its own starts from the prior of the other sites
-(:func:`prior_sources`, :class:`Priors`; ``learning.prior`` builds them), never from one that
-holds its own samples. The whole folder is kept within a disk bound (:func:`enforce_disk_bound`).
+A site with no accepted model of its own starts from the prior of the other sites (``priors``;
+``learning.prior`` builds them), never from one that holds its own samples. The whole folder is
+kept within a disk bound (``disk.enforce_disk_bound``).
 
 Every file is written beside its place and renamed into it: a reader sees the old file or the
 new one, never half of one. Both the node and the worker use this module (it imports no torch).
@@ -30,18 +30,12 @@ import hashlib
 import json
 import os
 from pathlib import Path
-import shutil
 from typing import Callable
 
 import numpy as np
 
 NO_MAP_SITE = "no_map"
-PRIORS = "priors"  # the folder of the priors under adaptation_dir
 KEEP = 5  # accepted models kept per site (and a pinned one besides)
-KEEP_PRIORS = 3  # priors kept (the newest)
-#: a site lends its samples to other sites' priors once it stored this many bytes of them
-#: (about 200 samples of Th 30, Tf 50)
-PRIOR_MIN_STORE_BYTES = 1 << 20
 STORE_PARTS = "[0-9]" * 8 + ".npz"
 
 
@@ -133,7 +127,7 @@ class SiteFolder:
         return sorted(self.store_dir.glob(STORE_PARTS))
 
     def store_bytes(self) -> int:
-        return sum(_size(path) for path in self.store_parts())
+        return sum(file_size(path) for path in self.store_parts())
 
     def info(self) -> dict:
         try:
@@ -172,19 +166,9 @@ class SiteFolder:
         return models[-1] if models else None
 
     def add_model(self, write: Callable[[Path], None], summary: dict) -> SiteModel:
-        """Keep a newly accepted model: ``write(path)`` writes it; the oldest beyond KEEP go."""
+        """Keep a newly accepted model (:func:`add_numbered`); the oldest beyond KEEP go."""
         self.make()
-        models = self.models()
-        number = (models[-1].number + 1) if models else 1
-        path = self.models_dir / f"{number:04d}.pt"
-        write(path)
-        write_json(path.with_suffix(".json"), {**summary, "model": number})
-        pinned = self.pinned()
-        for old in self.models()[:-KEEP]:
-            if old.number != pinned:
-                old.path.unlink(missing_ok=True)
-                old.path.with_suffix(".json").unlink(missing_ok=True)
-        return SiteModel(number, path, summary)
+        return add_numbered(self.models_dir, write, summary, "model", KEEP, self.pinned())
 
     def roll_back(self, path: Path) -> None:
         """Set aside a model that proved worse live: kept as ``NNNN.rolled_back.pt``."""
@@ -228,123 +212,32 @@ def sites(root: str | Path) -> list[SiteFolder]:
             if (path / "site.json").is_file()]
 
 
-def _size(path: Path) -> int:
+def add_numbered(folder: Path, write: Callable[[Path], None], summary: dict, key: str,
+                 keep: int, spare: int | None = None) -> SiteModel:
+    """
+    Keep a new ``NNNN.pt`` in ``folder``, the next number: ``write(path)`` writes it.
+
+    A site's accepted models and the priors are both kept so: the checkpoint written beside
+    its place and renamed into it, then its summary (with ``key``: its number); the oldest
+    beyond the newest ``keep`` go, but ``spare`` (a pinned model's number).
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    kept = numbered_models(folder, without_summary=True)  # every number taken, read or not
+    number = (kept[-1].number + 1) if kept else 1
+    path = folder / f"{number:04d}.pt"
+    partial = folder / f".{path.name}.partial"
+    write(partial)
+    os.replace(partial, path)
+    write_json(path.with_suffix(".json"), {**summary, key: number})
+    for old in numbered_models(folder, without_summary=True)[:-keep]:
+        if old.number != spare:
+            old.path.unlink(missing_ok=True)
+            old.path.with_suffix(".json").unlink(missing_ok=True)
+    return SiteModel(number, path, summary)
+
+
+def file_size(path: Path) -> int:
     try:
         return path.stat().st_size
     except OSError:
         return 0
-
-
-def prior_sources(root: str | Path, site: str, needs_map: bool) -> list[str]:
-    """
-    Return the sites whose samples make ``site``'s prior: every other one with enough.
-
-    ``site`` itself never (also when it has samples but no accepted model yet); with
-    ``needs_map`` (a map model) only sites whose map raster is kept, and never the no-map site.
-    """
-    out = []
-    for other in sites(root):
-        if other.site == site or other.store_bytes() < PRIOR_MIN_STORE_BYTES:
-            continue
-        if needs_map and (other.site == NO_MAP_SITE or not other.raster_path.is_file()):
-            continue
-        out.append(other.site)
-    return out
-
-
-class Priors:
-    """The priors under ``<adaptation_dir>/priors``: each one's sources in its summary."""
-
-    def __init__(self, root: str | Path):
-        self.path = adaptation_root(str(root)) / PRIORS
-
-    def kept(self) -> list[SiteModel]:
-        """Return every prior kept, oldest first; one without its summary names no sources."""
-        return numbered_models(self.path, without_summary=False)
-
-    def find(self, sources: list[str], base: str) -> SiteModel | None:
-        """Return the newest prior made from the configured ``base`` on exactly ``sources``."""
-        for prior in reversed(self.kept()):
-            if sorted(prior.summary.get("sources", [])) == sorted(sources) \
-                    and prior.summary.get("base") == str(base):
-                return prior
-        return None
-
-    def add(self, write: Callable[[Path], None], summary: dict) -> SiteModel:
-        """Keep a prior that passed its gates: ``write(path)`` writes it; the oldest go."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        kept = self.kept()
-        number = (kept[-1].number + 1) if kept else 1
-        path = self.path / f"{number:04d}.pt"
-        partial = self.path / f".{path.name}.partial"
-        write(partial)
-        os.replace(partial, path)
-        write_json(path.with_suffix(".json"), {**summary, "prior": number})
-        for old in self.kept()[:-KEEP_PRIORS]:
-            old.path.unlink(missing_ok=True)
-            old.path.with_suffix(".json").unlink(missing_ok=True)
-        return SiteModel(number, path, summary)
-
-
-def folder_bytes(root: Path) -> int:
-    """Count the bytes of every file under ``root``."""
-    return sum(_size(Path(folder) / name) for folder, _, names in os.walk(root)
-               for name in names)
-
-
-def _last_used(site: SiteFolder) -> float:
-    """Return when a site last stored a sample or a model (its folders' modification times)."""
-    return max((_mtime(p) for p in (site.path, site.store_dir, site.models_dir)), default=0.0)
-
-
-def _mtime(path: Path) -> float:
-    try:
-        return path.stat().st_mtime
-    except OSError:
-        return 0.0
-
-
-def enforce_disk_bound(root: str | Path, cap_bytes: int, current: str | None) -> list[str]:
-    """
-    Remove what matters least until ``root`` holds at most ``cap_bytes``; what was removed.
-
-    In order: rolled-back models (oldest first); other sites' samples, least recently used
-    site first, oldest part first; other sites' models but the one each resumes; priors but
-    the newest; other sites whole. The current site's own samples and models are bounded by
-    its store's cap and :data:`KEEP`, never here: what it accepted stays.
-    """
-    root = adaptation_root(str(root))
-    used = folder_bytes(root)
-    removed: list[str] = []
-
-    def remove(path: Path) -> None:
-        nonlocal used
-        size = _size(path)
-        path.unlink(missing_ok=True)
-        used -= size
-        removed.append(str(path.relative_to(root)))
-
-    if used <= cap_bytes:
-        return removed
-    others = sorted((s for s in sites(root) if s.site != current), key=_last_used)
-    rolled = sorted((p for s in sites(root) for p in s.models_dir.glob("*.rolled_back.*")),
-                    key=_mtime)
-    steps = [iter(rolled),
-             (part for s in others for part in s.store_parts()),
-             (p for s in others for m in s.models()
-              if s.resume() is None or m.number != s.resume().number
-              for p in (m.path, m.path.with_suffix(".json"))),
-             (p for prior in Priors(root).kept()[:-1]
-              for p in (prior.path, prior.path.with_suffix(".json")))]
-    for step in steps:
-        for path in step:
-            if used <= cap_bytes:
-                return removed
-            remove(path)
-    for other in others:
-        if used <= cap_bytes:
-            break
-        used -= folder_bytes(other.path)
-        shutil.rmtree(other.path, ignore_errors=True)
-        removed.append(other.site)
-    return removed

@@ -2,16 +2,16 @@
 The node's side of live adaptation: one site at a time, its worker fed, what it accepts taken in.
 
 The worker (``learning.live``, started by module path through
-``common.adaptation_protocol.start_worker``) runs in a process of its own, at the lowest priority
+``live.protocol.start_worker``) runs in a process of its own, at the lowest priority
 with one thread of arithmetic, so a tick never waits on it; this module imports none of the
 training code. The core puts every accepted observation on a queue (``record_observations``);
 every second this module's thread drains it and sends the rows to the worker.
 
-A site is the map the node predicts with (``common.sites``): with a map, the main model adapts in
+A site is the map the node predicts with (``live.sites``): with a map, the main model adapts in
 that map's folder; without one, the no-map model in ``no_map``. Entering a site (at start, or
 when a map arrives or changes) resumes that site's model if it fits the configured checkpoint
 (``model.fit.SITE_MODEL``); a site with none of its own starts from the prior of the other sites
-the folder holds (``common.sites.prior_sources``: the one kept for exactly those sources, or the
+the folder holds (``priors.prior_sources``: the one kept for exactly those sources, or the
 worker builds it first, ``learning.prior``), else from the configured checkpoint itself; a
 site's models never follow the node to another map. An accepted checkpoint is loaded and
 prepared on this module's thread (``TickModels.prepare``) and swapped in with one assignment.
@@ -27,61 +27,17 @@ import time
 
 import numpy as np
 
-from ..common import adaptation_protocol as protocol
-from ..common.adaptation_protocol import (GATE_REFUSALS, observation_rows, SAMPLE_REFUSALS,
-                                          writable_folder)
+from . import protocol
+from .priors import Priors
+from .protocol import observation_rows
+from .report import Reporting
+from .resume import check_folder, SiteEntering
+from .sites import adaptation_root, SiteFolder
 from ..common.errors import RecogError
-from ..common.sites import (adaptation_root, map_digest, NO_MAP_SITE, prior_sources, Priors,
-                            SiteFolder)
 from ..model.checkpoint import load_checkpoint, packaged_no_map, resolve
-from ..model.fit import fit_problem, SITE_MODEL
 
 SEND_EVERY_S = 1.0
 RESTART_S = 10.0
-# candidates refused in a row before diagnostics say the site does not learn
-NOT_LEARNING_AFTER = 3
-
-__all__ = ["check_folder", "LiveAdaptation", "resume_problem"]
-
-
-def check_folder(folder: str) -> Path:
-    """Return the adaptation folder, made if need be; RecogError (one line) if it is unwritable."""
-    return writable_folder(adaptation_root(folder), f"adaptation_dir {folder}")
-
-
-def resume_problem(site_model: Path, base: str, device: str = "cpu"):
-    """
-    (model, None) of a site's model to start from, or (None, why not) where it does not fit.
-
-    It fits the configured checkpoint ``base`` by ``model.fit.SITE_MODEL`` (a site model of
-    another checkpoint, or a file that does not load, is left where it is and named).
-    """
-    try:
-        model, _ = load_checkpoint(site_model, device)
-        configured, _ = load_checkpoint(base, device)
-    except RecogError as error:
-        return None, f"adaptation: not resuming from {site_model}: {error}"
-    problem = fit_problem(SITE_MODEL, model.config, configured.config, "the checkpoint")
-    if problem is not None:
-        return None, f"adaptation: not resuming from {site_model}: {problem}"
-    return model, None
-
-
-def _next_site_prior(built: dict | None) -> str:
-    """Say what became of the next site's prior: not yet, building, kept (where) or refused."""
-    if not built:
-        return ""
-    sources = f"{len(built['sources'])} sites"
-    if built.get("refused") == "building":
-        return f"building from {sources}"
-    if built.get("refused"):
-        return f"refused ({built['refused']}), from {sources}"
-    return f"kept from {sources}" + (f": {built['path']}" if built.get("path") else "")
-
-
-def _figure(values: dict, key: str) -> str:
-    value = values.get(key)
-    return f"{value:.3f}" if isinstance(value, float) else ""
 
 
 def drain(observations: queue.SimpleQueue) -> list:
@@ -94,7 +50,7 @@ def drain(observations: queue.SimpleQueue) -> list:
             return taken
 
 
-class LiveAdaptation:
+class LiveAdaptation(Reporting, SiteEntering):
     """Starts, feeds, watches and stops the adaptation worker of the current site."""
 
     def __init__(self, core, models, settings, logger, on_failure=lambda error: None):
@@ -157,6 +113,20 @@ class LiveAdaptation:
         self._thread = threading.Thread(target=self._work, name="recog_adaptation", daemon=True)
         self._thread.start()
 
+    def start_or_freeze(self) -> None:
+        """
+        Start learning (on by default); where the folder cannot be written, say so once, freeze.
+
+        A node that merely cannot learn (a read-only home, a full disk) still predicts: with the
+        configured model, and ``/diagnostics`` says why it does not learn.
+        """
+        try:
+            self.start()
+        except RecogError as error:
+            self.frozen_because = str(error)
+            self.logger.warning(f"{error}: not learning; the node serves the configured model "
+                                "frozen")
+
     def stop(self, timeout_s: float = 2.0) -> None:
         """Stop the worker (the live model stays); what it accepted is on disk already."""
         self._stop.set()
@@ -164,55 +134,6 @@ class LiveAdaptation:
         if self._thread is not None:
             self._thread.join(timeout=timeout_s)
         self._end_process(timeout_s)
-
-    # ------------------------------------------------------------ sites
-    def _current_site(self) -> tuple[str, str, object]:
-        """(site, role, raster) of the map the core predicts with now."""
-        raster = self.core.raster
-        if raster is not None:
-            return map_digest(raster), "main", raster
-        return NO_MAP_SITE, "no_map" if self.models.no_map is not None else "main", None
-
-    def _enter(self, site: str, role: str, raster) -> None:
-        """Make ``site`` the current one: its model (or the configured one) live, its setup."""
-        base = self.base[role]
-        source = (f"{raster.image.shape[1]} x {raster.image.shape[0]} cells from "
-                  f"({raster.x_min:.1f}, {raster.y_max:.1f})" if raster is not None else "none")
-        folder = SiteFolder(self.root, site).make(source)
-        resumed = folder.resume()
-        own, why_not = (resume_problem(resumed.path, base, self.device) if resumed is not None
-                        else (None, None))
-        if why_not:
-            self.logger.warning(why_not)
-        # the start: what a site with none of its own starts from, the prior of the other
-        # sites kept for exactly them, else the configured model; a learnt model stays live
-        # only while it beats it (``predictor.shadow.SwapWatch``)
-        needs_map = role == "main" and self.models.config.variant == "GH"
-        sources = prior_sources(self.root, site, needs_map)
-        kept = Priors(self.root).find(sources, base) if sources else None
-        start, self.start_path, self.prior = None, base, None
-        if kept is not None:
-            start, _ = resume_problem(kept.path, base, self.device)
-            if start is not None:  # the prior is the site's own start only without a model
-                self.start_path, self.prior = str(kept.path), None if own else kept.summary
-        build = sources if own is None and start is None else []
-        if start is None and (own is not None or (self.site is not None and role == self.role)):
-            start = load_checkpoint(base, self.device)[0]  # another site's models stay there
-        live_model = own if own is not None else start
-        if live_model is None:  # the first site, the configured model live: it is the start
-            self.models.set_start(self.models.runner(role), role)
-        else:  # accepted before (here, or as the prior): not watched again
-            self.models.swap(self.models.prepare(live_model, role), role, watch=False,
-                             start=own is None)
-            if own is not None:
-                self.models.set_start(self.models.prepare(start, role), role)
-        live = str(resumed.path) if own is not None else self.start_path
-        self.site, self.role, self._raster = site, role, raster
-        self.setup = {**self.common, "live": live, "base": base, "adaptation_dir": str(self.root),
-                      "site": site, "map": source, "prior_sources": build}
-        prior = (f", the prior of {len(self.prior['sources'])} other sites" if self.prior
-                 else f", a prior of {len(build)} other sites to build first" if build else "")
-        self.logger.info(f"adaptation: site {site} ({source}), {role} model from {live}{prior}")
 
     def _spawn(self) -> None:
         self.process, self._inbox, self._outbox = protocol.start_worker(self.setup)
@@ -366,64 +287,3 @@ class LiveAdaptation:
         if self.running and self.process is None:
             return f"adaptation worker died ({self.last_death}), restarting"
         return None
-
-    def learning(self) -> str:
-        """Whether the node learns the site now, and why not (one line for diagnostics)."""
-        status = self.worker_status
-        if self.frozen_because:
-            return f"no: {self.frozen_because}"
-        if not self.running:
-            return "no: adaptation is off"
-        if self.process is None:
-            return "no: the worker is down, restarting"
-        state = status.get("state", "")
-        if state == "waiting for a map":
-            return "no: waiting for a map (a map model learns only with one)"
-        refused = status.get("refused_in_a_row", 0)
-        if refused >= NOT_LEARNING_AFTER:
-            reason = status.get("last_round", {}).get("refused") or "validation"
-            return (f"no: the last {refused} candidates were refused ({reason}); the live model "
-                    "stays")
-        samples, first = status.get("samples", 0), self.common["rounds"]["min_samples"]
-        if not status.get("rounds") and samples < first:
-            return f"yes: collecting, {samples} of {first} samples for the first round"
-        return f"yes: {state}" if state else "yes"
-
-    def values(self) -> dict:
-        status = self.worker_status
-        last_round = status.get("last_round", {})
-        swap = self.last_swap or {}
-        prior = self.prior or {}
-        return {"adaptation": ("frozen" if self.frozen_because else "off") if not self.running
-                else "on",
-                "adaptation_learning": self.learning(),
-                "adaptation_prior_sources": " ".join(prior.get("sources", [])),
-                # the prior the next new site will start from, built here ahead of it
-                "adaptation_next_site_prior": _next_site_prior(status.get("next_site_prior")),
-                "adaptation_worker": ("running" if self.process is not None else "down")
-                if self.running else "stopped",
-                "adaptation_site": self.site or "", "adaptation_role": self.role,
-                "adaptation_worker_deaths": self.deaths,
-                "adaptation_state": status.get("state", ""),
-                "adaptation_samples": status.get("samples", 0),
-                "adaptation_evicted": status.get("evicted", 0),
-                "adaptation_rounds": status.get("rounds", 0),
-                "adaptation_last_live_ade_m": status.get("last_live_ade_m") or "",
-                "adaptation_last_candidate_ade_m": status.get("last_candidate_ade_m") or "",
-                # the last candidate on the reference set, and the configured checkpoint there
-                "adaptation_last_reference_ade_m": _figure(last_round, "reference_ade_m"),
-                "adaptation_reference_base_ade_m": _figure(last_round, "reference_base_ade_m"),
-                "adaptation_last_refused": last_round.get("refused") or "",
-                # K > 1: the top mode's calibration error on the last round's newest slice
-                "adaptation_last_live_ece": _figure(last_round, "validation_ece_before"),
-                "adaptation_last_candidate_ece": _figure(last_round, "validation_ece_after"),
-                "adaptation_swaps": self.swaps,
-                "adaptation_live_model": self.setup.get("live", ""),
-                "adaptation_swap_validation_ade_m": (
-                    f"{swap['validation_ade_before_m']:.3f} -> "
-                    f"{swap['validation_ade_after_m']:.3f}" if swap else ""),
-                # samples refused by the track checks, candidates refused by the gate
-                **{f"adaptation_refused_samples_{reason}": status.get("refused", {}).get(reason, 0)
-                   for reason in SAMPLE_REFUSALS},
-                **{f"adaptation_refusals_{reason}": status.get("refusals", {}).get(reason, 0)
-                   for reason in GATE_REFUSALS}}

@@ -1,7 +1,7 @@
 """
 What the node and its live adaptation worker say to each other, and where the worker writes.
 
-The node (``ros.adaptation``) and the worker process (``learning.live``) share only this module:
+The node (``live.node_side``) and the worker process (``learning.live``) share only this module:
 it imports no torch and no training code, so the node process never loads the training stack.
 The node records each accepted observation (:class:`Observation`), sends them as rows of
 :data:`ROW_FIELDS` (:func:`observation_rows`) with the site's map, and is told of each status
@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import RecogError
+from ..common.errors import RecogError
 
 #: the columns of an observation row; ``stamp_ms`` the observation's own stamp in milliseconds,
 #: ``track`` the node's integer for the object's label, ``agent`` :data:`CAR_CODE` or

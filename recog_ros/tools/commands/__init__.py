@@ -1,0 +1,1 @@
+"""The ``recog`` subcommands, one module per concern; ``tools.cli`` assembles the parser."""
