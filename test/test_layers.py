@@ -184,3 +184,13 @@ def test_no_module_is_over_three_hundred_lines_outside_the_scene_generator():
             for path in sources() if "synth" not in path.relative_to(ROOT).parts
             and len(path.read_text().splitlines()) > MAX_MODULE_LINES]
     assert not long, "\n".join(long)
+
+
+def test_the_readme_layout_table_names_every_module():
+    """A module the README's layout table does not name is one a new reader cannot find."""
+    readme = (ROOT / "README.md").read_text()
+    layout = readme[readme.index("## Layout"):readme.index("\n## ", readme.index("## Layout") + 1)]
+    missing = [str(path.relative_to(ROOT)) for path in sources()
+               if path.name != "__init__.py" and "synth" not in path.relative_to(ROOT).parts
+               and f"`{path.name}`" not in layout]
+    assert not missing, f"not in the README's layout table: {missing}"
