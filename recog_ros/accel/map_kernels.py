@@ -15,11 +15,12 @@ kernel counts the lit pixels as it goes and gives up once the patches done so fa
 ``MAX_LIT_FRACTION`` lit; ``first_conv_leaky`` then
 returns None and the caller runs the dense convolution (a map with filled areas, not lines).
 
-Layout: for a pixel at column x = stride q + r, the outputs it feeds in one output row are the
-K / stride consecutive columns q - K / stride + 1 .. q, with kernel columns r + stride (K /
-stride - 1 - i); ``arrange_weight`` lays those taps out contiguously per (kernel row, r), so one
-pixel's work in one output row is a single contiguous multiply-add over (K / stride) x C floats
-into an accumulator padded by K / stride - 1 on each side (no bounds tests).
+Layout (S: the kernel's size, 16; K names the modes only): for a pixel at column x = stride q +
+r, the outputs it feeds in one output row are the S / stride consecutive columns
+q - S / stride + 1 .. q, with kernel columns r + stride (S / stride - 1 - i); ``arrange_weight``
+lays those taps out contiguously per (kernel row, r), so one pixel's work in one output row is a
+single contiguous multiply-add over (S / stride) x C floats into an accumulator padded by
+S / stride - 1 on each side (no bounds tests).
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ CHUNK = 64  # pixels per skip test and per bit mask
 
 
 def arrange_weight(weight: np.ndarray, stride: int) -> np.ndarray:
-    """(C, 1, K, K) convolution weight -> (K, stride, K / stride * C), the taps per pixel phase."""
+    """(C, 1, S, S) convolution weight -> (S, stride, S / stride * C), the taps per pixel phase."""
     channels, _, k, _ = weight.shape
     per = k // stride
     taps = np.transpose(weight[:, 0], (1, 2, 0))  # (ky, kx, c)
@@ -42,7 +43,7 @@ def arrange_weight(weight: np.ndarray, stride: int) -> np.ndarray:
 
 
 def supports(weight_shape: tuple, stride: tuple) -> bool:
-    """Whether the kernel applies: one input channel, a square stride that divides K."""
+    """Whether the kernel applies: one input channel, a square stride that divides S."""
     _, in_channels, kh, kw = weight_shape
     sy, sx = stride
     return in_channels == 1 and kh == kw and sy == sx and kh % sy == 0
@@ -167,7 +168,7 @@ def first_conv_leaky(patches: np.ndarray, taps: np.ndarray, bias: np.ndarray, st
     """
     LeakyReLU(conv2d(patches, weight, bias, stride)) as (B, OH, OW, C), channels last.
 
-    patches (B, H, W) float32, at least K x K; taps from ``arrange_weight``; no padding, as the
+    patches (B, H, W) float32, at least S x S; taps from ``arrange_weight``; no padding, as the
     map encoder's. None when more than ``max_lit`` of the pixels are lit (the dense convolution
     is faster there).
     """

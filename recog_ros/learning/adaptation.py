@@ -34,7 +34,7 @@ from ..common.frames import STEP_S
 from ..data.interaction import InteractionRoot, read_lanelet_map, Tracks
 from ..data.raster import MapRaster
 from ..live.protocol import writable_folder
-from ..model.checkpoint import PACKAGED, PACKAGED_PARTNER, save_checkpoint
+from ..model.checkpoint import PACKAGED, PACKAGED_NO_MAP, save_checkpoint
 
 HELD_OUT_SHARE = 0.2     # the last fifth of each recording: scored, never trained on
 EPOCH_CHOICE_SHARE = 0.1  # the tenth before it: picks the epoch (not the live rounds' share)
@@ -157,7 +157,7 @@ def adapt(recordings: list[SiteRecording], out: Path, init: Path | None = None,
     check_writable(out)
     has_map = all(r.raster is not None for r in recordings)
     if init is None:
-        init = PACKAGED if has_map else PACKAGED_PARTNER
+        init = PACKAGED if has_map else PACKAGED_NO_MAP
     model, payload = initial_model(init)
     config = model.config
     if config.variant == "GH" and not has_map:

@@ -34,12 +34,12 @@ PACKAGED_DIR = Path(__file__).parent / "packaged"
 # predicts with while it has no map
 PACKAGED_SINGLE = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
 PACKAGED_NO_MAP = PACKAGED_DIR / "recog_gr_gru_gat_d4_th30_tf50.pt"
-# the six-mode models (docs/model.md): the main one and its no-map partner
+# the six-mode models (docs/model.md): the main one and its no-map model
 PACKAGED_MODES = PACKAGED_DIR / "recog_gh_k6_gru_gat_d4_th30_tf50.pt"
 PACKAGED_MODES_NO_MAP = PACKAGED_DIR / "recog_gr_k6_gru_gat_d4_th30_tf50.pt"
 #: the default (``checkpoint`` empty, ``recog`` commands without one): the six-mode GH
 PACKAGED = PACKAGED_MODES
-PACKAGED_PARTNER = PACKAGED_MODES_NO_MAP  # the default's no-map model
+PACKAGED_NO_MAP = PACKAGED_MODES_NO_MAP  # the default's no-map model
 
 
 def packaged_no_map(modes: int) -> Path:

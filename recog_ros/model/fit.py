@@ -1,10 +1,10 @@
 """
 Whether a model can stand in for another, or read a set of samples: one rule, worded once.
 
-Models meet in several places: the no-map partner of a map model, a replacement that live
+Models meet in several places: the no-map model of a map model, a replacement that live
 adaptation swaps in, a site model resumed at start-up, a model the bench times beside another.
 Each place is a :class:`Role` naming the fields that must agree with the reference model (and,
-for the no-map partner, the variants it may be); :func:`fit_problem` compares them and words
+for the no-map model, the variants it may be); :func:`fit_problem` compares them and words
 every mismatch the same way. Samples fit a model when they hold at least its Th history frames
 and exactly its Tf future frames (:func:`samples_problem`).
 """
@@ -27,7 +27,7 @@ class Role:
     variants: tuple[str, ...] | None = None
 
 
-NO_MAP_PARTNER = Role("the no-map model", ("th", "tf"), variants=("GR", "R"))
+NO_MAP_MODEL = Role("the no-map model", ("th", "tf"), variants=("GR", "R"))
 REPLACEMENT = Role("a replacement model", ("variant", "th", "tf"))
 SITE_MODEL = Role("the site model", ("variant", "th", "tf", "modes"))
 COMPARED = Role("a compared model", ("th", "tf"))

@@ -22,7 +22,7 @@ from .vehicle_rows import PendingHistories
 from ..common.frames import PATCH_PX, RESOLUTION_M, STEP_NS
 from ..data.raster import MapRaster
 from ..model.checkpoint import load_checkpoint, packaged_no_map
-from ..model.fit import fit_problem, NO_MAP_PARTNER
+from ..model.fit import fit_problem, NO_MAP_MODEL
 from ..model.network import ReCoG
 
 
@@ -49,7 +49,7 @@ def no_map_model(model: ReCoG, settings: Settings) -> tuple[ReCoG | None, str | 
     if settings.no_map_checkpoint:
         return load_checkpoint(settings.no_map_checkpoint, settings.device)[0], None
     packaged, _ = load_checkpoint(packaged_no_map(model.config.modes), settings.device)
-    problem = fit_problem(NO_MAP_PARTNER, packaged.config, model.config, "this checkpoint")
+    problem = fit_problem(NO_MAP_MODEL, packaged.config, model.config, "this checkpoint")
     if problem is not None:
         return None, (f"packaged: {problem}; without a map the GH model runs on an empty map "
                       "(set no_map_checkpoint)")

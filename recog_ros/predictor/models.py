@@ -1,8 +1,8 @@
 """
-The models a tick runs: the main model and its no-map partner, prepared once on one engine.
+The models a tick runs: the main model and its no-map model, prepared once on one engine.
 
 A map model (GH) never saw an empty map in training, so while the node has no map its no-map
-partner (a GR or R model of the same Th and Tf) predicts instead. Both are prepared once on the
+model (a GR or R model of the same Th and Tf) predicts instead. Both are prepared once on the
 ``engine`` the node was asked for; an engine that cannot run here falls back to torch, and the
 reason is kept for the log (``engine_note``).
 
@@ -15,12 +15,12 @@ old model or the new one, never on a mixture. Which models may stand in for whic
 from __future__ import annotations
 
 from ..accel.engines import runner_with_fallback
-from ..model.fit import check_fit, NO_MAP_PARTNER, REPLACEMENT
+from ..model.fit import check_fit, NO_MAP_MODEL, REPLACEMENT
 from ..model.network import ReCoG
 
 
 class TickModels:
-    """The main model's runner, the no-map partner's, and the swap (see the module)."""
+    """The main model's runner, the no-map model's, and the swap (see the module)."""
 
     def __init__(self, model: ReCoG, no_map_model: ReCoG | None = None, engine: str = "auto",
                  device: str = "cpu", engine_threads: int = 1):
@@ -42,13 +42,13 @@ class TickModels:
         self.started: dict[str, object] = {}
         self.prefer_no_map = False  # the model choice publishes the no-map model with a map
         if no_map_model is not None and model.config.variant == "GH":
-            check_fit(NO_MAP_PARTNER, no_map_model.config, model.config)
+            check_fit(NO_MAP_MODEL, no_map_model.config, model.config)
             self.no_map, _ = runner_with_fallback(no_map_model.to(device).eval(), engine,
                                                   engine_threads)
         self.started = {"main": self.main, "no_map": self.no_map}
 
     def current(self, has_map: bool):
-        """Return the runner a tick takes: the no-map partner's while a map model has no map."""
+        """Return the runner a tick takes: the no-map model's while a map model has no map."""
         return self.runner(self.role(has_map))
 
     def role(self, has_map: bool) -> str:
@@ -66,12 +66,12 @@ class TickModels:
         Build a replacement's runner on the caller's thread.
 
         ``role`` ``main`` replaces the main model (``model.fit.REPLACEMENT``), ``no_map`` the
-        no-map partner (``model.fit.NO_MAP_PARTNER``).
+        no-map model (``model.fit.NO_MAP_MODEL``).
         """
         if role == "main":
             check_fit(REPLACEMENT, model.config, self.config)
         else:
-            check_fit(NO_MAP_PARTNER, model.config, self.config)
+            check_fit(NO_MAP_MODEL, model.config, self.config)
         runner, _ = runner_with_fallback(model.to(self.device).eval(), self.engine,
                                          self.engine_threads)
         return runner

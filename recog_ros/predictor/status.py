@@ -15,9 +15,9 @@ class PredictorStatus:
 
     tracks_held: int
     variant: str             # the main model's
-    active_variant: str      # the model predicting now (the no-map partner's while no map)
+    active_variant: str      # the model predicting now (the no-map model's while no map)
     has_map: bool
-    no_map_model: bool       # a no-map partner is loaded
+    no_map_model: bool       # a no-map model is loaded
     engine: str
     guard: str               # "engaged", "on" or "off"
     guard_description: str

@@ -98,14 +98,23 @@ class TickLoop:
             while not self.stopping.is_set():
                 self.requested.wait(timeout=self.period_s)
                 self.requested.clear()
-                stalled = self.input_clock.woke_late(self.period_s)
                 if not self.stopping.is_set():
-                    self.supervised_step(stalled)
-                self.input_clock.resting()
+                    self.wake()
         except BaseException as error:  # nothing ends this thread unnoticed
             if not self.stopping.is_set():
                 self.health.worker_failed("tick", error, self.logger)
                 self.on_fatal(f"the tick thread ended: {error!r}")
+
+    def wake(self) -> TickResult | None:
+        """
+        Step once as the worker does when it wakes, then rest: the wake-up rule, in one place.
+
+        A worker that waited over ``input_clock.STALL_PERIODS`` periods did not run (it waits
+        one at most): that step is a stalled one (:meth:`step`).
+        """
+        result = self.supervised_step(self.input_clock.woke_late(self.period_s))
+        self.input_clock.resting()
+        return result
 
     def supervised_step(self, stalled: bool = False) -> TickResult | None:
         """:meth:`step`, with whatever it raises caught, counted and logged (see the module)."""

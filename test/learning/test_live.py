@@ -119,6 +119,33 @@ def test_a_track_that_jumps_switches_id_or_flips_its_heading_gives_no_sample():
         recorder.refused.values())
 
 
+def test_a_gap_in_a_track_or_a_velocity_spike_gives_no_sample():
+    """The gap and acceleration refusals, counted by reason, the rest of the tracks kept."""
+    rows = recording_rows(toy_tracks(frames=300))
+    frame = np.round(rows[:, 0] / 100).astype(int)
+    faulty = rows.copy()
+    spiked = (faulty[:, 1] == 2) & (frame == 200)
+    faulty[spiked, 5] += 3.0                        # car 2's speed jumps 3 m/s for one frame
+    gone = (faulty[:, 1] == 1) & (frame >= 150) & (frame < 156)
+    faulty = faulty[~gone]                          # car 1 unseen for 0.6 s (the bound: 0.25 s)
+    recorder = SampleRecorder(TH, TF, 0.5)
+    for start in range(0, len(faulty), 40):
+        recorder.add(faulty[start:start + 40])
+        recorder.take()
+    assert recorder.refused["gap"] > 0 and recorder.refused["acceleration"] > 0, recorder.refused
+    assert recorder.refused["jump"] == 0 and recorder.refused["yaw_rate"] == 0, recorder.refused
+    kept = streamed(faulty, 40)
+    window = np.arange(-TH + 1, TF + 1)
+    for track, bad in ((1, 152), (2, 200)):
+        assert not ((kept["track_id"] == track)
+                    & np.isin(kept["frame_id"][:, None] + window, bad).any(1)).any()
+    # every other sample is kept: the only others missing are anchored inside the gap (car 1
+    # was no target then; at 0.5 s between anchors at most two of them)
+    missing = (streamed(rows, 40)["target_hist"].shape[0] - kept["target_hist"].shape[0]
+               - sum(recorder.refused.values()))
+    assert 0 <= missing <= 2, missing
+
+
 def test_the_store_evicts_the_oldest_within_its_cap():
     rows = recording_rows(toy_tracks(frames=300))
     samples = streamed(rows, 40)

@@ -85,3 +85,19 @@ def test_bounds_keep_the_likeliest_modes_over_the_floor_and_every_nth_point(rng)
     assert sorted(set(points["step"].tolist())) == list(range(0, 51, 5))
     first = points[(points["object"] == 0) & (points["mode"] == 1)]
     np.testing.assert_allclose(first["x"], modes[0, 1, ::5, 0].astype(np.float32))
+
+
+def test_an_update_of_50_vehicles_stays_within_the_sizes_docs_interface_states(rng):
+    """At the shipped defaults at most 92 KB (50 x 6 x 11 points of 28 bytes), unbounded 428 KB."""
+    from msg_adapters.modes import bound_modes
+    from recog_ros.predictor.parameters import BY_NAME
+    defaults = (6, 0.05, 5)  # modes_max, modes_probability_floor, modes_point_stride: stated here
+    assert tuple(BY_NAME[name].default for name in (
+        "modes_max", "modes_probability_floor", "modes_point_stride")) == defaults
+    modes = rng.normal(size=(50, 6, 50, 2)) * 50 + 1000
+    probabilities = np.full((50, 6), 1 / 6)  # every mode over the floor: the largest message
+    counts = np.full(50, 6)
+    for bounds, limit in ((defaults, 92_400), ((6, 0.0, 1), 428_000)):
+        raw = encode_modes_cdr(S, "map", *bound_modes(modes, probabilities, counts, *bounds))
+        points = 50 * 6 * (11 if bounds == defaults else 50)
+        assert points * 28 <= len(raw) <= limit + 1_000, (bounds, len(raw))  # + the header

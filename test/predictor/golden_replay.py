@@ -8,7 +8,7 @@ arrives at its stamp, and the clock reads that stamp, so the grouping into updat
 do not depend on how fast this host runs.
 
 Three runs: the packaged GH (one path), the packaged six-mode GH (all modes), and the GH model
-with no map yet (its packaged GR partner predicts). ``python test/predictor/golden_replay.py
+with no map yet (its packaged no-map GR predicts). ``python test/predictor/golden_replay.py
 --out test/predictor/golden/roundabout_s100.npz`` (in ``PINNED_ENV``) writes the golden file;
 ``test_golden.py`` runs it in a process of its own, with the arithmetic pinned to one
 instruction set (``PINNED_ENV``) and compares. It was written before the structure change of

@@ -288,3 +288,28 @@ def test_the_neighbour_radius_comes_from_the_checkpoint_unless_set():
                      neighbour_radius_m=30.0).neighbour_radius_m == 30.0
     # a checkpoint written before the config held the radius: the paper's 20 m
     assert load_checkpoint(PACKAGED)[0].config.neighbour_radius_m == NEIGHBOUR_RADIUS_M == 20.0
+
+
+def test_a_map_changed_while_running_is_used_from_the_next_tick_and_wholly():
+    """After ``use_map`` the tick predicts as a core started on the new map would, nothing kept."""
+    from recog_ros.learning.sanity import straight_road_raster
+    torch.manual_seed(0)
+    model = ReCoG(ModelConfig(variant="GH", th=10, tf=12)).eval()
+    road = straight_road_raster()
+    other = straight_road_raster()
+    other.image = np.roll(road.image, 12, axis=0)  # the lanes 3 m further south
+    cores = {name: Predictor(model, raster, min_history_steps=10, model_choice=False)
+             for name, raster in (("changed", road), ("kept", road), ("fresh", other))}
+    try:
+        feed_straight_road(cores["changed"], steps=20)
+        newest_tick(cores["changed"])
+        cores["changed"].use_map(other)
+        feed_straight_road(cores["changed"], steps=1, start=20)
+        for name in ("kept", "fresh"):
+            feed_straight_road(cores[name], steps=21)
+        paths = {name: newest_tick(core).paths for name, core in cores.items()}
+        assert np.abs(paths["changed"] - paths["kept"]).max() > 1e-5  # the new map was read
+        np.testing.assert_allclose(paths["changed"], paths["fresh"], rtol=0, atol=1e-7)
+    finally:
+        for core in cores.values():
+            core.close()

@@ -4,11 +4,12 @@ The predictor's paths and modes on a bundled bag are what they were before the s
 ``golden_replay.py`` feeds the bag's updates through the core in order, without ROS timing, in a
 process of its own with the arithmetic pinned to one instruction set; its numbers are compared
 with ``golden/roundabout_s100.npz``, which was written by the code before issue 31's refactor.
-Integers (stamps, labels, reasons, mode counts) must be equal; positions within 1e-6 m on the
-host class that wrote the file. On another CPU model the pinned kernels may still round float32
-differently (8e-6 m seen on one host between pinned and unpinned arithmetic), so there positions
-are held to 1e-4 m: a change of behaviour (another neighbour, a step off, modes in another
-order) moves them by centimetres or more.
+Integers (stamps, labels, reasons, mode counts) must be equal; positions within one tolerance,
+1e-4 m, on every host. A CPU's name does not say which instructions it has (one name covers hosts
+with and without AVX-512), and even pinned kernels may round float32 differently on another one
+(8e-6 m seen between pinned and unpinned arithmetic), so no tolerance is chosen by the name: a
+change of behaviour (another neighbour, a step off, modes in another order) moves positions by
+centimetres or more, far beyond it.
 """
 from __future__ import annotations
 
@@ -19,8 +20,7 @@ from golden_replay import cpu_model, GOLDEN, pinned_environment, ROOT
 import numpy as np
 import pytest
 
-SAME_HOST_M = 1e-6
-OTHER_HOST_M = 1e-4
+TOLERANCE_M = 1e-4
 
 
 @pytest.mark.slow
@@ -32,7 +32,6 @@ def test_the_bundled_bag_gives_the_golden_paths_and_modes(tmp_path):
     assert run.returncode == 0, run.stderr[-3000:]
     golden, now = np.load(GOLDEN), np.load(out)
     assert sorted(now.files) == sorted(golden.files)
-    tolerance = SAME_HOST_M if str(golden["generated_on"]) == cpu_model() else OTHER_HOST_M
     for key in golden.files:
         if key == "generated_on":
             continue
@@ -40,8 +39,8 @@ def test_the_bundled_bag_gives_the_golden_paths_and_modes(tmp_path):
         assert got.shape == expected.shape, f"{key}: shape {got.shape}, golden {expected.shape}"
         if expected.dtype.kind == "f":
             worst = float(np.abs(got - expected).max()) if expected.size else 0.0
-            assert worst <= tolerance, (f"{key}: {worst:.3g} m from the golden run (tolerance "
-                                        f"{tolerance:g} m; written on {golden['generated_on']}, "
-                                        f"this host {cpu_model()})")
+            assert worst <= TOLERANCE_M, (f"{key}: {worst:.3g} m from the golden run (tolerance "
+                                          f"{TOLERANCE_M:g} m; written on "
+                                          f"{golden['generated_on']}, this host {cpu_model()})")
         else:
             assert (got == expected).all(), f"{key}: differs from the golden run"

@@ -45,6 +45,19 @@ def test_the_better_model_is_published_and_the_switch_said():
     assert before is None and abs(result.paths[:4, 1:, 1] - result.paths[:4, :1, 1]).max() < 1e-6
 
 
+def test_a_switch_waits_for_a_full_window_however_much_better_the_shadow_is():
+    core = choosing(5.0, 0.0)  # GR far better from its first scored pair
+    seen_before_switch = []
+    for k in range(60):
+        drive(core, k, 1)
+        shadow = core.shadows.entries.get("choice")
+        if core.status().choice_switches == 0 and shadow is not None:
+            seen_before_switch.append(shadow.score.a.summary()[2])
+    assert core.status().choice == "GR" and core.status().choice_switches == 1
+    assert seen_before_switch and max(seen_before_switch) < WINDOW
+    assert any(0 < n < WINDOW for n in seen_before_switch)  # better, but not enough evidence
+
+
 def test_within_the_margin_nothing_switches_and_back_needs_the_margin_too():
     core = choosing(1.0, 0.95)  # GR better, but by less than the margin (10 %)
     drive(core, 0, 40)

@@ -93,6 +93,8 @@ def test_asynchronous_tracker_every_object_of_every_update_predicted_once(make_n
 
 def test_inputs_that_stop_are_not_republished_and_end_in_one_empty_message(make_node):
     node = make_node("input_timeout_s:=0.3", "history_timeout_s:=0.5")
+    steady = [node.input_clock.now()]  # the node's steady clock, driven here: no sleeping
+    node.input_clock.now = lambda: steady[0]
     for k in range(15):
         frame(node, k, CARS)
         node.step()
@@ -100,11 +102,11 @@ def test_inputs_that_stop_are_not_republished_and_end_in_one_empty_message(make_
     for _ in range(5):  # nothing new: nothing published
         node.step()
     assert len(node.published["predictions"]) == published
-    time.sleep(0.35)
+    steady[0] += 0.35
     level, message, values = status(node)
     assert level == DiagnosticStatus.WARN and "no input for" in message
     assert float(values["input_age_s"]) >= 0.3
-    time.sleep(0.25)  # past history_timeout_s on the wall clock: every track times out
+    steady[0] += 0.25  # past history_timeout_s on the steady clock: every track times out
     for _ in range(3):
         node.step()
     outputs = node.published["predictions"]
@@ -284,8 +286,8 @@ def test_sim_time_without_clock_says_so_and_keeps_publishing_diagnostics(make_no
     node = make_node(start_worker=True)
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
-    end = time.monotonic() + 2.6
-    while time.monotonic() < end:
+    deadline = time.monotonic() + 30  # a bound on a hang, not a timing: two of its periods
+    while len(node.published["diagnostics"]) < 2 and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
     executor.remove_node(node)
     diagnostics = node.published["diagnostics"]

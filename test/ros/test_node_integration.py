@@ -95,17 +95,17 @@ def test_online_ade_equals_offline_eval_and_beats_constant_velocity(replayed):
     pose = samples.pose
     truth_map = local_to_map(samples.future.astype(np.float64), pose[:, :2], pose[:, 2])
     # until the bag's map is converted (in the background: later on a loaded host) the node
-    # predicts with the no-map partner; each frame is compared with the model that predicted it
+    # predicts with the no-map model; each frame is compared with the model that predicted it
     offline_map = [local_to_map(predict(m, samples).astype(np.float64), pose[:, :2], pose[:, 2])
                    for m in (model, load_checkpoint(packaged_no_map(model.config.modes))[0])]
     online = np.array(online)
     gap = np.stack([np.linalg.norm(online - o, axis=-1).mean(-1) for o in offline_map])
     by_frame = {f: int(gap[:, frames == f].mean(1).argmin()) for f in np.unique(frames)}
     used = np.array([by_frame[f] for f in frames])
-    partner_frames = [f for f, m in by_frame.items() if m == 1]
+    no_map_frames = [f for f, m in by_frame.items() if m == 1]
     main_frames = [f for f, m in by_frame.items() if m == 0]
-    assert (used == 0).mean() > 0.5, partner_frames  # the main model predicted most of it
-    assert not partner_frames or max(partner_frames) < min(main_frames), by_frame
+    assert (used == 0).mean() > 0.5, no_map_frames  # the main model predicted most of it
+    assert not no_map_frames or max(no_map_frames) < min(main_frames), by_frame
     online_ade = np.linalg.norm(online - truth_map, axis=-1).mean()
     chosen = np.where(used[:, None, None] == 0, offline_map[0], offline_map[1])
     offline_ade = np.linalg.norm(chosen - truth_map, axis=-1).mean()
@@ -122,7 +122,7 @@ def test_a_frozen_node_gives_bit_identical_output_on_a_second_lockstep_replay(re
     The same bag again, frozen: every frame predicted by the same model has the same bytes.
 
     Only the start may differ: the bag's map is converted in the background, so the frame the
-    map model takes over from its no-map partner depends on the host. From then on nothing of
+    map model takes over from its no-map model depends on the host. From then on nothing of
     the output may depend on timing (threads, the clock, the shadows of the model choice).
     """
     again = run_node_on_bag(BAG, rate=4.0, extra_params=["-p", "adaptation:=false"],

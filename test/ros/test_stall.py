@@ -59,6 +59,8 @@ class Replay:
         self.node_clock_ns = None
         self.stall_rule = stall_rule
         self.input_clock = InputClock(lambda: self.now)
+        if not stall_rule:  # the rule switched off, to show what it prevents
+            self.input_clock.woke_late = lambda period_s: False
         self.core = Predictor(ReCoG(ModelConfig(variant="R", th=10, tf=10)), None,
                               min_history_steps=5, history_timeout_s=TIMEOUT_S,
                               clock=self.input_clock)
@@ -78,10 +80,8 @@ class Replay:
             self.inbox.append((state, received))
 
     def step(self) -> None:
-        """Wake the tick worker: it notes whether it woke late, steps and waits again."""
-        stalled = self.input_clock.woke_late(PERIOD_S) and self.stall_rule
-        self.loop.step(stalled)
-        self.input_clock.resting()
+        """Wake the tick worker by its own rule (``TickLoop.wake``); it steps and rests."""
+        self.loop.wake()
 
     def run(self) -> None:
         self.input_clock.resting()

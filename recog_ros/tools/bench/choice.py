@@ -17,11 +17,11 @@ from .ticks import bench_ticks, latency_summary, Variant
 def choice_pass(row: dict, model, tracks, lanelet_map, ticks: int, device: str,
                 node: Variant) -> None:
     """Time the ticks with and without the model choice, taking turns: ``row["choice"]``."""
-    partner = (("no_map_checkpoint", ""),)
+    packaged_no_map = (("no_map_checkpoint", ""),)  # the default no-map model
     alone = Variant(node.inference_threads, node.torch_threads, node.engine,
-                    settings=partner + (("model_choice", False),))
+                    settings=packaged_no_map + (("model_choice", False),))
     choosing = Variant(node.inference_threads, node.torch_threads, node.engine,
-                       settings=partner + (("model_choice", True),))
+                       settings=packaged_no_map + (("model_choice", True),))
     off, on = bench_ticks(model, tracks, lanelet_map, row["vehicles"], ticks, device, 0,
                           [alone, choosing])
     ratio = round(on["p95_ms"] / off["p95_ms"], 3)
