@@ -1,5 +1,9 @@
-"""The live gate's second and third rules: the reference set against the configured model, the
-kinematic sanity cases against what the start passed (``learning.rounds.Gate``, ``sanity``)."""
+"""
+The live gate's second and third rules (``learning.rounds.Gate``, ``learning.sanity``).
+
+The reference set is judged against the configured model; the kinematic sanity cases against
+what the start passed.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -13,7 +17,7 @@ TH = TF = 10
 
 
 def offset_model(lateral_m: float) -> ReCoG:
-    """A model whose every path is constant velocity shifted ``lateral_m`` sideways."""
+    """Make a model whose every path is constant velocity shifted ``lateral_m`` sideways."""
     model = ReCoG(ModelConfig(variant="R", th=TH, tf=TF, output="cv_offset"))
     with torch.no_grad():
         model.fc4.weight.zero_()
