@@ -38,6 +38,7 @@ from .samples import SampleSet
 from ..common.evidence import MARGIN
 from ..live import protocol
 from ..live.disk import enforce_disk_bound
+from ..live.priors import Priors
 from ..live.sites import SiteFolder
 
 STRIDE_S = 1.0             # between anchor frames of the live samples
@@ -114,6 +115,7 @@ class LiveWorker(PriorBuilding):
         self.recorder = self._new_recorder()
         self.site = SiteFolder(setup["adaptation_dir"], setup["site"]).make(setup.get("map", ""))
         self.site.remove_partials()  # what a kill cut short
+        Priors(setup["adaptation_dir"]).remove_stale_partials()  # a prior's too
         self.disk_bytes = setup.get("disk_bytes")
         # the current site's samples take at most half the disk bound: the rest is for the
         # other sites' samples (the priors) and the models
@@ -124,6 +126,9 @@ class LiveWorker(PriorBuilding):
         self.raster = None
         self.stopping = False
         self.lock = threading.Lock()
+        # set while no round trains: the next site's prior trains only then (``live_priors``)
+        self.no_round = threading.Event()
+        self.no_round.set()
         self.rng = np.random.default_rng(setup.get("seed", 0))
         self.trained_at = 0  # store.added at the last round
         self.stored_at_last: int | None = None  # the store's size at the last round
@@ -216,6 +221,13 @@ class LiveWorker(PriorBuilding):
 
     def train_round(self) -> bool:
         """Fine-tune a copy of the live model on the older samples; accept it if it is better."""
+        self.no_round.clear()  # the next site's prior waits: this site's own learning first
+        try:
+            return self._train_round()
+        finally:
+            self.no_round.set()
+
+    def _train_round(self) -> bool:
         parts = self.store.split(self.config.th, self.config.tf, self.raster)
         if parts is None:
             return False

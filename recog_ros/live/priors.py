@@ -9,6 +9,7 @@ the gate's figures), the newest :data:`KEEP_PRIORS` kept.
 from __future__ import annotations
 
 from pathlib import Path
+import time
 from typing import Callable
 
 from .sites import adaptation_root, add_numbered, NO_MAP_SITE, numbered_models, SiteModel, sites
@@ -18,6 +19,7 @@ KEEP_PRIORS = 3  # priors kept (the newest)
 #: a site lends its samples to other sites' priors once it stored this many bytes of them
 #: (about 200 samples of Th 30, Tf 50)
 PRIOR_MIN_STORE_BYTES = 1 << 20
+STALE_PARTIAL_S = 600.0  # a half-written prior older than this was left by a dead writer
 
 
 def prior_sources(root: str | Path, site: str, needs_map: bool) -> list[str]:
@@ -58,3 +60,20 @@ class Priors:
     def add(self, write: Callable[[Path], None], summary: dict) -> SiteModel:
         """Keep a prior that passed its gates (``sites.add_numbered``); the oldest go."""
         return add_numbered(self.path, write, summary, "prior", KEEP_PRIORS)
+
+    def remove_stale_partials(self, older_than_s: float = STALE_PARTIAL_S) -> list[str]:
+        """
+        Remove the half-written priors a stopped or killed worker left; return their names.
+
+        Another node sharing the folder may be writing one now: a prior is written in one save
+        of seconds, so only partials older than ``older_than_s`` are dead and removed.
+        """
+        removed = []
+        for partial in self.path.glob(".*.partial") if self.path.is_dir() else []:
+            try:
+                if time.time() - partial.stat().st_mtime > older_than_s:
+                    partial.unlink()
+                    removed.append(partial.name)
+            except OSError:  # gone meanwhile: what was asked for
+                continue
+        return removed
