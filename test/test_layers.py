@@ -194,3 +194,20 @@ def test_the_readme_layout_table_names_every_module():
                if path.name != "__init__.py" and "synth" not in path.relative_to(ROOT).parts
                and f"`{path.name}`" not in layout]
     assert not missing, f"not in the README's layout table: {missing}"
+
+
+def test_no_module_binds_a_top_level_name_twice():
+    """A constant bound twice means two things under one name (the second silently wins)."""
+    twice = []
+    for path in sources():
+        seen: dict[str, int] = {}
+        for node in ast.parse(path.read_text()).body:
+            targets = node.targets if isinstance(node, ast.Assign) else (
+                [node.target] if isinstance(node, ast.AnnAssign) else [])
+            for target in targets:
+                if isinstance(target, ast.Name):
+                    if target.id in seen:
+                        twice.append(f"{path.relative_to(ROOT)}:{node.lineno} {target.id} "
+                                     f"(first at {seen[target.id]})")
+                    seen.setdefault(target.id, node.lineno)
+    assert not twice, "\n".join(twice)

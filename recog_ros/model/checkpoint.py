@@ -33,7 +33,7 @@ PACKAGED_DIR = Path(__file__).parent / "packaged"
 # the single-path models: ReCoG GH as the paper has it, and the vehicle-graph GR the node
 # predicts with while it has no map
 PACKAGED_SINGLE = PACKAGED_DIR / "recog_gh_gru_gat_d4_th30_tf50.pt"
-PACKAGED_NO_MAP = PACKAGED_DIR / "recog_gr_gru_gat_d4_th30_tf50.pt"
+PACKAGED_SINGLE_NO_MAP = PACKAGED_DIR / "recog_gr_gru_gat_d4_th30_tf50.pt"
 # the six-mode models (docs/model.md): the main one and its no-map model
 PACKAGED_MODES = PACKAGED_DIR / "recog_gh_k6_gru_gat_d4_th30_tf50.pt"
 PACKAGED_MODES_NO_MAP = PACKAGED_DIR / "recog_gr_k6_gru_gat_d4_th30_tf50.pt"
@@ -45,7 +45,7 @@ PACKAGED_NO_MAP = PACKAGED_MODES_NO_MAP  # the default's no-map model
 def packaged_no_map(modes: int) -> Path:
     """Name the packaged no-map model for a main model of ``modes`` modes (its K if packaged)."""
     return PACKAGED_MODES_NO_MAP if modes > 1 and PACKAGED_MODES_NO_MAP.is_file() \
-        else PACKAGED_NO_MAP
+        else PACKAGED_SINGLE_NO_MAP
 
 
 def resolve(path: str | Path | None) -> Path:

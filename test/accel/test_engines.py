@@ -11,10 +11,10 @@ from recog_ros.data.raster import MapRaster
 from recog_ros.data.synth import generate_scene
 from recog_ros.learning.batches import make_batch
 from recog_ros.learning.samples import build_recording_samples, SampleSet
-from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_NO_MAP
+from recog_ros.model.checkpoint import load_checkpoint, PACKAGED, PACKAGED_SINGLE_NO_MAP
 import torch
 
-pytestmark = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_NO_MAP.is_file()),
+pytestmark = pytest.mark.skipif(not (PACKAGED.is_file() and PACKAGED_SINGLE_NO_MAP.is_file()),
                                 reason="packaged models not built yet")
 
 
@@ -35,7 +35,7 @@ def scene_samples(tmp_path_factory):
 
 
 @pytest.mark.parametrize("engine", [e for e in NODE_ENGINES if e not in ("auto", "reference")])
-@pytest.mark.parametrize("checkpoint", [PACKAGED, PACKAGED_NO_MAP], ids=["GH", "GR"])
+@pytest.mark.parametrize("checkpoint", [PACKAGED, PACKAGED_SINGLE_NO_MAP], ids=["GH", "GR"])
 def test_engine_paths_stay_within_the_bound_of_the_fp32_reference(engine, checkpoint,
                                                                   scene_samples):
     model, _ = load_checkpoint(checkpoint)
@@ -72,6 +72,6 @@ def test_an_engine_that_cannot_run_falls_back_to_torch_with_a_reason(monkeypatch
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", no_openvino)
-    model, _ = load_checkpoint(PACKAGED_NO_MAP)
+    model, _ = load_checkpoint(PACKAGED_SINGLE_NO_MAP)
     runner, note = runner_with_fallback(model, "openvino")
     assert runner.engine == "torch" and "openvino unavailable" in note

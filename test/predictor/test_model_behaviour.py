@@ -13,7 +13,7 @@ import pytest
 from recog_ros.common.frames import STEP_NS
 from recog_ros.learning.sanity import straight_road_raster
 from recog_ros.model.checkpoint import (load_checkpoint, PACKAGED_MODES, PACKAGED_MODES_NO_MAP,
-                                        PACKAGED_NO_MAP, PACKAGED_SINGLE)
+                                        PACKAGED_SINGLE, PACKAGED_SINGLE_NO_MAP)
 from recog_ros.model.fit import ModelMismatch
 from recog_ros.model.network import ModelConfig, ReCoG
 from recog_ros.predictor.core import Predictor
@@ -21,7 +21,7 @@ from recog_ros.predictor.guard import ModelGuard
 from recog_ros.predictor.result import GUARD, MODEL
 from recog_ros.predictor.scoring import OnlineScore
 
-packaged = pytest.mark.skipif(not (PACKAGED_SINGLE.is_file() and PACKAGED_NO_MAP.is_file()),
+packaged = pytest.mark.skipif(not (PACKAGED_SINGLE.is_file() and PACKAGED_SINGLE_NO_MAP.is_file()),
                               reason="packaged models not built yet")
 TH, TF = 30, 50
 
@@ -50,7 +50,7 @@ def kind(request) -> str:
 
 def packaged_predictor(with_map: bool, kind: str = "K1") -> Predictor:
     """Set up the packaged models as the node runs them: GH on a straight road, or GR."""
-    main, no_map = ((PACKAGED_SINGLE, PACKAGED_NO_MAP) if kind == "K1"
+    main, no_map = ((PACKAGED_SINGLE, PACKAGED_SINGLE_NO_MAP) if kind == "K1"
                     else (PACKAGED_MODES, PACKAGED_MODES_NO_MAP))
     gh, _ = load_checkpoint(main)
     if with_map:
