@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast clean bags scenes model output-ab standing-ab site-left \
 	adapt-left adapt-left-live ceiling-left queues-live prior-left choice-left model-modes modes-defaults-ab eval-modes decoder-ab bench-modes \
-	reference-set calibration-wide
+	reference-set
 
 setup: $(STAMP)
 
@@ -103,25 +103,6 @@ eval-modes: setup
 	$(BIN)/recog eval --data data/eval_th30_tf50 --checkpoint $(PACKAGED_DIR)/recog_gh_gru_gat_d4_th30_tf50.pt \
 	    $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt $(PACKAGED_DIR)/recog_gr_gru_gat_d4_th30_tf50.pt \
 	    $(PACKAGED_DIR)/recog_gr_k6_gru_gat_d4_th30_tf50.pt --out out/eval/modes --json out/eval/modes.json
-
-# The six-mode GH's temperature fitted on a wider validation set (docs/model.md, calibration):
-# seeds 201-204 of every family, never trained on, fit it; seeds 501-503, used by nothing else
-# (not training, not this fit, not the model choice), judge it, each seed on its own
-CALIBRATION_SEEDS := 201 202 203 204
-JUDGE_SEEDS := 501 502 503
-calibration-wide: setup
-	for family in roundabout intersection merge; do \
-	  $(BIN)/recog synth --family $$family --seed $(CALIBRATION_SEEDS) --minutes 3 --out data/sumo_calibration || exit 1; \
-	  $(BIN)/recog synth --family $$family --seed $(JUDGE_SEEDS) --minutes 3 --out data/sumo_judge || exit 1; done
-	$(BIN)/recog dataset --root data/sumo_calibration --th 30 --tf 50 --stride 1.0 --out data/calibration_th30_tf50
-	$(BIN)/recog calibrate --checkpoint $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt \
-	    --data data/calibration_th30_tf50 --out out/models/gh_k6_wide.pt
-	for seed in $(JUDGE_SEEDS); do \
-	  $(BIN)/recog dataset --root data/sumo_judge --scenarios SUMO_Roundabout_s$$seed SUMO_Intersection_s$$seed \
-	      SUMO_Merging_s$$seed --th 30 --tf 50 --stride 1.0 --out data/judge_s$${seed}_th30_tf50 || exit 1; \
-	  $(BIN)/recog eval --data data/judge_s$${seed}_th30_tf50 --checkpoint \
-	      $(PACKAGED_DIR)/recog_gh_k6_gru_gat_d4_th30_tf50.pt out/models/gh_k6_wide.pt \
-	      --out out/eval/judge_s$$seed --json out/eval/judge_s$$seed.json || exit 1; done
 
 # The A/B of the K-mode decoders (docs/model.md): the same start, loss, subset and epoch, the
 # heads decoder against the mode-embedding one (K x B decoder rows), scored on the held-out seeds

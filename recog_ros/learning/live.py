@@ -126,9 +126,6 @@ class LiveWorker(PriorBuilding):
         self.raster = None
         self.stopping = False
         self.lock = threading.Lock()
-        # set while no round trains: the next site's prior trains only then (``live_priors``)
-        self.no_round = threading.Event()
-        self.no_round.set()
         self.rng = np.random.default_rng(setup.get("seed", 0))
         self.trained_at = 0  # store.added at the last round
         self.stored_at_last: int | None = None  # the store's size at the last round
@@ -221,13 +218,6 @@ class LiveWorker(PriorBuilding):
 
     def train_round(self) -> bool:
         """Fine-tune a copy of the live model on the older samples; accept it if it is better."""
-        self.no_round.clear()  # the next site's prior waits: this site's own learning first
-        try:
-            return self._train_round()
-        finally:
-            self.no_round.set()
-
-    def _train_round(self) -> bool:
         parts = self.store.split(self.config.th, self.config.tf, self.raster)
         if parts is None:
             return False

@@ -86,10 +86,10 @@ class PriorBuilding:
 
         The rounds run one torch thread and leave the host's second core to the node, which
         mostly idles between ticks; built before a round instead, the prior held a busy site's
-        own rounds back for minutes just when they paid most. Beside them it trains only while
-        no round does (it waits before each batch, ``no_round``): the site's own rounds keep
-        the core they had, and the prior takes the gaps between them. Both threads stay at the
-        lowest priority, so a tick still takes either core at once.
+        own rounds back for minutes just when they paid most; made to train only between the
+        rounds, it did not finish within a 6-minute session at a busy site, whose rounds run
+        back to back (docs/adaptation.md, runs that missed). Both threads stay at the lowest
+        priority, so a tick still takes either core at once.
         """
         self.status["next_site_prior"] = {"sources": sources, "refused": "building"}
 
@@ -119,9 +119,7 @@ class PriorBuilding:
         self.status[key] = {"sources": names, "refused": "building"}
         self.outbox.put(protocol.Status(dict(self.status)))
         start, payload, gate, rng = self.live, self.payload, self.gate, self.rng
-        before_step = None
         if next_site:
-            before_step = self.no_round.wait  # between this site's rounds only
             start, payload = load_checkpoint(self.base_path)
             gate = Gate(start, start, self.gate.margin, self.gate.share, self.gate.reference)
             rng = np.random.default_rng(self.setup.get("seed", 0) + 1)  # not the rounds' one
@@ -134,7 +132,7 @@ class PriorBuilding:
         train, validation = pooled
         candidate, reason, figures = train_prior(start, payload, pooled, gate,
                                                  self.setup.get("lr", LEARNING_RATE), rng,
-                                                 self.augmentation, before_step=before_step)
+                                                 self.augmentation)
         summary = {"kind": "prior", "sources": names, "used": list(train.scenarios),
                    "base": self.base_path, "built_at": self.site.site,
                    "train_samples": len(train), "validation_samples": len(validation),

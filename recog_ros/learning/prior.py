@@ -108,7 +108,7 @@ def steps_for(train: int, passes: float = PASSES, max_steps: int = MAX_STEPS) ->
 
 def fine_tune(model, payload: dict, train: SampleSet, steps: int, lr: float,
               rng: np.random.Generator, augmentation: dict | None = None, rank: int = 0,
-              world: int = 1, before_step=None):
+              world: int = 1):
     """
     Return a copy of ``model`` fine-tuned ``steps`` batches on ``train`` (as live rounds do).
 
@@ -122,25 +122,25 @@ def fine_tune(model, payload: dict, train: SampleSet, steps: int, lr: float,
     index = rng.permutation(np.resize(np.arange(len(train)), steps * BATCH))
     fit(candidate, train, index, None, lambda *_: None, 1, BATCH, lr, rng, progress=False,
         augmentation=augmentation if augmentation is not None else augmentation_of(payload),
-        mode_loss=mode_loss_of(payload), rank=rank, world=world, before_step=before_step)
+        mode_loss=mode_loss_of(payload), rank=rank, world=world)
     return candidate.eval()
 
 
 def train_prior(model, payload: dict, pooled: tuple[SampleSet, SampleSet], gate, lr: float,
                 rng: np.random.Generator, augmentation: dict | None = None, rank: int = 0,
-                world: int = 1, before_step=None):
+                world: int = 1):
     """
     Fine-tune ``model`` on the pooled sources and judge it by ``gate`` against ``model``.
 
     One recipe for the live worker's prior and ``recog adapt --prior-from``'s (which runs it
     on ``world`` ranks under ``torchrun``; every rank judges the same weights). Returns the
-    candidate, the gate's refusal (None: accepted) and its figures; ``before_step``: ``fit``'s.
+    candidate, the gate's refusal (None: accepted) and its figures.
     """
     from .acceptance import validation_scores
     train, validation = pooled
     model.eval()
     before = validation_scores(model, validation)
     candidate = fine_tune(model, payload, train, steps_for(len(train)), lr, rng, augmentation,
-                          rank, world, before_step)
+                          rank, world)
     refused, figures = gate.refusal(candidate, validation_scores(candidate, validation), before)
     return candidate, refused, figures

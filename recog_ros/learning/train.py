@@ -182,8 +182,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray,
         improved: Callable[[ReCoG, float, list], None], epochs: int, batch_size: int, lr: float,
         rng: np.random.Generator, device: str = "cpu", progress: bool = True,
         augmentation: dict | None = None, best: float = float("inf"), rank: int = 0,
-        world: int = 1, mode_loss: dict | None = None,
-        before_step: Callable[[], None] | None = None) -> dict:
+        world: int = 1, mode_loss: dict | None = None) -> dict:
     """
     Run the paper's schedule over ``train_index``; call ``improved`` at each new best val ADE.
 
@@ -191,8 +190,7 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray,
 
     ``best`` is the validation ADE to beat (a fine-tuning passes its starting model's, so that
     an epoch that does not beat it is never taken). ``mode_loss``: ``multimodal_loss``'s
-    weights (``mode_loss_of``). ``before_step`` is called before each batch (a live worker's
-    background training waits there while the site's own round runs).
+    weights (``mode_loss_of``).
     """
     from tqdm import tqdm
 
@@ -214,8 +212,6 @@ def fit(model: ReCoG, samples: SampleSet, train_index: np.ndarray,
         running, bar = 0.0, tqdm(range(steps), desc=f"epoch {epoch}/{epochs}",
                                  disable=not progress)
         for step in bar:
-            if before_step is not None:
-                before_step()
             index = order[step * batch_size:(step + 1) * batch_size]
             if index.size == 0:
                 index = order[:batch_size]

@@ -284,24 +284,3 @@ def test_a_half_written_prior_left_by_a_dead_worker_is_removed_and_a_fresh_one_k
     os.utime(dead, (0, 0))  # written long ago: its writer is gone
     assert priors.remove_stale_partials() == [dead.name]
     assert not dead.exists() and writing.exists()  # another node may be writing it now
-
-
-def test_the_next_site_s_prior_trains_only_between_the_site_s_own_rounds(tmp_path, monkeypatch):
-    """A round clears ``no_round`` while it trains; the prior's batches each wait on it."""
-    import queue
-    from recog_ros.learning import live
-    from recog_ros.learning.prior import fine_tune
-    start = untrained_start(tmp_path)
-    worker = live.LiveWorker(queue.Queue(), queue.Queue(), worker_setup(tmp_path, start))
-    during = []
-    monkeypatch.setattr(worker, "_train_round", lambda: during.append(worker.no_round.is_set()))
-    worker.train_round()
-    assert during == [False] and worker.no_round.is_set()  # held during the round, then free
-    from recog_ros.learning.samples import build_recording_samples, SampleSet
-    samples = SampleSet.from_arrays(
-        build_recording_samples(toy_tracks(frames=120), TH, TF, stride_frames=10), ["toy"],
-        [straight_road_raster()])
-    waits = []
-    fine_tune(worker.live, worker.payload, samples, 3, 1e-4, np.random.default_rng(0),
-              before_step=lambda: waits.append(1))
-    assert len(waits) == 3  # before every batch
